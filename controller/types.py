@@ -1,0 +1,66 @@
+"""Small value types shared by laws, plants, references and the harness."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class RefSample:
+    """Desired trajectory at one instant: q^d, q̇^d, q̈^d (each shape n, SI units: rad, rad/s, rad/s²)."""
+
+    q: FloatArray
+    qd: FloatArray
+    qdd: FloatArray
+
+
+@dataclass(frozen=True)
+class LawTelemetry:
+    """What a law exposes after each step, for telemetry and tests (all shape n unless stated).
+
+    e: tracking error e1 = q - q^d; edot_hat: estimated error rate;
+    qdot_hat, qddot_hat: derivative estimates used by the law; s: sliding variable
+    (None for laws without one); c_hat: adaptive switching gain (scalar, None if not adaptive);
+    du: switching term Δu (None if none); tau_nm: torque commanded (after the law's own limit).
+    """
+
+    e: FloatArray
+    edot_hat: FloatArray
+    qdot_hat: FloatArray
+    qddot_hat: FloatArray
+    tau_nm: FloatArray
+    s: FloatArray | None = None
+    c_hat: float | None = None
+    du: FloatArray | None = None
+    extra: dict[str, float] = field(default_factory=dict)
+
+
+class ControlLaw(Protocol):
+    """A pure control law: frozen config, explicit state, time passed in, no I/O, no clocks.
+
+    ``step`` is called once per sampling instant, k*h, with the measured (quantised) positions
+    only; it returns the torque command (shape n, N·m) to hold until the next sample.
+    """
+
+    name: str
+
+    def reset(self) -> None: ...
+
+    def step(self, t_s: float, q_measured: FloatArray, ref: RefSample) -> FloatArray: ...
+
+    @property
+    def telemetry(self) -> LawTelemetry: ...
+
+
+class Reference(Protocol):
+    """A desired trajectory generator: q^d(t), q̇^d(t), q̈^d(t), mutually consistent."""
+
+    n: int
+
+    def sample(self, t_s: float) -> RefSample: ...

@@ -1,0 +1,210 @@
+"""The scenario: one typed model (pydantic) for a whole run, loaded from TOML, overridable.
+
+A scenario names the plant and its parameters, the reference path, the control law and its
+gains, the sampling interval h, the duration, and (for distributed runs) the transport. Every
+field has a unit in its name or description and a default; ``tarc-hil sim`` and
+``tarc-hil run`` take ``--scenario FILE.toml`` plus flags that override single fields.
+
+Our choices for the default scenario (the paper's experimental section is missing, so these
+are ours, documented in the README): Pioneer-3 DX following a figure-eight at 0.4 m/s after a
+2 s smooth start, an unknown 5 kg payload, viscous + Coulomb friction, bounded disturbance of
+0.3 N·m, h = 10 ms, K1 = 25, K2 = 10, M̂ = nominal (unloaded) inertia.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from controller.config import AnyLawConfig, AsmcConfig, EstimatorParams, FtdcConfig, TarcConfig, TdcConfig
+from controller.errors import ConfigError, config_error_from_validation
+from controller.matrices import MatrixSpec
+from plant_emulator.config import Arm2Config, ArmTrajectoryConfig, PathConfig, Pioneer3DXConfig
+
+_FROZEN = ConfigDict(frozen=True, extra="forbid")
+
+LawKind = Literal["tarc", "ftdc", "tdc", "asmc"]
+PlantKind = Literal["pioneer3dx", "arm2"]
+
+
+class TarcParams(BaseModel):
+    """TARC-only parameters (see controller.config.TarcConfig)."""
+
+    model_config = _FROZEN
+    alpha: float = 2.0
+    epsilon: float = 0.05
+    gamma: float = 0.01
+    c_hat0: float = 0.01
+    q_lyap: MatrixSpec = 1.0
+
+
+class AsmcParams(BaseModel):
+    """ASMC-only parameters (see controller.config.AsmcConfig)."""
+
+    model_config = _FROZEN
+    lambda_s: MatrixSpec = 2.5
+    c_bar: float = 5.0
+    gamma: float = 0.01
+    c_hat0: float = 0.01
+    threshold: Literal["fixed", "sampling"] = "fixed"
+    rho: float = 0.05
+    epsilon: float = 0.05
+    derivative: Literal["backward", "algebraic"] = "backward"
+
+
+class EstimatorSection(BaseModel):
+    """Lemma-1 estimator of F-TDC/TARC: Λ and ς. window_s None = max(0.03 s, Λ·h) (auto)."""
+
+    model_config = _FROZEN
+    lam: int = Field(2, description="Λ, polynomial degree (>= 2)")
+    window_s: float | None = Field(None, description="ς, s; None = max(0.03, Λ·h)")
+
+    def resolve(self, h_s: float) -> EstimatorParams:
+        window = self.window_s if self.window_s is not None else max(0.03, self.lam * h_s)
+        return EstimatorParams(lam=self.lam, window_s=window)
+
+
+class ControllerSection(BaseModel):
+    """Which law runs and its gains. m_hat = "nominal" uses the plant's unloaded inertia."""
+
+    model_config = _FROZEN
+    kind: LawKind = "tarc"
+    k1: MatrixSpec = Field(25.0, description="K1, 1/s²")
+    k2: MatrixSpec = Field(10.0, description="K2, 1/s")
+    m_hat: MatrixSpec | Literal["nominal"] = "nominal"
+    torque_limit_nm: float | None = Field(None, description="law-side limit; None = the plant's actuator limit")
+    estimator: EstimatorSection = EstimatorSection()
+    tarc: TarcParams = TarcParams()
+    asmc: AsmcParams = AsmcParams()
+
+
+class SimSection(BaseModel):
+    """Evaluation settings of the in-process closed loop."""
+
+    model_config = _FROZEN
+    transient_s: float = Field(2.0, ge=0.0, description="metrics use t >= transient_s")
+    divergence_error_rad: float = Field(20.0, gt=0.0, description="‖e1‖ beyond this (or non-finite) = diverged")
+    initial_error_rad: float = Field(0.0, description="offset added to every axis of q(0) (tests convergence)")
+
+
+class TransportSection(BaseModel):
+    """Zenoh set-up of distributed runs (issue 4): peer mode, scouting off, explicit endpoints."""
+
+    model_config = _FROZEN
+    mode: Literal["peer", "client"] = "peer"
+    connect: list[str] = Field(default_factory=list, description="extra Zenoh endpoints to connect to")
+    listen: list[str] = Field(default_factory=list, description="extra Zenoh endpoints to listen on")
+    sensing_rate_hz: float = Field(200.0, gt=0.0, description="plant emulator sensor publication rate, Hz")
+
+
+class Scenario(BaseModel):
+    """A whole run. Load with ``load_scenario(path, overrides)``."""
+
+    model_config = _FROZEN
+    name: str = "default"
+    rig: str = Field("rig0", pattern=r"^[A-Za-z0-9_\-]+$", description="namespaces Zenoh keys hil/<rig>/…")
+    plant: PlantKind = "pioneer3dx"
+    pioneer3dx: Pioneer3DXConfig = Pioneer3DXConfig(payload_kg=5.0)
+    arm2: Arm2Config = Arm2Config(payload_kg=1.0)
+    path: PathConfig = PathConfig()
+    arm_trajectory: ArmTrajectoryConfig = ArmTrajectoryConfig()
+    controller: ControllerSection = ControllerSection()
+    h_s: float = Field(0.01, description="sampling interval h, s")
+    duration_s: float = Field(20.0, gt=0.0, description="run length, s")
+    seed: int = Field(0, ge=0, description="seeds the disturbance phases (and any randomness)")
+    sim: SimSection = SimSection()
+    transport: TransportSection = TransportSection()
+
+    @model_validator(mode="after")
+    def _check(self) -> "Scenario":
+        if not (self.h_s > 0.0 and np.isfinite(self.h_s)):
+            raise ConfigError("h_s", self.h_s, "sampling interval must be a finite number > 0 s")
+        if self.h_s > self.duration_s:
+            raise ConfigError("h_s", self.h_s, f"sampling interval must not exceed duration_s = {self.duration_s} s")
+        substep = self.plant_config.substep_s
+        if substep > self.h_s:
+            raise ConfigError(f"{self.plant}.substep_s", substep, f"integration step must be <= h_s = {self.h_s} s")
+        # Building the law config validates gains, M̂, estimator window against h.
+        self.law_config(m_hat_nominal=np.eye(self.n))
+        return self
+
+    @property
+    def n(self) -> int:
+        return 2
+
+    @property
+    def plant_config(self) -> Pioneer3DXConfig | Arm2Config:
+        return self.pioneer3dx if self.plant == "pioneer3dx" else self.arm2
+
+    @property
+    def reference_config(self) -> PathConfig | ArmTrajectoryConfig:
+        return self.path if self.plant == "pioneer3dx" else self.arm_trajectory
+
+    def law_config(self, m_hat_nominal: np.ndarray) -> AnyLawConfig:
+        """The controller config of this scenario; ``m_hat_nominal`` replaces m_hat = "nominal"."""
+        c = self.controller
+        m_hat: Any = m_hat_nominal.tolist() if c.m_hat == "nominal" else c.m_hat
+        limit = c.torque_limit_nm if c.torque_limit_nm is not None else self.plant_config.torque_limit_nm
+        common: dict[str, Any] = dict(n=self.n, h_s=self.h_s, k1=c.k1, k2=c.k2, m_hat=m_hat, torque_limit_nm=limit)
+        estimator = c.estimator.resolve(self.h_s)
+        if c.kind == "tdc":
+            return TdcConfig(**common)
+        if c.kind == "ftdc":
+            return FtdcConfig(**common, estimator=estimator)
+        if c.kind == "tarc":
+            return TarcConfig(**common, estimator=estimator, **c.tarc.model_dump())
+        return AsmcConfig(**common, estimator=estimator, **c.asmc.model_dump())
+
+    def with_overrides(self, overrides: dict[str, Any]) -> "Scenario":
+        """A copy with dotted-key overrides applied, e.g. {"controller.kind": "tdc", "h_s": 0.02}."""
+        return scenario_from_dict(apply_overrides(self.model_dump(mode="python"), overrides))
+
+
+def apply_overrides(data: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
+    """Set dotted keys in a nested dict (copying the path), creating tables as needed."""
+    out = _deep_copy(data)
+    for dotted, value in overrides.items():
+        if value is None:
+            continue
+        keys = dotted.split(".")
+        node = out
+        for key in keys[:-1]:
+            child = node.get(key)
+            if not isinstance(child, dict):
+                child = {}
+                node[key] = child
+            node = child
+        node[keys[-1]] = value
+    return out
+
+
+def _deep_copy(d: dict[str, Any]) -> dict[str, Any]:
+    return {k: _deep_copy(v) if isinstance(v, dict) else v for k, v in d.items()}
+
+
+def scenario_from_dict(data: dict[str, Any]) -> Scenario:
+    """Validate a nested dict into a Scenario; any failure is a ConfigError naming field and rule."""
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as exc:
+        raise config_error_from_validation(exc, "scenario") from None
+
+
+def load_scenario(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> Scenario:
+    """Load a scenario TOML file (None = the defaults) and apply dotted-key overrides."""
+    data: dict[str, Any] = {}
+    if path is not None:
+        p = Path(path)
+        try:
+            text = p.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise ConfigError("scenario", str(p), f"scenario file must be readable ({exc.strerror})") from None
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError("scenario", str(p), f"must be valid TOML ({exc})") from None
+    return scenario_from_dict(apply_overrides(data, overrides or {}))

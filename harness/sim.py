@@ -1,0 +1,208 @@
+"""The closed loop in one process: plant, law and reference, sampled at h with zero-order hold.
+
+At every sampling instant t_k = k·h the law sees the encoder reading (quantised positions
+only), computes a torque, and the plant integrates with that torque held for h (RK4 substeps).
+Metrics are computed from the true (unquantised) state against the reference, over the window
+t >= transient_s, and documented field by field in ``SimResult``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from controller import make_law
+from controller.types import ControlLaw
+from harness.scenario import LawKind, Scenario
+from plant_emulator import CrossTrack, make_plant, make_reference
+
+
+@dataclass(frozen=True)
+class SimTrace:
+    """Per-sample time series of one run (arrays; not part of the JSON summary)."""
+
+    t_s: np.ndarray
+    e_rad: np.ndarray  # (K, n) true tracking error q - q^d
+    tau_nm: np.ndarray  # (K, n) commanded torque
+    c_hat: np.ndarray  # (K,) adaptive gain (nan for laws without one)
+    s_norm: np.ndarray  # (K,) ‖s‖ (nan for laws without one)
+    pose: np.ndarray | None  # (K, 3) x, y, phi for the WMR
+
+
+@dataclass(frozen=True)
+class SimResult:
+    """Summary of one closed-loop run.
+
+    rms/max_tracking_error_rad: RMS and max over samples with t >= transient_s of ‖e1‖₂, the
+    Euclidean norm over axes of the true position error q - q^d. rms/max_cross_track_m: distance
+    of the true robot position to the path over the same window (WMR only, else None).
+    rms_torque_nm: RMS over the window of ‖τ‖₂; max_abs_torque_nm: max |τ_i| over the whole run.
+    diverged: ‖e1‖ exceeded sim.divergence_error_rad or a value became non-finite (the run stops there).
+    """
+
+    controller: str
+    plant: str
+    h_s: float
+    duration_s: float
+    transient_s: float
+    steps: int
+    diverged: bool
+    rms_tracking_error_rad: float | None
+    max_tracking_error_rad: float | None
+    rms_cross_track_m: float | None
+    max_cross_track_m: float | None
+    rms_torque_nm: float | None
+    max_abs_torque_nm: float | None
+    final_c_hat: float | None
+    saturated_fraction: float
+    wall_time_s: float
+    trace: SimTrace | None = field(default=None, repr=False)
+
+    def to_json(self) -> dict[str, Any]:
+        d = asdict(self)
+        d.pop("trace")
+        return {k: _finite_or_none(v) for k, v in d.items()}
+
+
+def _finite_or_none(v: Any) -> Any:
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+def build_loop(scenario: Scenario) -> tuple[Any, Any, ControlLaw]:
+    """Plant (reset on the reference's start), reference and law of a scenario."""
+    plant = make_plant(scenario.plant, scenario.plant_config)
+    reference = make_reference(scenario.plant, scenario.plant_config, scenario.reference_config)
+    law = make_law(scenario.law_config(plant.nominal_mass_matrix()))
+    reset_plant(plant, scenario, reference)
+    return plant, reference, law
+
+
+def reset_plant(plant: Any, scenario: Scenario, reference: Any) -> None:
+    """Start the plant at rest on the reference (plus the scenario's initial error)."""
+    q0 = reference.sample(0.0).q + scenario.sim.initial_error_rad
+    if scenario.plant == "pioneer3dx":
+        plant.reset(t0_s=0.0, q0=q0, seed=scenario.seed, pose0=reference.initial_pose())
+    else:
+        plant.reset(t0_s=0.0, q0=q0, seed=scenario.seed)
+
+
+def run_sim(scenario: Scenario, keep_trace: bool = False) -> SimResult:
+    """Run the closed loop of ``scenario`` for duration_s; see SimResult for every metric."""
+    wall0 = time.perf_counter()
+    plant, reference, law = build_loop(scenario)
+    h_s = scenario.h_s
+    steps = int(round(scenario.duration_s / h_s))
+    n = scenario.n
+    t_log = np.full(steps, np.nan)
+    e_log = np.full((steps, n), np.nan)
+    tau_log = np.full((steps, n), np.nan)
+    c_log = np.full(steps, np.nan)
+    s_log = np.full(steps, np.nan)
+    is_wmr = scenario.plant == "pioneer3dx"
+    pose_log = np.full((steps, 3), np.nan) if is_wmr else None
+    saturated = 0
+    limit = scenario.sim.divergence_error_rad
+    diverged = False
+    done = 0
+    for k in range(steps):
+        t_s = k * h_s
+        ref = reference.sample(t_s)
+        state = plant.state
+        e = state.q - ref.q
+        tau = law.step(t_s, plant.measure(), ref)
+        tel = law.telemetry
+        t_log[k] = t_s
+        e_log[k] = e
+        tau_log[k] = tau
+        if tel.c_hat is not None:
+            c_log[k] = tel.c_hat
+        if tel.s is not None:
+            s_log[k] = float(np.linalg.norm(tel.s))
+        if pose_log is not None:
+            pose_log[k] = state.pose
+        done = k + 1
+        if not (np.all(np.isfinite(e)) and np.all(np.isfinite(tau))) or float(np.linalg.norm(e)) > limit:
+            diverged = True
+            break
+        plant.advance(tau, h_s)
+        saturated += int(np.any(plant.state.saturated))
+    t_log, e_log, tau_log, c_log, s_log = t_log[:done], e_log[:done], tau_log[:done], c_log[:done], s_log[:done]
+    if pose_log is not None:
+        pose_log = pose_log[:done]
+    window = t_log >= scenario.sim.transient_s
+    e_norm = np.linalg.norm(e_log, axis=1)
+    rms_e = max_e = rms_tau = None
+    if np.any(window):
+        rms_e = float(np.sqrt(np.mean(e_norm[window] ** 2)))
+        max_e = float(np.max(e_norm[window]))
+        rms_tau = float(np.sqrt(np.mean(np.sum(tau_log[window] ** 2, axis=1))))
+    rms_ct = max_ct = None
+    if pose_log is not None and np.any(window):
+        ct = CrossTrack(scenario.path, reference).distance_m(pose_log[window, 0], pose_log[window, 1])
+        rms_ct = float(np.sqrt(np.mean(ct**2)))
+        max_ct = float(np.max(ct))
+    final_c = law.telemetry.c_hat
+    return SimResult(
+        controller=law.name,
+        plant=scenario.plant,
+        h_s=h_s,
+        duration_s=scenario.duration_s,
+        transient_s=scenario.sim.transient_s,
+        steps=done,
+        diverged=diverged,
+        rms_tracking_error_rad=rms_e,
+        max_tracking_error_rad=max_e,
+        rms_cross_track_m=rms_ct,
+        max_cross_track_m=max_ct,
+        rms_torque_nm=rms_tau,
+        max_abs_torque_nm=float(np.max(np.abs(tau_log))) if done else None,
+        final_c_hat=None if final_c is None else float(final_c),
+        saturated_fraction=saturated / max(done, 1),
+        wall_time_s=time.perf_counter() - wall0,
+        trace=SimTrace(t_log, e_log, tau_log, c_log, s_log, pose_log) if keep_trace else None,
+    )
+
+
+COMPARE_ORDER: tuple[LawKind, ...] = ("tarc", "ftdc", "tdc", "asmc")
+
+
+def compare(scenario: Scenario) -> list[SimResult]:
+    """Run every law on the same scenario (same plant, path, payload, seed)."""
+    return [run_sim(scenario.with_overrides({"controller.kind": kind})) for kind in COMPARE_ORDER]
+
+
+def empirical_margin(
+    k1: Any,
+    k2: Any,
+    law: str,
+    scenario: Scenario | None = None,
+    h_lo_s: float = 0.001,
+    h_hi_s: float = 0.25,
+    rel_tol: float = 0.03,
+    bound_rad: float = 2.0,
+) -> float:
+    """Largest h (bisection) at which ``law`` with gains K1, K2 stays bounded in the sim.
+
+    Bounded: the run does not diverge and max ‖e1‖ over t >= transient_s stays below
+    ``bound_rad``. The scenario defaults to the documented default one (payload, friction,
+    disturbance) with a 10 s duration. Returns 0.0 if even h_lo_s is unbounded and h_hi_s if
+    everything up to h_hi_s is bounded. Gains may be scalars or matrices.
+    """
+    from harness.theory_cmd import empirical_margin_bisect
+
+    base = scenario if scenario is not None else Scenario(duration_s=10.0)
+    k1_spec = np.asarray(k1, dtype=float).tolist()
+    k2_spec = np.asarray(k2, dtype=float).tolist()
+
+    def bounded(h_s: float) -> bool:
+        sc = base.with_overrides({"controller.kind": law, "controller.k1": k1_spec, "controller.k2": k2_spec, "h_s": h_s})
+        r = run_sim(sc)
+        return (not r.diverged) and r.max_tracking_error_rad is not None and r.max_tracking_error_rad < bound_rad
+
+    return empirical_margin_bisect(bounded, h_lo_s, h_hi_s, rel_tol)
