@@ -1,0 +1,233 @@
+"""Lemma-1 algebraic derivative estimator on sampled data (paper eqs. (lemma 2), (omega); DESIGN §4).
+
+Continuous time (Lemma 1): q̂^(j)(t) = ∫_{-ς}^{0} Ω_j(ς, ψ) q(t+ψ) dψ is exact for polynomials q of
+degree <= Λ, because ∫_{-ς}^{0} Ω_j(ς, ψ) ψ^m dψ = j! δ_{mj} for m = 0..Λ.
+
+Sampled data: the integral becomes q̂^(j)(t_N) = Σ_i w_ij (q_i − q_N) over the samples t_i in the
+window. The weights are
+
+1. the trapezoid quadrature of Ω_j at the actual offsets ψ_i = t_i − t_N (N = newest sample), with
+   ς = t_N − t_1, the span of the samples actually used (so the trapezoid covers the kernel's
+   support [−ς, 0] exactly; the configured ``window_s`` only selects which samples are used);
+2. minimally corrected (least-norm correction, i.e. the orthogonal projection onto the affine set of
+   exact weights) so that the discrete moment conditions Σ_i w_ij ψ_i^m = j! δ_{mj}, m = 0..Λ,
+   hold exactly for the actual (possibly jittered) times. The computation is done in normalised time
+   x = ψ/ς ∈ [−1, 0] for conditioning.
+
+Because Σ_i w_ij = 0 for j >= 1, the estimate is applied to q_i − q_N, so large offsets
+(wheel angles of 10³ rad) do not cancel catastrophically. Weights are cached keyed on the offset
+vector rounded to integer nanoseconds, so uniform sampling does not recompute them every call.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from math import factorial
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controller.config import EstimatorParams
+from controller.errors import EstimationError
+
+FloatArray = NDArray[np.float64]
+
+_CACHE_SIZE = 512
+"""Number of distinct offset vectors whose weights are kept (LRU)."""
+
+
+def _omega_coefficients(j: int, lam: int) -> tuple[float, FloatArray]:
+    """Return (C, a) with Ω_j(ς, ψ) = C/ς^(j+1) · Σ_k a_k x^k, x = −ψ/ς (eq. omega)."""
+    if not 0 <= j <= lam:
+        raise EstimationError(f"j={j!r}: derivative order must satisfy 0 <= j <= Λ = {lam}")
+    c = factorial(lam + 1 + j) / (factorial(j) * factorial(lam - j))
+    a = np.array(
+        [
+            (-1) ** k * factorial(lam + 1 + k) / ((j + k + 1) * factorial(lam - k) * factorial(k) ** 2)
+            for k in range(lam + 1)
+        ],
+        dtype=float,
+    )
+    return c, a
+
+
+def omega_kernel(j: int, lam: int, varsigma: float, psi: FloatArray | float) -> FloatArray:
+    """Lemma-1 kernel Ω_j(ς, ψ) of eq. (omega), vectorised in ψ (ψ ∈ [−ς, 0], s)."""
+    if not varsigma > 0.0:
+        raise EstimationError(f"varsigma={varsigma!r}: the window ς must be > 0 s")
+    c, a = _omega_coefficients(j, lam)
+    x = -np.asarray(psi, dtype=float) / varsigma
+    return (c / varsigma ** (j + 1)) * np.polynomial.polynomial.polyval(x, a)
+
+
+def kernel_ad2_integral(lam: int, varsigma: float) -> float:
+    """∫_{-ς}^{0} Ω_1(ς, ψ)² dψ (A_d = Ω_1 in Theorem 2), by exact polynomial integration.
+
+    With x = −ψ/ς: Ω_1 = C/ς² p(x), so the integral is C²/ς³ ∫_0^1 p(x)² dx.
+    """
+    if not varsigma > 0.0:
+        raise EstimationError(f"varsigma={varsigma!r}: the window ς must be > 0 s")
+    c, a = _omega_coefficients(1, lam)
+    p2 = np.polynomial.polynomial.polymul(a, a)
+    integral01 = float(np.sum(p2 / np.arange(1, p2.shape[0] + 1)))
+    return c * c * integral01 / varsigma**3
+
+
+class AlgebraicDerivativeEstimator:
+    """q̇̂, q̈̂ at the newest sample from the samples of the last ``window_s`` seconds (Lemma 1).
+
+    lam: Λ, degree of the local polynomial model (>= 2, since q̈ is needed); window_s: the
+    selection window ς_max, s. Samples with t_i >= t_N − window_s (tolerance 1e-9·window_s) are
+    used; the kernel's ς is the span t_N − t_1 of those samples (see the module docstring).
+    """
+
+    def __init__(self, lam: int = 2, window_s: float = 0.03) -> None:
+        params = EstimatorParams(lam=lam, window_s=window_s)  # raises ConfigError
+        self.lam: int = int(params.lam)
+        self.window_s: float = float(params.window_s)
+        self._tol_s: float = 1e-9 * self.window_s
+        self._cache: OrderedDict[bytes, FloatArray] = OrderedDict()
+        c1, a1 = _omega_coefficients(1, self.lam)
+        c2, a2 = _omega_coefficients(2, self.lam)
+        self._kern = ((1, c1, a1), (2, c2, a2))
+        self._moments_exp = np.arange(self.lam + 1)[:, None]
+        rhs = np.zeros((self.lam + 1, 2))
+        rhs[1, 0] = 1.0  # 1! for j = 1
+        rhs[2, 1] = 2.0  # 2! for j = 2
+        self._rhs = rhs
+
+    # ------------------------------------------------------------------ weights
+    def weights(self, psi_s: FloatArray) -> FloatArray:
+        """Weights (N, 2) for (q̇, q̈) at offsets ψ_i = t_i − t_N (last entry 0), cached on ns-rounded ψ."""
+        key = np.rint(psi_s * 1e9).astype(np.int64).tobytes()
+        w = self._cache.get(key)
+        if w is not None:
+            self._cache.move_to_end(key)
+            return w
+        w = self._compute_weights(psi_s)
+        self._cache[key] = w
+        if len(self._cache) > _CACHE_SIZE:
+            self._cache.popitem(last=False)
+        return w
+
+    def _compute_weights(self, psi_s: FloatArray) -> FloatArray:
+        varsigma = -float(psi_s[0])
+        x = psi_s / varsigma  # normalised offsets in [-1, 0]
+        # trapezoid weights on the (non-uniform) nodes, in normalised time
+        dx = np.diff(x)
+        trap = np.zeros_like(x)
+        trap[:-1] += 0.5 * dx
+        trap[1:] += 0.5 * dx
+        vander = x[None, :] ** self._moments_exp  # (Λ+1, N): V[m, i] = x_i^m
+        out = np.empty((x.shape[0], 2))
+        for col, (j, c, a) in enumerate(self._kern):
+            # normalised weights ŵ = w·ς^j must satisfy Σ ŵ_i x_i^m = j! δ_mj
+            w0 = c * np.polynomial.polynomial.polyval(-x, a) * trap
+            resid = self._rhs[:, col] - vander @ w0
+            corr, *_ = np.linalg.lstsq(vander, resid, rcond=None)  # least-norm correction
+            out[:, col] = (w0 + corr) / varsigma**j
+        return out
+
+    # --------------------------------------------------------------- estimates
+    def derivatives(self, t_s: FloatArray, q: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """(q̇̂, q̈̂) at t_s[-1], each shape (n,); t_s (N,) strictly increasing, q (N, n) positions."""
+        t = np.asarray(t_s, dtype=float)
+        qa = np.asarray(q, dtype=float)
+        if t.ndim != 1:
+            raise EstimationError(f"t_s.shape={t.shape!r}: sample times must be a 1-D array")
+        if qa.ndim == 1:
+            qa = qa[:, None]
+        if qa.ndim != 2 or qa.shape[0] != t.shape[0]:
+            raise EstimationError(
+                f"q.shape={np.shape(q)!r}: positions must be (N, n) with N = len(t_s) = {t.shape[0]}"
+            )
+        if not np.all(np.isfinite(t)):
+            i = int(np.flatnonzero(~np.isfinite(t))[0])
+            raise EstimationError(f"t_s[{i}]={float(t[i])!r}: sample times must be finite")
+        if not np.all(np.isfinite(qa)):
+            i = int(np.flatnonzero(~np.all(np.isfinite(qa), axis=1))[0])
+            raise EstimationError(f"q[{i}]={qa[i].tolist()!r}: positions must be finite")
+        if t.shape[0] >= 2:
+            dt = np.diff(t)
+            bad = np.flatnonzero(dt <= 0.0)
+            if bad.size:
+                i = int(bad[0]) + 1
+                raise EstimationError(
+                    f"t_s[{i}]={float(t[i])!r}: sample times must be strictly increasing (t_s[{i - 1}]={float(t[i - 1])!r})"
+                )
+        start = self.first_in_window(t)
+        count = t.shape[0] - start
+        if count < self.lam + 1:
+            raise EstimationError(
+                f"samples in window={count}: need at least Λ+1 = {self.lam + 1} samples with "
+                f"t >= t_N − window_s ({self.window_s} s)"
+            )
+        return self.derivatives_trusted(t[start:], qa[start:])
+
+    def first_in_window(self, t_s: FloatArray) -> int:
+        """Index of the first sample with t >= t_N − window_s (tolerance 1e-9·window_s)."""
+        return int(np.searchsorted(t_s, t_s[-1] - self.window_s - self._tol_s, side="left"))
+
+    def derivatives_trusted(self, t_s: FloatArray, q: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Hot-path variant: all samples are used, no checks (caller guarantees the preconditions)."""
+        w = self.weights(t_s - t_s[-1])
+        d = w.T @ (q - q[-1])
+        return d[0], d[1]
+
+
+class SampleWindow:
+    """Ring buffer of the last ``maxlen`` samples (t, q), with contiguous oldest→newest views.
+
+    Every sample is written twice (at i and i+maxlen) so ``times()``/``positions()`` are
+    zero-copy slices; push is O(n), no allocation.
+    """
+
+    def __init__(self, maxlen: int, n: int) -> None:
+        if maxlen < 1:
+            raise EstimationError(f"maxlen={maxlen!r}: a sample window must hold at least 1 sample")
+        self.maxlen = int(maxlen)
+        self.n = int(n)
+        self._t = np.zeros(2 * self.maxlen)
+        self._q = np.zeros((2 * self.maxlen, self.n))
+        self._head = 0  # index of the next write
+        self._count = 0
+
+    def clear(self) -> None:
+        self._head = 0
+        self._count = 0
+
+    def __len__(self) -> int:
+        return self._count
+
+    @property
+    def last_t_s(self) -> float:
+        if self._count == 0:
+            raise EstimationError("sample window is empty: no last time")
+        return float(self._t[self._head - 1 + self.maxlen])
+
+    def push(self, t_s: float, q: FloatArray) -> None:
+        """Append a sample; times must be strictly increasing (raises EstimationError otherwise)."""
+        if self._count and not t_s > self._t[self._head - 1 + self.maxlen]:
+            raise EstimationError(
+                f"t_s={float(t_s)!r}: sample times must be strictly increasing (previous {self.last_t_s!r})"
+            )
+        h = self._head
+        self._t[h] = t_s
+        self._t[h + self.maxlen] = t_s
+        self._q[h] = q
+        self._q[h + self.maxlen] = q
+        self._head = (h + 1) % self.maxlen
+        if self._count < self.maxlen:
+            self._count += 1
+
+    def _span(self) -> tuple[int, int]:
+        end = self._head + self.maxlen
+        return end - self._count, end
+
+    def times(self) -> FloatArray:
+        a, b = self._span()
+        return self._t[a:b]
+
+    def positions(self) -> FloatArray:
+        a, b = self._span()
+        return self._q[a:b]

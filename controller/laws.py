@@ -1,0 +1,389 @@
+"""Pure control laws of Roy & Kar, Section II: TDC, F-TDC, TARC and the ASMC of Plestan et al.
+
+Every law: frozen config in, explicit state, ``step(t_s, q_measured, ref) -> torque_nm`` called
+once per sample with the time passed in (no clocks, no I/O), ``reset()`` and ``telemetry``.
+Common conventions:
+
+- e1 = q − q^d (measured q); the output is clipped per axis to ``torque_limit_nm`` when set, and the
+  *applied* (clipped) torque is kept as τ_h for the next time-delayed estimate N̂ (eq. approx).
+- Backward differences use the actual time stamps: q̇ ≈ (q_k − q_{k−1})/Δt_k and
+  q̈ ≈ 2[(q_k − q_{k−1})/Δt_k − (q_{k−1} − q_{k−2})/Δt_{k−1}]/(Δt_k + Δt_{k−1}) (the second
+  divided difference; equals (q_k − 2q_{k−1} + q_{k−2})/h² for uniform h).
+- Sample times must be strictly increasing and positions finite, otherwise ``EstimationError``.
+"""
+
+from __future__ import annotations
+
+from math import ceil, sqrt
+from typing import Callable
+
+import numpy as np
+
+from controller.config import AnyLawConfig, AsmcConfig, FtdcConfig, LawConfig, TarcConfig, TdcConfig
+from controller.errors import ConfigError, EstimationError
+from controller.estimator import AlgebraicDerivativeEstimator, SampleWindow
+from controller.types import ControlLaw, FloatArray, LawTelemetry, RefSample
+
+SwitchFn = Callable[[FloatArray, FloatArray], float]
+"""f(e) of eq. (ATRC), called as f(s, s_h) with s_h the sliding variable of the previous sample."""
+
+
+def default_f(s: FloatArray, s_h: FloatArray) -> float:
+    """f(e) = ‖s‖ − ‖s_h‖ (paper, after eq. (ATRC))."""
+    return float(np.linalg.norm(s) - np.linalg.norm(s_h))
+
+
+def _norm(v: FloatArray) -> float:
+    return sqrt(float(v @ v))
+
+
+class _LawBase:
+    """Shared state and helpers: gains copied out of the config, sample window, τ_h, telemetry."""
+
+    name: str = "law"
+    _config_type: type[LawConfig] = LawConfig
+
+    @classmethod
+    def _require(cls, config: object) -> None:
+        if not isinstance(config, cls._config_type):
+            raise ConfigError("config", type(config).__name__, f"{cls.__name__} needs a {cls._config_type.__name__}")
+
+    def __init__(self, config: LawConfig, window_len: int = 3) -> None:
+        self._require(config)
+        self.config = config
+        self.n: int = int(config.n)
+        self.h_s: float = float(config.h_s)
+        self._k1 = np.array(config.k1_matrix, dtype=float)
+        self._k2 = np.array(config.k2_matrix, dtype=float)
+        self._m_hat = np.array(config.m_hat_matrix, dtype=float)
+        self._limit_nm: float | None = None if config.torque_limit_nm is None else float(config.torque_limit_nm)
+        self._win = SampleWindow(window_len, self.n)
+        self._zeros = np.zeros(self.n)
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Forget all history: empty window, τ_h = 0, no valid q̈ estimate, telemetry zeroed."""
+        self._win.clear()
+        z = self._zeros
+        self._tau_h = z.copy()
+        self._qddot_h = z.copy()
+        self._qddot_h_valid = False
+        self._t_prev: float | None = None
+        self._e = z.copy()
+        self._edot = z.copy()
+        self._qdot = z.copy()
+        self._qddot = z.copy()
+        self._n_hat = z.copy()
+        self._fallback = True
+        self._reset_extra()
+
+    def _reset_extra(self) -> None:
+        """Law-specific state (overridden)."""
+
+    # ---------------------------------------------------------------- helpers
+    def _push(self, t_s: float, q: FloatArray) -> float:
+        """Append the sample; return Δt since the previous one (0.0 on the first step)."""
+        if not np.all(np.isfinite(q)) or q.shape != (self.n,):
+            raise EstimationError(
+                f"q_measured={np.asarray(q).tolist()!r}: must be {self.n} finite positions (rad)"
+            )
+        if not np.isfinite(t_s):
+            raise EstimationError(f"t_s={t_s!r}: sample time must be finite")
+        self._win.push(t_s, q)  # raises EstimationError unless strictly increasing
+        dt = 0.0 if self._t_prev is None else t_s - self._t_prev
+        self._t_prev = t_s
+        return dt
+
+    def _backward(self) -> tuple[FloatArray, FloatArray, bool]:
+        """(q̇, q̈, q̈ valid) from backward differences of the last 3 samples (zeros when too few)."""
+        k = len(self._win)
+        if k < 2:
+            return self._zeros, self._zeros, False
+        t = self._win.times()
+        q = self._win.positions()
+        dt1 = t[-1] - t[-2]
+        v1 = (q[-1] - q[-2]) / dt1
+        if k < 3:
+            return v1, self._zeros, False
+        dt0 = t[-2] - t[-3]
+        v0 = (q[-2] - q[-3]) / dt0
+        return v1, 2.0 * (v1 - v0) / (dt1 + dt0), True
+
+    def _apply_limit(self, tau: FloatArray) -> FloatArray:
+        if self._limit_nm is not None:
+            np.clip(tau, -self._limit_nm, self._limit_nm, out=tau)
+        return tau
+
+    def _telemetry_extra(self) -> tuple[FloatArray | None, float | None, FloatArray | None]:
+        """(s, ĉ, Δu) for telemetry (overridden by laws that have them)."""
+        return None, None, None
+
+    @property
+    def telemetry(self) -> LawTelemetry:
+        """Snapshot (copies) of the last step's signals."""
+        s, c_hat, du = self._telemetry_extra()
+        extra = {f"n_hat_{i}": float(v) for i, v in enumerate(self._n_hat)}
+        extra["fallback"] = 1.0 if self._fallback else 0.0
+        return LawTelemetry(
+            e=self._e.copy(),
+            edot_hat=self._edot.copy(),
+            qdot_hat=self._qdot.copy(),
+            qddot_hat=self._qddot.copy(),
+            tau_nm=self._tau_h.copy(),
+            s=None if s is None else s.copy(),
+            c_hat=c_hat,
+            du=None if du is None else du.copy(),
+            extra=extra,
+        )
+
+
+class Tdc(_LawBase):
+    """Time-delayed control, eqs. (input), (approx), (aux).
+
+        τ = M̂ u + N̂                         (input)
+        N̂ = τ_h − M̂ q̈_h                     (approx), τ_h = torque applied at the previous sample
+        u = q̈^d − K2 ė1 − K1 e1             (aux)
+
+    q̇ ≈ first backward difference of the measured q, q̈_h ≈ second divided difference of the last
+    three samples (centred on the previous sample, i.e. the delayed acceleration), both with the
+    actual time stamps. Start-up: with one sample q̇ = 0; with fewer than three samples q̈_h is
+    unavailable and N̂ = 0.
+    """
+
+    name = "tdc"
+    _config_type = TdcConfig
+
+    def __init__(self, config: TdcConfig) -> None:
+        super().__init__(config, window_len=3)
+
+    def step(self, t_s: float, q_measured: FloatArray, ref: RefSample) -> FloatArray:
+        q = np.asarray(q_measured, dtype=float)
+        self._push(t_s, q)
+        qdot, qddot_h, valid = self._backward()
+        self._fallback = not valid
+        e = q - ref.q
+        edot = qdot - ref.qd
+        u = ref.qdd - self._k2 @ edot - self._k1 @ e
+        n_hat = self._tau_h - self._m_hat @ qddot_h if valid else self._zeros
+        tau = self._apply_limit(self._m_hat @ u + n_hat)
+        self._e, self._edot, self._qdot, self._qddot, self._n_hat = e, edot, qdot, qddot_h, n_hat
+        self._tau_h = tau
+        return tau.copy()
+
+
+class Ftdc(_LawBase):
+    """Filtered TDC, eqs. (u hat), (h hat new), with q̇̂, q̈̂ from Lemma 1 (eqs. lemma 2, omega).
+
+        τ = M̂ u + N̂                         (input)
+        u = q̈^d − K1 e1 − K2 ė̂1, ė̂1 = q̇̂ − q̇^d      (u hat)
+        N̂ = τ_h − M̂ q̈̂_h                     (h hat new)
+
+    The paper prints u_h in (h hat new); following (approx) and DESIGN §4 we use the applied torque
+    τ_h. q̈̂_h is the Lemma-1 estimate computed at the previous sample. The estimator uses the
+    samples of the last ``estimator.window_s`` seconds. Fallback: while that window holds fewer than
+    Λ+1 samples (start-up, or a gap in the data) q̇̂, q̈̂ come from backward differences as in
+    :class:`Tdc`; N̂ = 0 until a q̈ estimate from the previous sample exists.
+    """
+
+    name = "ftdc"
+    _config_type = FtdcConfig
+
+    def __init__(self, config: FtdcConfig) -> None:
+        self._require(config)
+        est = config.estimator
+        self._est = AlgebraicDerivativeEstimator(est.lam, est.window_s)
+        self._min_samples = est.lam + 1
+        # room for twice the nominal number of samples in the window (faster/jittered sampling)
+        window_len = max(self._min_samples, 2 * ceil(est.window_s / config.h_s) + 4)
+        super().__init__(config, window_len=window_len)
+
+    def _estimate(self) -> tuple[FloatArray, FloatArray, bool]:
+        """(q̇̂, q̈̂, q̈̂ valid) at the newest sample: Lemma 1, or backward differences as fallback."""
+        t = self._win.times()
+        start = self._est.first_in_window(t)
+        if len(t) - start >= self._min_samples:
+            self._fallback = False
+            qdot, qddot = self._est.derivatives_trusted(t[start:], self._win.positions()[start:])
+            return qdot, qddot, True
+        self._fallback = True
+        return self._backward()
+
+    def _nominal(self, t_s: float, q_measured: FloatArray, ref: RefSample) -> tuple[FloatArray, float]:
+        """Shared F-TDC part: returns (M̂ û + N̂, Δt) and stores e1, ė̂1, q̇̂, q̈̂, N̂."""
+        q = np.asarray(q_measured, dtype=float)
+        dt = self._push(t_s, q)
+        qdot, qddot, valid = self._estimate()
+        e = q - ref.q
+        edot = qdot - ref.qd
+        u = ref.qdd - self._k1 @ e - self._k2 @ edot
+        n_hat = self._tau_h - self._m_hat @ self._qddot_h if self._qddot_h_valid else self._zeros
+        self._qddot_h = qddot
+        self._qddot_h_valid = valid
+        self._e, self._edot, self._qdot, self._qddot, self._n_hat = e, edot, qdot, qddot, n_hat
+        return self._m_hat @ u + n_hat, dt
+
+    def step(self, t_s: float, q_measured: FloatArray, ref: RefSample) -> FloatArray:
+        tau, _ = self._nominal(t_s, q_measured, ref)
+        self._tau_h = self._apply_limit(tau)
+        return self._tau_h.copy()
+
+
+class Tarc(Ftdc):
+    """Time-delayed adaptive robust control, eqs. (tarc input), (delta u), (ATRC).
+
+        τ = M̂ (û + Δu) + N̂, û as (u hat), N̂ as (h hat new) (see :class:`Ftdc`)   (tarc input)
+        s = Bᵀ P [e1; ė̂1]   (P from AᵀP + PA = −Q)
+        Δu = −α ĉ s/‖s‖ if ‖s‖ >= ε,  −α ĉ s/ε otherwise                          (delta u)
+        ċ = +‖s‖ if ĉ > γ and f > 0;  −‖s‖ if ĉ > γ and f <= 0;  +γ if ĉ <= γ      (ATRC)
+
+    f(e) = f(s, s_h), default ‖s‖ − ‖s_h‖ with s_h = s at the previous sample (pluggable).
+    Discrete time (our choice): at each step the rate ċ is evaluated with the current s and the
+    previous ĉ and integrated by forward Euler over the actual Δt since the previous step, then ĉ
+    is projected onto ĉ >= γ (so it never drops below γ); the updated ĉ is used in Δu. No update at
+    the first step (no Δt, s_h := s).
+    """
+
+    name = "tarc"
+    _config_type = TarcConfig
+
+    def __init__(self, config: TarcConfig, f: SwitchFn | None = None) -> None:
+        self._require(config)
+        self._f: SwitchFn = default_f if f is None else f
+        self._alpha = float(config.alpha)
+        self._epsilon = float(config.epsilon)
+        self._gamma = float(config.gamma)
+        self._c_hat0 = float(config.c_hat0)
+        bt_p = np.array(config.bt_p, dtype=float)
+        n = config.n
+        self._btp_e = bt_p[:, :n].copy()
+        self._btp_edot = bt_p[:, n:].copy()
+        super().__init__(config)
+
+    def _reset_extra(self) -> None:
+        self._c_hat = self._c_hat0
+        self._s = self._zeros.copy()
+        self._s_h: FloatArray | None = None
+        self._du = self._zeros.copy()
+
+    def step(self, t_s: float, q_measured: FloatArray, ref: RefSample) -> FloatArray:
+        tau_nom, dt = self._nominal(t_s, q_measured, ref)
+        s = self._btp_e @ self._e + self._btp_edot @ self._edot
+        ns = _norm(s)
+        if self._s_h is not None:
+            c = self._c_hat
+            if c > self._gamma:
+                c_dot = ns if self._f(s, self._s_h) > 0.0 else -ns
+            else:
+                c_dot = self._gamma
+            self._c_hat = max(c + dt * c_dot, self._gamma)
+        du = (-self._alpha * self._c_hat / max(ns, self._epsilon)) * s
+        tau = tau_nom + self._m_hat @ du
+        self._s_h = s
+        self._s = s
+        self._du = du
+        self._tau_h = self._apply_limit(tau)
+        return self._tau_h.copy()
+
+    def _telemetry_extra(self) -> tuple[FloatArray | None, float | None, FloatArray | None]:
+        return self._s, self._c_hat, self._du
+
+
+class Asmc(_LawBase):
+    """Adaptive sliding-mode control of Plestan et al., eqs. (input asmc), (s asmc),
+    (delta u asmc), (ASMC), (ASMC 1), (ASMC 2), mapped to the Euler–Lagrange plant M q̈ + N = τ.
+
+        s̄ = ė1 + Λ_s e1,  ṡ̄ = M⁻¹(τ − N) − q̈^d + Λ_s ė1                      (s asmc)
+        nominal: κ_n = M̂⁻¹, N̂ = 0 (no nominal N is used), so (input asmc) becomes
+        τ = M̂ (q̈^d − Λ_s ė1 + Δu_s)                                            (input asmc)
+        Δu_s = −ĉ s̄/‖s̄‖ if ‖s̄‖ >= ε, −ĉ s̄/ε otherwise (boundary layer as TARC)  (delta u asmc)
+        ċ = c̄ ‖s̄‖ sgn(‖s̄‖ − ρ) if ĉ > γ, γ otherwise                           (ASMC)
+        ρ = ϱ ('fixed', ASMC 1)  or  ρ = 4 ĉ t_s with t_s = h ('sampling', ASMC 2)
+
+    ė1 = q̇̂ − q̇^d with q̇̂ from backward differences ('backward') or Lemma 1 ('algebraic', with
+    the backward-difference fallback of :class:`Ftdc`). ĉ is integrated like TARC's: forward Euler
+    over the actual Δt with the current s̄ and the previous ĉ (ρ uses the previous ĉ), then
+    projected onto ĉ >= γ; no update at the first step.
+    """
+
+    name = "asmc"
+    _config_type = AsmcConfig
+
+    def __init__(self, config: AsmcConfig) -> None:
+        self._require(config)
+        self._lambda_s = np.array(config.lambda_s_matrix, dtype=float)
+        self._c_bar = float(config.c_bar)
+        self._gamma = float(config.gamma)
+        self._c_hat0 = float(config.c_hat0)
+        self._rho = float(config.rho)
+        self._sampling_threshold = config.threshold == "sampling"
+        self._epsilon = float(config.epsilon)
+        self._est: AlgebraicDerivativeEstimator | None = None
+        window_len = 3
+        if config.derivative == "algebraic":
+            est = config.estimator
+            self._est = AlgebraicDerivativeEstimator(est.lam, est.window_s)
+            self._min_samples = est.lam + 1
+            window_len = max(self._min_samples, 2 * ceil(est.window_s / config.h_s) + 4)
+        super().__init__(config, window_len=window_len)
+
+    def _reset_extra(self) -> None:
+        self._c_hat = self._c_hat0
+        self._s = self._zeros.copy()
+        self._du = self._zeros.copy()
+        self._started = False
+
+    def _estimate(self) -> tuple[FloatArray, FloatArray, bool]:
+        if self._est is not None:
+            t = self._win.times()
+            start = self._est.first_in_window(t)
+            if len(t) - start >= self._min_samples:
+                self._fallback = False
+                qdot, qddot = self._est.derivatives_trusted(t[start:], self._win.positions()[start:])
+                return qdot, qddot, True
+        self._fallback = True
+        return self._backward()
+
+    def threshold(self) -> float:
+        """ρ of eq. (ASMC 1) ('fixed') or (ASMC 2) ('sampling', 4 ĉ h) at the current ĉ."""
+        return 4.0 * self._c_hat * self.h_s if self._sampling_threshold else self._rho
+
+    def step(self, t_s: float, q_measured: FloatArray, ref: RefSample) -> FloatArray:
+        q = np.asarray(q_measured, dtype=float)
+        dt = self._push(t_s, q)
+        qdot, qddot, _ = self._estimate()
+        e = q - ref.q
+        edot = qdot - ref.qd
+        lam_edot = self._lambda_s @ edot
+        s = edot + self._lambda_s @ e
+        ns = _norm(s)
+        if self._started:
+            c = self._c_hat
+            if c > self._gamma:
+                c_dot = self._c_bar * ns * float(np.sign(ns - self.threshold()))
+            else:
+                c_dot = self._gamma
+            self._c_hat = max(c + dt * c_dot, self._gamma)
+        self._started = True
+        du = (-self._c_hat / max(ns, self._epsilon)) * s
+        tau = self._m_hat @ (ref.qdd - lam_edot + du)
+        self._e, self._edot, self._qdot, self._qddot = e, edot, qdot, qddot
+        self._s, self._du = s, du
+        self._tau_h = self._apply_limit(tau)
+        return self._tau_h.copy()
+
+    def _telemetry_extra(self) -> tuple[FloatArray | None, float | None, FloatArray | None]:
+        return self._s, self._c_hat, self._du
+
+
+LAW_CLASSES: dict[str, type[_LawBase]] = {"tdc": Tdc, "ftdc": Ftdc, "tarc": Tarc, "asmc": Asmc}
+"""Law class by config ``kind``."""
+
+
+def make_law(config: AnyLawConfig) -> ControlLaw:
+    """Build the law named by ``config.kind`` (TARC with the default f(e))."""
+    kind = getattr(config, "kind", None)
+    cls = LAW_CLASSES.get(kind) if isinstance(kind, str) else None
+    if cls is None:
+        raise ConfigError("kind", kind, f"must be one of {sorted(LAW_CLASSES)}")
+    return cls(config)  # type: ignore[arg-type]

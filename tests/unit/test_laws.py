@@ -1,0 +1,336 @@
+"""Control laws of Roy & Kar Section II on a trivial double integrator q̈ = M⁻¹(τ − d)."""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+import pytest
+
+from controller import (
+    Asmc,
+    AsmcConfig,
+    EstimatorParams,
+    Ftdc,
+    FtdcConfig,
+    LAW_CLASSES,
+    RefSample,
+    Tarc,
+    TarcConfig,
+    Tdc,
+    TdcConfig,
+    make_law,
+)
+from controller.errors import ConfigError, EstimationError
+from controller.matrices import error_system_matrix, require_hurwitz
+
+M_PLANT = np.diag([1.5, 0.8])
+H_S = 0.01
+
+
+def sine_ref(t: float) -> RefSample:
+    return RefSample(
+        q=np.array([np.sin(t), 0.5 * np.cos(t)]),
+        qd=np.array([np.cos(t), -0.5 * np.sin(t)]),
+        qdd=np.array([-np.sin(t), -0.5 * np.cos(t)]),
+    )
+
+
+def zero_ref(n: int = 2) -> Callable[[float], RefSample]:
+    z = np.zeros(n)
+    return lambda t: RefSample(q=z, qd=z, qdd=z)
+
+
+def simulate(
+    law, m: np.ndarray = M_PLANT, d: np.ndarray | None = None, t_end_s: float = 6.0, h_s: float = H_S,
+    ref: Callable[[float], RefSample] = sine_ref, q0: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-order-hold torque, RK4 on each interval; returns (|e| after each step, torques)."""
+    n = m.shape[0]
+    d = np.zeros(n) if d is None else d
+    minv = np.linalg.inv(m)
+    x = np.array([0.3, -0.2] + [0.1] * (n - 2)) if q0 is None else q0.copy()
+    v = np.zeros(n)
+    errs, taus = [], []
+    for k in range(int(round(t_end_s / h_s))):
+        t = k * h_s
+        tau = law.step(t, x.copy(), ref(t))
+        taus.append(tau)
+        acc = minv @ (tau - d)  # constant over the interval: RK4 on (x, v)
+        k1x, k1v = v, acc
+        k2x, k2v = v + 0.5 * h_s * k1v, acc
+        k3x, k3v = v + 0.5 * h_s * k2v, acc
+        k4x, k4v = v + h_s * k3v, acc
+        x = x + h_s / 6 * (k1x + 2 * k2x + 2 * k3x + k4x)
+        v = v + h_s / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)
+        errs.append(float(np.linalg.norm(x - ref(t + h_s).q)))
+    return np.array(errs), np.array(taus)
+
+
+# F-TDC/TARC: the Lemma-1 q̈̂ is a delayed, smoothed acceleration, so the time-delay-estimation
+# loop needs M̂ below M (here M̂ = M/2); TDC with exact backward differences tolerates M̂ = M.
+M_HAT_FTDC = [0.75, 0.4]
+EST = EstimatorParams(lam=2, window_s=0.02)
+
+
+def nominal_laws() -> list:
+    return [
+        Tdc(TdcConfig(h_s=H_S, m_hat=[1.5, 0.8])),
+        Ftdc(FtdcConfig(h_s=H_S, m_hat=M_HAT_FTDC, estimator=EST)),
+        Tarc(TarcConfig(h_s=H_S, m_hat=M_HAT_FTDC, estimator=EST)),
+        Asmc(AsmcConfig(h_s=H_S, m_hat=[1.5, 0.8], threshold="fixed")),
+        Asmc(AsmcConfig(h_s=H_S, m_hat=[1.5, 0.8], threshold="sampling", derivative="algebraic", estimator=EST)),
+    ]
+
+
+@pytest.mark.parametrize("law", nominal_laws(), ids=lambda law: law.name)
+def test_each_law_converges_nominally(law) -> None:
+    errs, _ = simulate(law)
+    assert errs[0] > 0.1
+    assert errs[-100:].max() < 2e-2
+    tel = law.telemetry
+    assert tel.tau_nm.shape == (2,) and tel.e.shape == (2,)
+
+
+def test_laws_generic_dimension_three() -> None:
+    m = np.diag([1.0, 2.0, 0.5])
+    for law in (
+        Tdc(TdcConfig(n=3, h_s=H_S, m_hat=[1.0, 2.0, 0.5])),
+        Tarc(TarcConfig(n=3, h_s=H_S, m_hat=[0.5, 1.0, 0.25], estimator=EST)),
+    ):
+        errs, _ = simulate(law, m=m, ref=zero_ref(3))
+        assert errs[-100:].max() < 1e-2
+
+
+def test_tdc_cancels_constant_unknown_disturbance() -> None:
+    d = np.array([2.0, -1.0])
+    law = Tdc(TdcConfig(h_s=H_S, m_hat=[1.5, 0.8]))
+    errs, _ = simulate(law, d=d, t_end_s=8.0)
+    tel = law.telemetry
+    n_hat = np.array([tel.extra["n_hat_0"], tel.extra["n_hat_1"]])
+    np.testing.assert_allclose(n_hat, d, atol=2e-2)  # N̂ = τ_h − M̂ q̈_h → d
+    assert errs[-100:].max() < 5e-3
+    # PD + feed-forward alone (N̂ = 0) would settle at the offset K1⁻¹ M̂⁻¹ d; TDC removes it
+    offset_pd = float(np.linalg.norm(np.linalg.solve(25.0 * np.diag([1.5, 0.8]), d)))
+    assert errs[-100:].max() < 0.1 * offset_pd
+
+
+def test_law_rejects_non_increasing_time_and_bad_q() -> None:
+    law = Tdc(TdcConfig())
+    r = zero_ref()(0.0)
+    law.step(0.0, np.zeros(2), r)
+    with pytest.raises(EstimationError, match=r"t_s=0.0.*strictly increasing"):
+        law.step(0.0, np.zeros(2), r)
+    with pytest.raises(EstimationError, match=r"q_measured=\[nan, 0.0\].*finite"):
+        law.step(0.01, np.array([np.nan, 0.0]), r)
+
+
+# ------------------------------------------------------------------ TARC adaptation
+def _tarc_synthetic(law: Tarc, rng: np.random.Generator) -> list[tuple[float, float, float]]:
+    """Drive TARC with measurements: growing error for 1 s, then decaying. Returns (dt, ‖s‖, ĉ)."""
+    r = zero_ref()
+    out = []
+    t = 0.0
+    t_prev = None
+    while t < 3.5:
+        g = 0.05 + 0.4 * t**2 if t < 1.0 else 0.45 * np.exp(-1.5 * (t - 1.0))
+        law.step(t, np.array([g, -0.5 * g]), r(t))
+        tel = law.telemetry
+        out.append((0.0 if t_prev is None else t - t_prev, float(np.linalg.norm(tel.s)), float(tel.c_hat)))
+        t_prev = t
+        t += H_S * (1.0 + rng.uniform(-0.3, 0.3))
+    return out
+
+
+def test_tarc_c_hat_follows_atrc_law() -> None:
+    cfg = TarcConfig(h_s=H_S, estimator=EST, gamma=0.01, c_hat0=0.05, q_lyap=100.0)
+    law = Tarc(cfg)
+    seq = _tarc_synthetic(law, np.random.default_rng(3))
+    gamma = cfg.gamma
+    rises = falls = 0
+    for (_, ns_prev, c_prev), (dt, ns, c) in zip(seq, seq[1:]):
+        assert c >= gamma  # projection: never below γ
+        if c_prev > gamma:
+            if ns > ns_prev:  # f = ‖s‖ − ‖s_h‖ > 0: ċ = +‖s‖ (forward Euler over the actual dt)
+                assert c == pytest.approx(c_prev + dt * ns, rel=1e-12)
+                rises += 1
+            else:  # f <= 0: ċ = −‖s‖, then clamp at γ
+                assert c == pytest.approx(max(c_prev - dt * ns, gamma), rel=1e-12)
+                falls += 1
+        else:  # ĉ <= γ: ċ = γ
+            assert c == pytest.approx(c_prev + dt * gamma, rel=1e-12)
+    assert rises > 50 and falls > 50
+    t_break = next(i for i, _ in enumerate(seq) if sum(s[0] for s in seq[: i + 1]) >= 1.0)
+    assert seq[t_break - 5][2] > seq[10][2]  # ĉ rose while ‖s‖ grew
+    assert seq[-1][2] < seq[t_break][2]  # and fell while it shrank
+
+
+def test_tarc_c_hat_floor_projection() -> None:
+    """While ‖s‖ shrinks ĉ falls to γ and then stays within one γ·dt step of it (clamp + ċ = γ)."""
+    gamma = 0.01
+    law = Tarc(TarcConfig(h_s=H_S, estimator=EST, gamma=gamma, c_hat0=0.05, q_lyap=100.0))
+    r = zero_ref()
+    c = []
+    for k in range(300):
+        t = k * H_S
+        g = 0.45 * np.exp(-2.0 * t)
+        law.step(t, np.array([g, -0.5 * g]), r(t))
+        c.append(float(law.telemetry.c_hat))
+    assert min(c) == gamma
+    first = c.index(gamma)
+    assert first < 100
+    assert all(gamma <= x <= gamma * (1 + 1.01 * H_S) for x in c[first:])
+
+
+def test_tarc_custom_f_is_used() -> None:
+    calls: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def always_grow(s: np.ndarray, s_h: np.ndarray) -> float:
+        calls.append((s.copy(), s_h.copy()))
+        return 1.0
+
+    law = Tarc(TarcConfig(h_s=H_S, estimator=EST, c_hat0=0.2), f=always_grow)
+    seq = _tarc_synthetic(law, np.random.default_rng(4))
+    assert len(calls) == len(seq) - 1
+    for (s_a, _), (_, s_h_b) in zip(calls, calls[1:]):
+        np.testing.assert_array_equal(s_h_b, s_a)  # s_h is s of the previous sample
+    c = [x[2] for x in seq]
+    assert all(b > a for a, b in zip(c, c[1:]))  # ĉ only rises with f > 0 everywhere
+
+
+def test_tarc_delta_u_boundary_layer() -> None:
+    cfg = TarcConfig(h_s=H_S, estimator=EST, alpha=2.0, epsilon=0.05, c_hat0=0.3, q_lyap=100.0)
+    law = Tarc(cfg)
+    law.step(0.0, np.array([1.0, 0.0]), zero_ref()(0.0))
+    tel = law.telemetry
+    ns = np.linalg.norm(tel.s)
+    assert ns >= cfg.epsilon
+    np.testing.assert_allclose(tel.du, -cfg.alpha * tel.c_hat * tel.s / ns)
+    law.reset()
+    law.step(0.0, np.array([1e-3, 0.0]), zero_ref()(0.0))
+    tel = law.telemetry
+    assert np.linalg.norm(tel.s) < cfg.epsilon
+    np.testing.assert_allclose(tel.du, -cfg.alpha * tel.c_hat * tel.s / cfg.epsilon)
+
+
+# ------------------------------------------------------------------ limits and reset
+ALL_CONFIGS = [
+    TdcConfig(h_s=H_S, torque_limit_nm=0.5),
+    FtdcConfig(h_s=H_S, estimator=EST, torque_limit_nm=0.5),
+    TarcConfig(h_s=H_S, estimator=EST, torque_limit_nm=0.5),
+    AsmcConfig(h_s=H_S, torque_limit_nm=0.5),
+]
+
+
+@pytest.mark.parametrize("cfg", ALL_CONFIGS, ids=lambda c: c.kind)
+def test_torque_limit_respected_and_applied_torque_kept(cfg) -> None:
+    law = make_law(cfg)
+    _, taus = simulate(law, t_end_s=1.0, q0=np.array([3.0, -3.0]))
+    assert np.abs(taus).max() <= 0.5 + 1e-15
+    assert np.abs(taus).max() == pytest.approx(0.5)  # the limit was active
+    np.testing.assert_array_equal(law.telemetry.tau_nm, taus[-1])
+
+
+def test_tdc_time_delayed_estimate_uses_clipped_torque() -> None:
+    law = Tdc(TdcConfig(h_s=H_S, m_hat=1.0, torque_limit_nm=0.5))
+    r = zero_ref()(0.0)
+    qs = [np.array([1.0, -1.0]), np.array([1.01, -1.0]), np.array([1.03, -0.99])]
+    taus = [law.step(k * H_S, q, r) for k, q in enumerate(qs)]
+    qdd_h = (qs[2] - 2 * qs[1] + qs[0]) / H_S**2
+    tel = law.telemetry
+    n_hat = np.array([tel.extra["n_hat_0"], tel.extra["n_hat_1"]])
+    np.testing.assert_allclose(n_hat, taus[1] - qdd_h, rtol=1e-9)
+    assert np.all(np.abs(taus[1]) <= 0.5)
+
+
+@pytest.mark.parametrize("kind", sorted(LAW_CLASSES))
+def test_reset_restores_initial_state(kind: str) -> None:
+    cfg = {c.kind: c for c in ALL_CONFIGS}[kind]
+    law = make_law(cfg)
+    _, taus_a = simulate(law, t_end_s=1.0)
+    c_a = law.telemetry.c_hat
+    law.reset()
+    _, taus_b = simulate(law, t_end_s=1.0)
+    np.testing.assert_array_equal(taus_a, taus_b)
+    assert law.telemetry.c_hat == c_a
+    fresh = make_law(cfg)
+    _, taus_c = simulate(fresh, t_end_s=1.0)
+    np.testing.assert_array_equal(taus_a, taus_c)
+
+
+# ------------------------------------------------------------------ ASMC adaptation
+@pytest.mark.parametrize("threshold", ["fixed", "sampling"])
+def test_asmc_adapts_as_eq_asmc(threshold: str) -> None:
+    cfg = AsmcConfig(h_s=H_S, threshold=threshold, rho=0.05, c_bar=5.0, gamma=0.01, c_hat0=0.5, lambda_s=2.0)
+    law = Asmc(cfg)
+    r = zero_ref()
+    rng = np.random.default_rng(11)
+    t, seq = 0.0, []
+    while t < 2.0:
+        g = 0.3 * np.exp(-3.0 * t) * (1.0 + 0.2 * np.sin(9.0 * t))
+        law.step(t, np.array([g, 0.5 * g]), r(t))
+        tel = law.telemetry
+        seq.append((t, float(np.linalg.norm(tel.s)), float(tel.c_hat)))
+        t += H_S * (1.0 + rng.uniform(-0.3, 0.3))
+    ups = downs = 0
+    for (t0, _, c0), (t1, ns, c1) in zip(seq, seq[1:]):
+        dt = t1 - t0
+        assert c1 >= cfg.gamma
+        if c0 > cfg.gamma:
+            rho = cfg.rho if threshold == "fixed" else 4.0 * c0 * cfg.h_s
+            expected = max(c0 + dt * cfg.c_bar * ns * np.sign(ns - rho), cfg.gamma)
+            assert c1 == pytest.approx(expected, rel=1e-12)
+            ups += ns > rho
+            downs += ns < rho
+        else:
+            assert c1 == pytest.approx(c0 + dt * cfg.gamma, rel=1e-12)
+    assert ups > 0 and downs > 0
+
+
+def test_asmc_sliding_surface_and_input() -> None:
+    cfg = AsmcConfig(h_s=H_S, lambda_s=2.0, m_hat=[1.5, 0.8], c_hat0=0.4, epsilon=0.05)
+    law = Asmc(cfg)
+    ref = sine_ref
+    law.step(0.0, np.array([0.1, 0.2]), ref(0.0))
+    tau = law.step(H_S, np.array([0.12, 0.19]), ref(H_S))
+    tel = law.telemetry
+    e = np.array([0.12, 0.19]) - ref(H_S).q
+    edot = np.array([2.0, -1.0]) - ref(H_S).qd
+    np.testing.assert_allclose(tel.s, edot + 2.0 * e)
+    ns = np.linalg.norm(tel.s)
+    du = -tel.c_hat * tel.s / max(ns, 0.05)
+    np.testing.assert_allclose(tau, np.diag([1.5, 0.8]) @ (ref(H_S).qdd - 2.0 * edot + du))
+
+
+# ------------------------------------------------------------------ invalid configs
+@pytest.mark.parametrize(("make", "pattern"), [
+    (lambda: TdcConfig(k1=-1.0), r"k1=.*positive definite"),
+    (lambda: TdcConfig(k2=[[1.0, 0.5], [0.0, 1.0]]), r"k2=.*not symmetric"),
+    (lambda: TdcConfig(m_hat=[1.0, 0.0]), r"m_hat=.*positive definite"),
+    (lambda: TdcConfig(k1=[1.0, 2.0, 3.0]), r"k1=\[1.0, 2.0, 3.0\].*2 entries"),
+    (lambda: TdcConfig(k1=[[1.0, 0.0, 0.0]] * 3), r"k1=.*must be 2x2"),
+    (lambda: TdcConfig(h_s=0.0), r"h_s=0.0.*> 0"),
+    (lambda: TdcConfig(torque_limit_nm=-1.0), r"torque_limit_nm=-1.0"),
+    (lambda: FtdcConfig(estimator={"lam": 1}), r"lam=1.*>= 2"),
+    (lambda: FtdcConfig(estimator={"window_s": 0.0}), r"window_s=0.0.*> 0"),
+    (lambda: FtdcConfig(h_s=0.01, estimator={"lam": 2, "window_s": 0.015}), r"estimator.window_s=0.015.*Λ\+1 = 3"),
+    (lambda: AsmcConfig(h_s=0.01, derivative="algebraic", estimator={"window_s": 0.01}), r"estimator.window_s=0.01"),
+    (lambda: TarcConfig(gamma=0.0), r"gamma=0.0.*> 0"),
+    (lambda: TarcConfig(gamma=0.1, c_hat0=0.05), r"c_hat0=0.05.*>= γ"),
+    (lambda: TarcConfig(q_lyap=[[1.0, 2.0, 0, 0], [2.0, 1.0, 0, 0], [0, 0, 1.0, 0], [0, 0, 0, 1.0]]), r"q_lyap=.*positive definite"),
+    (lambda: AsmcConfig(lambda_s=-2.0), r"lambda_s=.*positive definite"),
+])
+def test_invalid_configs_raise_config_error(make, pattern: str) -> None:
+    with pytest.raises(ConfigError, match=pattern):
+        make()
+
+
+def test_not_hurwitz_raises_config_error() -> None:
+    a = error_system_matrix(-np.eye(2), np.eye(2))
+    with pytest.raises(ConfigError, match=r"k1,k2=.*Hurwitz"):
+        require_hurwitz(a, "k1,k2")
+
+
+def test_law_rejects_wrong_config_type() -> None:
+    with pytest.raises(ConfigError, match=r"config='TdcConfig'.*TarcConfig"):
+        Tarc(TdcConfig())  # type: ignore[arg-type]
