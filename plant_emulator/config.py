@@ -74,7 +74,7 @@ class Arm2Config(BaseModel):
     payload_kg: float = Field(0.0, ge=0.0, description="point mass at the end effector, kg")
     friction: FrictionConfig = FrictionConfig()
     disturbance: DisturbanceConfig = DisturbanceConfig()
-    torque_limit_nm: float = Field(40.0, gt=0.0, description="actuator saturation per joint, N·m")
+    torque_limit_nm: float = Field(80.0, gt=0.0, description="actuator saturation per joint, N·m")
     ticks_per_rev: int = Field(4096 * 50, ge=1, description="encoder ticks per joint revolution")
     substep_s: float = Field(0.0005, gt=0.0, description="RK4 integration step, s")
 
