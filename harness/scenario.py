@@ -22,7 +22,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from controller.config import AnyLawConfig, AsmcConfig, EstimatorParams, FtdcConfig, TarcConfig, TdcConfig
 from controller.errors import ConfigError, config_error_from_validation
-from controller.matrices import MatrixSpec
+from controller.matrices import MatrixSpec, as_matrix
 from plant_emulator.config import Arm2Config, ArmTrajectoryConfig, PathConfig, Pioneer3DXConfig
 
 _FROZEN = ConfigDict(frozen=True, extra="forbid")
@@ -39,32 +39,36 @@ class TarcParams(BaseModel):
     epsilon: float = 0.05
     gamma: float = 0.01
     c_hat0: float = 0.01
-    q_lyap: MatrixSpec = 1.0
+    q_lyap: MatrixSpec = Field(100.0, description="Q of AᵀP + PA = −Q; scales s and so the adaptation speed")
 
 
 class AsmcParams(BaseModel):
     """ASMC-only parameters (see controller.config.AsmcConfig)."""
 
     model_config = _FROZEN
-    lambda_s: MatrixSpec = 2.5
-    c_bar: float = 5.0
+    lambda_s: MatrixSpec = 20.0
+    c_bar: float = 50.0
     gamma: float = 0.01
     c_hat0: float = 0.01
     threshold: Literal["fixed", "sampling"] = "fixed"
     rho: float = 0.05
-    epsilon: float = 0.05
+    epsilon: float = 0.3
     derivative: Literal["backward", "algebraic"] = "backward"
 
 
 class EstimatorSection(BaseModel):
-    """Lemma-1 estimator of F-TDC/TARC: Λ and ς. window_s None = max(0.03 s, Λ·h) (auto)."""
+    """Lemma-1 estimator of F-TDC/TARC: Λ and ς. window_s None = Λ·h (auto: the shortest window holding Λ+1 samples).
+
+    Measured on our emulator (README): longer windows smooth the estimate, but their lag
+    destabilises the time-delay estimate N̂ = τ_h − M̂ q̈̂_h unless M̂ is well below M.
+    """
 
     model_config = _FROZEN
     lam: int = Field(2, description="Λ, polynomial degree (>= 2)")
-    window_s: float | None = Field(None, description="ς, s; None = max(0.03, Λ·h)")
+    window_s: float | None = Field(None, description="ς, s; None = Λ·h")
 
     def resolve(self, h_s: float) -> EstimatorParams:
-        window = self.window_s if self.window_s is not None else max(0.03, self.lam * h_s)
+        window = self.window_s if self.window_s is not None else self.lam * h_s
         return EstimatorParams(lam=self.lam, window_s=window)
 
 
@@ -76,6 +80,7 @@ class ControllerSection(BaseModel):
     k1: MatrixSpec = Field(25.0, description="K1, 1/s²")
     k2: MatrixSpec = Field(10.0, description="K2, 1/s")
     m_hat: MatrixSpec | Literal["nominal"] = "nominal"
+    m_hat_scale: float = Field(0.5, gt=0.0, description="M̂ = m_hat_scale · (nominal or given M̂); TDC practice: M̂ below M")
     torque_limit_nm: float | None = Field(None, description="law-side limit; None = the plant's actuator limit")
     estimator: EstimatorSection = EstimatorSection()
     tarc: TarcParams = TarcParams()
@@ -101,6 +106,23 @@ class TransportSection(BaseModel):
     sensing_rate_hz: float = Field(200.0, gt=0.0, description="plant emulator sensor publication rate, Hz")
 
 
+class VerdictSection(BaseModel):
+    """Pass/fail thresholds of a distributed run (``tarc-hil run``, issue 4; see harness/summary.py).
+
+    A run fails if a node died, hung (no heartbeat for ``heartbeat_timeout_s``) or was not ready
+    within ``readiness_timeout_s``; if it was interrupted; if max ‖e1‖ > sim.divergence_error_rad;
+    if the max cross-track distance (t >= sim.transient_s) exceeds ``max_cross_track_m``; or if
+    the plant applied no command. Default 0.10 m: the Pioneer-3 DX is ~0.38 m wide, the in-process
+    sim of the default scenario stays at a few centimetres, so 10 cm off the path means the loop
+    is clearly degraded while jitter of a healthy distributed run stays well inside it.
+    """
+
+    model_config = _FROZEN
+    max_cross_track_m: float = Field(0.10, gt=0.0, description="max distance of the robot to the path, m (WMR only)")
+    heartbeat_timeout_s: float = Field(0.75, gt=0.0, description="no NodeStats heartbeat for this long = node hung, s")
+    readiness_timeout_s: float = Field(30.0, gt=0.0, description="every node must declare its liveliness token within this, s")
+
+
 class Scenario(BaseModel):
     """A whole run. Load with ``load_scenario(path, overrides)``."""
 
@@ -118,6 +140,7 @@ class Scenario(BaseModel):
     seed: int = Field(0, ge=0, description="seeds the disturbance phases (and any randomness)")
     sim: SimSection = SimSection()
     transport: TransportSection = TransportSection()
+    verdict: VerdictSection = VerdictSection()
 
     @model_validator(mode="after")
     def _check(self) -> "Scenario":
@@ -147,7 +170,8 @@ class Scenario(BaseModel):
     def law_config(self, m_hat_nominal: np.ndarray) -> AnyLawConfig:
         """The controller config of this scenario; ``m_hat_nominal`` replaces m_hat = "nominal"."""
         c = self.controller
-        m_hat: Any = m_hat_nominal.tolist() if c.m_hat == "nominal" else c.m_hat
+        base = m_hat_nominal if c.m_hat == "nominal" else as_matrix(c.m_hat, self.n, "controller.m_hat")
+        m_hat: Any = (c.m_hat_scale * np.asarray(base)).tolist()
         limit = c.torque_limit_nm if c.torque_limit_nm is not None else self.plant_config.torque_limit_nm
         common: dict[str, Any] = dict(n=self.n, h_s=self.h_s, k1=c.k1, k2=c.k2, m_hat=m_hat, torque_limit_nm=limit)
         estimator = c.estimator.resolve(self.h_s)

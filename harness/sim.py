@@ -184,10 +184,10 @@ def empirical_margin(
     scenario: Scenario | None = None,
     h_lo_s: float = 0.001,
     h_hi_s: float = 0.25,
-    rel_tol: float = 0.03,
+    tol_s: float = 0.002,
     bound_rad: float = 2.0,
 ) -> float:
-    """Largest h (bisection) at which ``law`` with gains K1, K2 stays bounded in the sim.
+    """Largest h (bisection to tol_s) at which ``law`` with gains K1, K2 stays bounded in the sim.
 
     Bounded: the run does not diverge and max ‖e1‖ over t >= transient_s stays below
     ``bound_rad``. The scenario defaults to the documented default one (payload, friction,
@@ -205,4 +205,4 @@ def empirical_margin(
         r = run_sim(sc)
         return (not r.diverged) and r.max_tracking_error_rad is not None and r.max_tracking_error_rad < bound_rad
 
-    return empirical_margin_bisect(bounded, h_lo_s, h_hi_s, rel_tol)
+    return empirical_margin_bisect(bounded, h_lo_s, h_hi_s, tol_s)

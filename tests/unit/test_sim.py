@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,17 +13,20 @@ from harness.scenario import Scenario, load_scenario
 from harness.sim import compare, run_sim
 
 LAWS = ("tarc", "ftdc", "tdc", "asmc")
+ARM_SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "arm2.toml"
+
+
+def scenario_for(plant: str, overrides: dict) -> Scenario:
+    """The default scenario for the WMR, scenarios/arm2.toml (its gains and h) for the arm."""
+    return load_scenario(ARM_SCENARIO if plant == "arm2" else None, {"plant": plant, **overrides})
 
 
 def nominal(plant: str, law: str) -> Scenario:
     """No payload, friction or disturbance; start 0.2 rad off the reference on every axis."""
     plant_nominal = {"payload_kg": 0.0, "friction": {"viscous_nms_per_rad": 0.0, "coulomb_nm": 0.0},
                      "disturbance": {"amplitude_nm": 0.0}}
-    ov = {"plant": plant, "controller.kind": law, plant: plant_nominal, "duration_s": 8.0,
-          "sim.initial_error_rad": 0.2}
-    if plant == "arm2":
-        ov.update({"h_s": 0.005, "controller.k1": 100.0, "controller.k2": 20.0})
-    return load_scenario(overrides=ov)
+    ov = {"controller.kind": law, plant: plant_nominal, "duration_s": 8.0, "sim.initial_error_rad": 0.2}
+    return scenario_for(plant, ov)
 
 
 @pytest.mark.parametrize("plant", ["pioneer3dx", "arm2"])
@@ -40,11 +44,12 @@ def test_every_law_converges_nominal(plant: str, law: str) -> None:
 @pytest.mark.parametrize("plant", ["pioneer3dx", "arm2"])
 @pytest.mark.parametrize("law", LAWS)
 def test_every_law_bounded_under_payload_friction_disturbance(plant: str, law: str) -> None:
-    ov = {"plant": plant, "controller.kind": law, f"{plant}.payload_kg": 10.0, "duration_s": 10.0,
+    # +10 kg on the 9 kg robot; +2 kg at the tip of the 3.5 kg arm (its joint-1 torque limit
+    # holds about 3 kg against gravity, so 10 kg there would test the actuator, not the law)
+    payload = 10.0 if plant == "pioneer3dx" else 2.0
+    ov = {"controller.kind": law, f"{plant}.payload_kg": payload, "duration_s": 10.0,
           f"{plant}.disturbance.amplitude_nm": 0.5, f"{plant}.friction.coulomb_nm": 0.2}
-    if plant == "arm2":
-        ov.update({"h_s": 0.005, "controller.k1": 100.0, "controller.k2": 20.0, "arm2.payload_kg": 2.0})
-    r = run_sim(load_scenario(overrides=ov))
+    r = run_sim(scenario_for(plant, ov))
     assert not r.diverged
     assert r.max_tracking_error_rad is not None and r.max_tracking_error_rad < 1.0
 
