@@ -522,6 +522,12 @@ def theorem1_h_max(
 
 
 # --------------------------------------------------------------------------- Theorem 2 search
+def _obstructed(k1a: FloatArray, k2a: FloatArray) -> bool:
+    """True when A + B̆ is not Hurwitz, so no Θ > 0 exists (see ``theorem2_obstruction``)."""
+    s = _sys(k1a, k2a)
+    return bool(np.max(np.linalg.eigvals(s.a + s.bbrv).real) >= -1e-12)
+
+
 def theorem2_obstruction(k1: object, k2: object) -> str:
     """Why Θ > 0 has no solution, for any h, ς, Λ, Q, D, L, β, ξ (a proof, checked numerically).
 
@@ -632,8 +638,14 @@ def theorem2_h_max(
     starts: int = 4,
     seed: int = 0,
     max_evals: int | None = None,
+    search_when_obstructed: bool = False,
 ) -> Theorem2Result:
     """Largest h with Θ > 0 (Theorem 2), or h_max_s = 0.0 with a reason (never raises for that).
+
+    When the analytic obstruction of ``theorem2_obstruction`` applies (A + B̆ not Hurwitz, which
+    is every gain as printed) the result is returned at once with starts = 0, unless
+    ``search_when_obstructed`` asks for the numerical search anyway (the tests do, to show the
+    search agrees with the proof).
 
     varsigma may be math.inf (the F̄ → 0 limit). Search parameters: Q, W = (ξ−1−κ̄)D − κ̄M, M = L/τ
     (Cholesky factors) and γ = ξ − 1 − κ̄ > 0, so D = (W + κ̄M)/γ and every point satisfies
@@ -648,6 +660,11 @@ def theorem2_h_max(
     if not (isinstance(starts, int) and starts >= 1):
         raise ConfigError("starts", starts, "need at least one search start")
     kbar = kbar_of(lam, varsigma)
+    if not search_when_obstructed and _obstructed(k1a, k2a):
+        return Theorem2Result(
+            h_max_s=0.0, lambda_min=None, certificate=None, starts=0, agreeing_starts=0,
+            reason=theorem2_obstruction(k1a, k2a), best_necessary_margin=None, kbar=kbar,
+        )
     red = _reduce(k1a, k2a)
 
     def infeasible(results: list[tuple[FloatArray, float]], where: str) -> Theorem2Result:

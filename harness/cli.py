@@ -78,16 +78,25 @@ def load_from_args(args: argparse.Namespace) -> Any:
 
 # ----------------------------------------------------------------------------- sim
 def cmd_sim(args: argparse.Namespace) -> int:
-    from harness.report_text import compare_table, sim_table
-    from harness.sim import compare, run_sim
+    from harness.report_text import compare_table, sim_table, sweep_header, sweep_table
+    from harness.sim import compare, compare_sweep, run_sim
 
     scenario = load_from_args(args)
+    if args.sweep:
+        key, values = parse_sweep(args.sweep)
+        sweep = compare_sweep(scenario, key, values)
+        if args.json:
+            _print_json([{"value": v, "results": [r.to_json() for r in rs]} for v, rs in sweep])
+        else:
+            print(sweep_header(scenario, key))
+            print(sweep_table(key, sweep, markdown=args.markdown))
+        return EXIT_OK
     if args.compare:
         results = compare(scenario)
         if args.json:
             _print_json([r.to_json() for r in results])
         else:
-            print(compare_table(scenario, results))
+            print(compare_table(scenario, results, markdown=args.markdown))
         return EXIT_FAIL if any(r.diverged for r in results) else EXIT_OK
     result = run_sim(scenario)
     if args.json:
@@ -95,6 +104,20 @@ def cmd_sim(args: argparse.Namespace) -> int:
     else:
         print(sim_table(result))
     return EXIT_FAIL if result.diverged else EXIT_OK
+
+
+def parse_sweep(spec: str) -> tuple[str, list[Any]]:
+    """'KEY=V1,V2,…' → (KEY, [values parsed as TOML scalars])."""
+    import tomllib
+
+    key, sep, raw = spec.partition("=")
+    if not sep or not key.strip() or not raw.strip():
+        raise ConfigError("--sweep", spec, "must be KEY=V1,V2,… with a dotted scenario key")
+    try:
+        values = tomllib.loads(f"v = [{raw}]")["v"]
+    except tomllib.TOMLDecodeError:
+        raise ConfigError("--sweep", spec, "values must be comma-separated TOML scalars") from None
+    return key.strip(), values
 
 
 # ----------------------------------------------------------------------------- theory
@@ -154,6 +177,9 @@ def build_parser() -> argparse.ArgumentParser:
     p_sim = sub.add_parser("sim", help="closed loop in one process (plant, law, reference), sampled at h")
     _scenario_args(p_sim)
     p_sim.add_argument("--compare", action="store_true", help="run all four laws on the same scenario")
+    p_sim.add_argument("--sweep", metavar="KEY=V1,V2,…",
+                       help="--compare at each value of one scenario key, one table row per value")
+    p_sim.add_argument("--markdown", action="store_true", help="tables as Markdown (for docs)")
     p_sim.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p_sim.set_defaults(func=cmd_sim)
 

@@ -182,17 +182,20 @@ def empirical_margin(
     k2: Any,
     law: str,
     scenario: Scenario | None = None,
-    h_lo_s: float = 0.001,
+    h_lo_s: float = 0.002,
     h_hi_s: float = 0.25,
     tol_s: float = 0.002,
     bound_rad: float = 2.0,
 ) -> float:
-    """Largest h (bisection to tol_s) at which ``law`` with gains K1, K2 stays bounded in the sim.
+    """Largest h at which ``law`` with gains K1, K2 stays bounded in the sim (breakdown above it).
 
     Bounded: the run does not diverge and max ‖e1‖ over t >= transient_s stays below
-    ``bound_rad``. The scenario defaults to the documented default one (payload, friction,
-    disturbance) with a 10 s duration. Returns 0.0 if even h_lo_s is unbounded and h_hi_s if
-    everything up to h_hi_s is bounded. Gains may be scalars or matrices.
+    ``bound_rad``. The stable set need not start at h = 0: at very small h the backward
+    differences amplify encoder quantisation (∝ 1/h²) and TDC saturates. So h is first scanned
+    upwards on a geometric grid (×1.5 from h_lo_s) to the first bounded h, then up to the first
+    unbounded grid point, and the breakdown is bisected between those two to ``tol_s``.
+    Returns 0.0 if no grid point is bounded and h_hi_s if every point above the first bounded one
+    is. The scenario defaults to the documented default one with a 10 s duration.
     """
     from harness.theory_cmd import empirical_margin_bisect
 
@@ -205,4 +208,23 @@ def empirical_margin(
         r = run_sim(sc)
         return (not r.diverged) and r.max_tracking_error_rad is not None and r.max_tracking_error_rad < bound_rad
 
-    return empirical_margin_bisect(bounded, h_lo_s, h_hi_s, tol_s)
+    grid = [h_lo_s]
+    while grid[-1] * 1.5 < h_hi_s:
+        grid.append(grid[-1] * 1.5)
+    grid.append(h_hi_s)
+    first_ok: float | None = None
+    for h_s in grid:
+        ok = bounded(h_s)
+        if first_ok is None:
+            if ok:
+                first_ok = h_s
+            continue
+        if not ok:
+            return empirical_margin_bisect(bounded, first_ok, h_s, tol_s)
+        first_ok = h_s
+    return 0.0 if first_ok is None else h_hi_s
+
+
+def compare_sweep(scenario: Scenario, key: str, values: list[Any]) -> list[tuple[Any, list[SimResult]]]:
+    """``compare`` at each value of one dotted scenario key (e.g. pioneer3dx.payload_kg)."""
+    return [(v, compare(scenario.with_overrides({key: v}))) for v in values]

@@ -137,12 +137,16 @@ def test_kernel_integral_agrees_with_estimator():
 
 
 def test_theorem2_infeasible_with_reason():
-    r = theorem2_h_max([[25.0]], [[10.0]], 2, 0.03, starts=1, max_evals=400)
+    # the numerical search, run although the proof already says no: it agrees
+    r = theorem2_h_max([[25.0]], [[10.0]], 2, 0.03, starts=1, max_evals=400, search_when_obstructed=True)
     assert r.h_max_s == 0.0 and r.certificate is None and r.lambda_min is None
     assert "infeasible" in r.reason and "A + B̆" in r.reason
     assert r.best_necessary_margin is not None and r.best_necessary_margin <= 0.0
     # even the F̄ -> 0 limit (ς -> inf) admits nothing
-    assert theorem2_h_max([[25.0]], [[10.0]], 2, math.inf, starts=1, max_evals=400).h_max_s == 0.0
+    assert theorem2_h_max([[25.0]], [[10.0]], 2, math.inf, starts=1, max_evals=400, search_when_obstructed=True).h_max_s == 0.0
+    # by default the proof short-cuts the search
+    fast = theorem2_h_max([[25.0]], [[10.0]], 2, 0.03)
+    assert fast.h_max_s == 0.0 and fast.starts == 0 and "A + B̆" in (fast.reason or "")
     assert theorem2_admissible([[25.0]], [[10.0]], 2, 0.03, 1e-4, starts=1, max_evals=300) == (False, None)
     vs, margin = theorem2_best_varsigma([[25.0]], [[10.0]], 2, 1e-3, starts=1, max_evals=300)
     assert vs == math.inf and margin == -1.0

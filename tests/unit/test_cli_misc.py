@@ -1,0 +1,60 @@
+"""CLI wiring of `theory`, `bench controller` and `sim --sweep` (the functions behind them are tested elsewhere)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from harness.cli import main, parse_sweep
+from controller.errors import ConfigError
+
+
+def test_theory_json_shape_n1(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["theory", "--k1", "25", "--k2", "10", "--n", "1", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert set(out) >= {"gains", "theorem1", "theorem2", "exact_delay_margin_s", "empirical_margin_s"}
+    assert out["empirical_margin_s"] is None
+    t1 = out["theorem1"]
+    assert set(t1["certificate"]) >= {"Q", "D", "beta", "xi"}
+    assert 0.0 < t1["h_max_s"] < out["exact_delay_margin_s"]
+    assert set(out["theorem2"]) >= {"h_max_s", "lambda_min", "certificate"}
+
+
+def test_theory_text_has_plain_sentence(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["theory", "--k1", "9", "--k2", "6", "--n", "1"]) == 0
+    assert "with these gains the sampling interval must not exceed" in capsys.readouterr().out
+
+
+def test_theory_gains_file_and_bad_gains(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    f = tmp_path / "gains.json"
+    f.write_text(json.dumps({"k1": [[25.0]], "k2": [[10.0]]}), encoding="utf-8")
+    assert main(["theory", "--gains-file", str(f), "--n", "1", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["gains"]["k1"] == [[25.0]]
+    assert main(["theory", "--k1", "-1", "--k2", "10", "--n", "1"]) == 2
+    assert "positive definite" in capsys.readouterr().err
+
+
+def test_bench_controller_json(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["bench", "controller", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    names = [r["name"] for r in res["rows"]]
+    assert names == ["numpy-pd", "tdc", "ftdc", "tarc", "asmc"]
+    for r in res["rows"]:
+        assert r["n"] >= 10_000 and 0.0 < r["p50_us"] <= r["p99_us"]
+    assert main(["bench", "controller", "--steps", "100"]) == 2
+
+
+def test_sim_sweep(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["sim", "--sweep", "pioneer3dx.payload_kg=0,10", "--duration", "3", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [r["value"] for r in rows] == [0, 10]
+    assert all(len(r["results"]) == 4 for r in rows)
+
+
+def test_parse_sweep_errors() -> None:
+    assert parse_sweep('path.kind="circle","line"') == ("path.kind", ["circle", "line"])
+    for bad in ("h_s", "=1,2", "h_s=", "h_s=1,,2"):
+        with pytest.raises(ConfigError):
+            parse_sweep(bad)
