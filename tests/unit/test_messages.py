@@ -1,0 +1,101 @@
+"""Wire messages: round trips, strict rejection with reasons, fuzzing (hypothesis)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from harness.messages import (
+    TOPIC_MODELS,
+    MessageRejected,
+    SeqGuard,
+    TorqueCommand,
+    WheelSensors,
+    decode,
+    encode,
+    key,
+)
+
+
+def cmd(**kw: object) -> dict:
+    base = {"seq": 3, "t_sample_ns": 10, "t_pub_ns": 12, "tau_nm": [0.5, -0.25], "meas_seq": 2, "meas_t_sample_ns": 9}
+    base.update(kw)
+    return base
+
+
+def test_round_trip_every_topic_model_has_a_schema() -> None:
+    m = TorqueCommand(**cmd())
+    assert decode(TorqueCommand, encode(m), n=2) == m
+    for model in TOPIC_MODELS.values():
+        schema = model.model_json_schema()
+        assert {"seq", "t_sample_ns", "t_pub_ns"} <= set(schema["properties"])
+
+
+@pytest.mark.parametrize(
+    ("payload", "reason"),
+    [
+        (b"{not json", "invalid_json"),
+        (b"\xff\xfe", "invalid_json"),
+        (b"[1, 2]", "schema"),
+        (json.dumps(cmd(tau_nm="x")).encode(), "schema"),
+        (json.dumps(cmd(seq=-1)).encode(), "schema"),
+        (json.dumps({**cmd(), "extra": 1}).encode(), "schema"),
+        (json.dumps(cmd(tau_nm=[1.0])).encode(), "dimension"),
+        (json.dumps(cmd(tau_nm=[1.0, 2.0, 3.0])).encode(), "dimension"),
+        (b'{"seq":0,"t_sample_ns":1,"t_pub_ns":2,"tau_nm":[NaN,1.0],"meas_seq":0,"meas_t_sample_ns":1}', "non_finite"),
+        (b'{"seq":0,"t_sample_ns":1,"t_pub_ns":2,"tau_nm":[Infinity,1.0],"meas_seq":0,"meas_t_sample_ns":1}', "non_finite"),
+    ],
+)
+def test_rejections_carry_a_reason(payload: bytes, reason: str) -> None:
+    with pytest.raises(MessageRejected) as info:
+        decode(TorqueCommand, payload, n=2)
+    assert info.value.reason == reason
+
+
+def test_seq_guard_counts_losses_and_rejects_stale() -> None:
+    g = SeqGuard()
+    assert g.check(0) == 0
+    assert g.check(1) == 0
+    assert g.check(4) == 2
+    for stale in (4, 3, 0):
+        with pytest.raises(MessageRejected) as info:
+            g.check(stale)
+        assert info.value.reason == "stale_seq"
+    assert g.check(5) == 0
+
+
+def test_key_namespaces_by_rig() -> None:
+    assert key("rigA", "sensors/wheels") == "hil/rigA/sensors/wheels"
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=200))
+def test_fuzz_bytes_never_crash(payload: bytes) -> None:
+    try:
+        msg = decode(TorqueCommand, payload, n=2)
+    except MessageRejected:
+        return
+    assert len(msg.tau_nm) == 2 and all(math.isfinite(x) for x in msg.tau_nm)
+
+
+json_values = st.recursive(
+    st.none() | st.booleans() | st.integers(-(2**70), 2**70) | st.floats(allow_nan=True, allow_infinity=True) | st.text(max_size=5),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=5), inner, max_size=4),
+    max_leaves=12,
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.fixed_dictionaries({k: json_values for k in ("seq", "t_sample_ns", "t_pub_ns", "q_rad", "ticks")}))
+def test_fuzz_near_schema_accepts_only_valid(obj: dict) -> None:
+    payload = json.dumps(obj, allow_nan=True).encode()
+    try:
+        msg = decode(WheelSensors, payload, n=2)
+    except MessageRejected as exc:
+        assert exc.reason in {"invalid_json", "schema", "non_finite", "dimension"}
+        return
+    assert msg.seq >= 0 and len(msg.q_rad) == 2 and all(math.isfinite(x) for x in msg.q_rad)
