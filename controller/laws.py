@@ -37,6 +37,11 @@ def _norm(v: FloatArray) -> float:
     return sqrt(float(v @ v))
 
 
+def _window_len(lam: int, window_s: float, h_s: float) -> int:
+    """Sample-window capacity: twice the nominal samples in ς (faster/jittered sampling), >= Λ+1."""
+    return max(lam + 1, 2 * ceil(window_s / h_s) + 4)
+
+
 class _LawBase:
     """Shared state and helpers: gains copied out of the config, sample window, τ_h, telemetry."""
 
@@ -109,6 +114,19 @@ class _LawBase:
         dt0 = t[-2] - t[-3]
         v0 = (q[-2] - q[-3]) / dt0
         return v1, 2.0 * (v1 - v0) / (dt1 + dt0), True
+
+    def _lemma1_or_backward(self, est: AlgebraicDerivativeEstimator | None) -> tuple[FloatArray, FloatArray, bool]:
+        """(q̇̂, q̈̂, q̈̂ valid) at the newest sample: Lemma 1 when ``est`` is given and the window
+        holds Λ+1 samples, else backward differences (start-up, data gaps, no estimator)."""
+        if est is not None:
+            t = self._win.times()
+            start = est.first_in_window(t)
+            if len(t) - start >= est.lam + 1:
+                self._fallback = False
+                qdot, qddot = est.derivatives_trusted(t[start:], self._win.positions()[start:])
+                return qdot, qddot, True
+        self._fallback = True
+        return self._backward()
 
     def _apply_limit(self, tau: FloatArray) -> FloatArray:
         if self._limit_nm is not None:
@@ -193,21 +211,10 @@ class Ftdc(_LawBase):
         self._require(config)
         est = config.estimator
         self._est = AlgebraicDerivativeEstimator(est.lam, est.window_s)
-        self._min_samples = est.lam + 1
-        # room for twice the nominal number of samples in the window (faster/jittered sampling)
-        window_len = max(self._min_samples, 2 * ceil(est.window_s / config.h_s) + 4)
-        super().__init__(config, window_len=window_len)
+        super().__init__(config, window_len=_window_len(est.lam, est.window_s, config.h_s))
 
     def _estimate(self) -> tuple[FloatArray, FloatArray, bool]:
-        """(q̇̂, q̈̂, q̈̂ valid) at the newest sample: Lemma 1, or backward differences as fallback."""
-        t = self._win.times()
-        start = self._est.first_in_window(t)
-        if len(t) - start >= self._min_samples:
-            self._fallback = False
-            qdot, qddot = self._est.derivatives_trusted(t[start:], self._win.positions()[start:])
-            return qdot, qddot, True
-        self._fallback = True
-        return self._backward()
+        return self._lemma1_or_backward(self._est)
 
     def _nominal(self, t_s: float, q_measured: FloatArray, ref: RefSample) -> tuple[FloatArray, float]:
         """Shared F-TDC part: returns (M̂ û + N̂, Δt) and stores e1, ė̂1, q̇̂, q̈̂, N̂."""
@@ -323,8 +330,7 @@ class Asmc(_LawBase):
         if config.derivative == "algebraic":
             est = config.estimator
             self._est = AlgebraicDerivativeEstimator(est.lam, est.window_s)
-            self._min_samples = est.lam + 1
-            window_len = max(self._min_samples, 2 * ceil(est.window_s / config.h_s) + 4)
+            window_len = _window_len(est.lam, est.window_s, config.h_s)
         super().__init__(config, window_len=window_len)
 
     def _reset_extra(self) -> None:
@@ -334,15 +340,7 @@ class Asmc(_LawBase):
         self._started = False
 
     def _estimate(self) -> tuple[FloatArray, FloatArray, bool]:
-        if self._est is not None:
-            t = self._win.times()
-            start = self._est.first_in_window(t)
-            if len(t) - start >= self._min_samples:
-                self._fallback = False
-                qdot, qddot = self._est.derivatives_trusted(t[start:], self._win.positions()[start:])
-                return qdot, qddot, True
-        self._fallback = True
-        return self._backward()
+        return self._lemma1_or_backward(self._est)
 
     def threshold(self) -> float:
         """ρ of eq. (ASMC 1) ('fixed') or (ASMC 2) ('sampling', 4 ĉ h) at the current ĉ."""
