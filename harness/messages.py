@@ -114,6 +114,11 @@ class NodeStats(Header):
     sent: dict[str, int] = Field(default_factory=dict)
     received: dict[str, int] = Field(default_factory=dict)
     rejected: dict[str, dict[str, int]] = Field(default_factory=dict, description="topic -> reason -> count")
+    counters: dict[str, int] = Field(
+        default_factory=dict,
+        description="node-level counts: overruns, deadline_misses, stale_measurement, watchdog_trips, …",
+    )
+    pid: int | None = Field(None, description="OS process id of the node")
     final: bool = False
 
 

@@ -1,0 +1,248 @@
+"""The plant-emulator process (docs/distributed-spec.md, "Plant node").
+
+Ports (keys under ``hil/<rig>/``):
+- in  ``cmd/wheel_torque``  TorqueCommand — every payload decoded and validated; the freshest
+  valid one is applied from the next integration step on (zero-order hold);
+- out ``sensors/wheels``    WheelSensors  — encoder reading only, at ``transport.sensing_rate_hz``;
+- out ``plant/truth``       PlantTruth    — ground truth at the same instants (evaluation only);
+- out ``plant/applied``     CommandApplied — once per applied command;
+- out ``stats/plant``, ``events`` and the liveliness token ``alive/plant`` (harness.transport).
+
+Real-time loop: the node sleeps until the next sensing instant *or* the arrival of a command,
+whichever is first; on every wake-up it integrates the wall time elapsed since the last one
+(RK4 substeps of ``substep_s``, torque held), then latches the newest valid command, then — at
+a sensing instant — samples the encoders. A command is therefore applied within one wake-up
+latency of its arrival, not up to one sensing period later. If the loop wakes later than
+``transport.max_catch_up_s`` after the previous wake-up, only that much is integrated; the
+rest is dropped and counted (``catch_up_overruns``, ``dropped_ns``); sensing instants missed
+entirely are counted as ``overruns``.
+
+Safety: torque saturation is the plant model's; the watchdog trips when no fresh command has
+been accepted for ``watchdog_s`` (default max(0.1 s, 5·h)) after ``start``: the integration is
+split at the expiry instant, torque becomes zero, truth shows ``watchdog_tripped=true`` and one
+``watchdog`` event is published; the next valid command clears it. Rejected commands (reasons
+of ``harness.messages.decode``, ``stale_seq``, ``stale_measurement``, ``overflow``) are counted in NodeStats and never applied.
+
+Before ``start`` the plant is frozen at rest on the reference start and still publishes sensors
+and truth, so the controller has a first measurement at t0. A valid command arriving before
+``start`` (the controller's first command can overtake the start event: they travel on different
+links) is held, not rejected; the watchdog counts its age from its receipt, so a stale one trips
+the watchdog at once when the plant starts.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from contextlib import nullcontext
+
+import numpy as np
+
+from controller.errors import TarcHilError
+from harness.messages import (
+    CommandApplied,
+    MessageRejected,
+    PlantTruth,
+    SeqGuard,
+    TorqueCommand,
+    WheelSensors,
+    decode,
+    encode,
+)
+from harness.scenario import Scenario
+from harness.sim import reset_plant
+from harness.transport import Inbox, NodeRuntime, ZenohArgs, control_publisher, node_args_summary, stop_on_signals
+from plant_emulator import make_plant, make_reference
+
+NODE = "plant"
+CMD = "cmd/wheel_torque"
+SENSORS = "sensors/wheels"
+TRUTH = "plant/truth"
+APPLIED = "plant/applied"
+
+
+def main(scenario: Scenario, zenoh_args: ZenohArgs, stop: threading.Event | None = None) -> int:
+    """Run the plant node until stopped; 0 on a clean stop. Installs SIGINT/SIGTERM handlers
+    (setting the stop event) when ``stop`` is None and this is the main thread."""
+    own = stop is None
+    stop_ev = threading.Event() if stop is None else stop
+    with stop_on_signals(stop_ev) if own else nullcontext():
+        return _PlantNode(scenario, zenoh_args, stop_ev).run()
+
+
+class _PlantNode:
+    def __init__(self, scenario: Scenario, zenoh_args: ZenohArgs, stop: threading.Event) -> None:
+        self.sc = scenario
+        self.n = scenario.n
+        self.plant = make_plant(scenario.plant, scenario.plant_config)
+        reference = make_reference(scenario.plant, scenario.plant_config, scenario.reference_config)
+        reset_plant(self.plant, scenario, reference)
+        tr = scenario.transport
+        self.period_ns = int(round(1e9 / tr.sensing_rate_hz))
+        self.watchdog_ns = int(round(tr.watchdog_for(scenario.h_s) * 1e9))
+        self.max_catch_up_ns = int(round(tr.max_catch_up_s * 1e9))
+        self.zargs = zenoh_args.with_transport(tr)
+        self.stop = stop
+        # state of the actuator path
+        self.guard = SeqGuard()
+        self.held: TorqueCommand | None = None
+        self.tau_held = np.zeros(self.n)
+        self.last_fresh_ns = 0
+        self.tripped = False
+        self.started = False
+        self.last_int_ns = 0
+        self.seq = {SENSORS: 0, TRUTH: 0, APPLIED: 0}
+
+    # ------------------------------------------------------------------ lifecycle
+    def run(self) -> int:
+        rt = NodeRuntime(NODE, self.sc.rig, self.zargs, self.sc.transport.heartbeat_s, self.stop)
+        self.rt = rt
+        with rt:
+            try:
+                s = rt.session
+                self.pub = {t: control_publisher(s, rt.key(t)) for t in (SENSORS, TRUTH, APPLIED)}
+                self.inbox = Inbox()
+                self._sub = s.declare_subscriber(rt.key(CMD), self.inbox.callback)
+                rt.ready(f"sensing_rate_hz={self.sc.transport.sensing_rate_hz} watchdog_ns={self.watchdog_ns} "
+                         + node_args_summary(self.zargs))
+                self._loop()
+            except TarcHilError as exc:
+                rt.publish_event("error", str(exc)[:500])
+                raise
+        return 0
+
+    def _loop(self) -> None:
+        rt = self.rt
+        self.next_sense_ns = time.monotonic_ns()
+        while not self.stop.is_set():
+            wait_ns = self.next_sense_ns - time.monotonic_ns()
+            if wait_ns > 0:
+                self.inbox.arrived.wait(min(wait_ns / 1e9, 0.05))
+            self._maybe_start()
+            now = time.monotonic_ns()
+            if self.started:
+                self._integrate(now)
+            self._take_commands(now)
+            if self.started:
+                self._check_watchdog(now)
+            if now >= self.next_sense_ns:
+                self._publish_sample(now)
+                self.next_sense_ns += self.period_ns
+                if self.next_sense_ns <= now:  # missed whole sensing instants
+                    missed = (now - self.next_sense_ns) // self.period_ns + 1
+                    rt.counters.count("overruns", int(missed))
+                    self.next_sense_ns += int(missed) * self.period_ns
+            rt.heartbeat.tick(now)
+
+    def _maybe_start(self) -> None:
+        """Latch ``start``: plant time runs from t0 = local receipt time of the event."""
+        if not self.started and self.rt.start.is_set():
+            t0 = self.rt.t0_ns
+            assert t0 is not None
+            self.started = True
+            self.last_int_ns = t0
+            if self.held is None:  # a command held from before start keeps its own (older) age
+                self.last_fresh_ns = t0
+            self.next_sense_ns = t0  # first post-start sample at once
+
+    # ------------------------------------------------------------------ dynamics
+    def _advance(self, dt_ns: int) -> None:
+        if dt_ns > 0:
+            self.plant.advance(self.tau_held, dt_ns / 1e9)
+
+    def _integrate(self, now: int) -> None:
+        """Integrate [last_int_ns, now] with the held torque, split at a watchdog expiry."""
+        start = self.last_int_ns
+        if now - start > self.max_catch_up_ns:
+            dropped = now - start - self.max_catch_up_ns
+            self.rt.counters.count("catch_up_overruns")
+            self.rt.counters.count("dropped_ns", dropped)
+            start = now - self.max_catch_up_ns
+        expiry = self.last_fresh_ns + self.watchdog_ns
+        if not self.tripped and expiry < now:
+            if expiry > start:
+                self._advance(expiry - start)
+                start = expiry
+            self._trip(expiry)
+        self._advance(now - start)
+        self.last_int_ns = now
+
+    def _check_watchdog(self, now: int) -> None:
+        if not self.tripped and now - self.last_fresh_ns > self.watchdog_ns:
+            self._trip(now)
+
+    def _trip(self, at_ns: int) -> None:
+        self.tripped = True
+        self.tau_held = np.zeros(self.n)
+        self.plant.advance(self.tau_held, 0.0)  # latch zero torque
+        self.rt.counters.count("watchdog_trips")
+        last = "none" if self.held is None else f"cmd_seq={self.held.seq}"
+        self.rt.publish_event("watchdog", f"no fresh command for {self.watchdog_ns} ns (last {last}); torque zeroed "
+                                          f"at t_ns={at_ns}")
+
+    # ------------------------------------------------------------------ commands
+    def _take_commands(self, now: int) -> None:
+        counters = self.rt.counters
+        items, lost = self.inbox.drain()
+        if lost:
+            counters.received(CMD, lost)
+            counters.rejected(CMD, "overflow", lost)
+        newest: tuple[TorqueCommand, int] | None = None
+        ref_meas_ns = -1 if self.held is None else self.held.meas_t_sample_ns
+        for payload, recv_ns in items:
+            counters.received(CMD)
+            try:
+                cmd = decode(TorqueCommand, payload, self.n)
+                if cmd.meas_t_sample_ns < ref_meas_ns:
+                    raise MessageRejected("stale_measurement",
+                                          f"meas_t_sample_ns {cmd.meas_t_sample_ns} older than held {ref_meas_ns}")
+                lost_cmds = self.guard.check(cmd.seq)
+            except MessageRejected as exc:
+                counters.rejected(CMD, exc.reason)
+                continue
+            if lost_cmds:
+                counters.count("cmd_seq_gaps", lost_cmds)
+            if newest is not None:
+                counters.count("cmd_superseded")
+            newest = (cmd, recv_ns)
+            ref_meas_ns = cmd.meas_t_sample_ns
+        if newest is not None:
+            self._apply(newest[0], newest[1], now)
+
+    def _apply(self, cmd: TorqueCommand, recv_ns: int, now: int) -> None:
+        self.held = cmd
+        self.tau_held = np.array(cmd.tau_nm, dtype=float)
+        self.plant.advance(self.tau_held, 0.0)  # latch (saturates) from this instant on
+        self.last_fresh_ns = recv_ns
+        if self.tripped:
+            self.tripped = False
+            self.rt.counters.count("watchdog_recoveries")
+        t_pub = time.monotonic_ns()
+        msg = CommandApplied(seq=self.seq[APPLIED], t_sample_ns=now, t_pub_ns=t_pub, cmd_seq=cmd.seq,
+                             meas_seq=cmd.meas_seq, meas_t_sample_ns=cmd.meas_t_sample_ns, cmd_t_pub_ns=cmd.t_pub_ns)
+        self._put(APPLIED, encode(msg))
+
+    # ------------------------------------------------------------------ outputs
+    def _put(self, topic: str, payload: bytes) -> None:
+        self.pub[topic].put(payload)
+        self.seq[topic] += 1
+        self.rt.counters.sent(topic)
+
+    def _publish_sample(self, now: int) -> None:
+        p = self.plant
+        st = p.state
+        t_pub = time.monotonic_ns()
+        sensors = WheelSensors(seq=self.seq[SENSORS], t_sample_ns=now, t_pub_ns=t_pub,
+                               q_rad=p.measure().tolist(), ticks=[int(x) for x in p.measure_ticks()])
+        self._put(SENSORS, encode(sensors))
+        held = None if self.tripped else self.held  # the command being applied now
+        truth = PlantTruth(
+            seq=self.seq[TRUTH], t_sample_ns=now, t_pub_ns=time.monotonic_ns(),
+            q_rad=st.q.tolist(), qdot_rad_s=st.qdot.tolist(),
+            pose=None if st.pose is None else [float(v) for v in st.pose],
+            tau_applied_nm=st.tau_applied_nm.tolist(), saturated=[bool(b) for b in st.saturated],
+            held_cmd_seq=-1 if held is None else held.seq,
+            held_meas_t_sample_ns=-1 if held is None else held.meas_t_sample_ns,
+            watchdog_tripped=self.tripped,
+        )
+        self._put(TRUTH, encode(truth))

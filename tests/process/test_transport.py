@@ -1,0 +1,525 @@
+"""Process tests: real OS processes, real Zenoh sessions on loopback (scouting off, free ports).
+
+The test owns a Zenoh session listening on a free loopback port (the orchestrator's role): the
+nodes are started as ``python -m harness.node …`` subprocesses that --connect to it, then find
+each other through Zenoh gossip and talk peer to peer. Synchronisation is by events with
+timeouts (liveliness tokens, message predicates), never by bare sleeps.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+import numpy as np
+import pytest
+import zenoh
+
+from harness.messages import (
+    CommandApplied,
+    ControllerTelemetry,
+    Event,
+    NodeStats,
+    PlantTruth,
+    TorqueCommand,
+    WheelSensors,
+    decode,
+    encode,
+)
+from harness.transport import ZenohArgs, close_session, free_tcp_endpoint, open_session
+
+pytestmark = pytest.mark.process
+
+ROOT = Path(__file__).resolve().parents[2]
+MODELS: dict[str, type] = {
+    "sensors/wheels": WheelSensors,
+    "cmd/wheel_torque": TorqueCommand,
+    "plant/truth": PlantTruth,
+    "plant/applied": CommandApplied,
+    "controller/telemetry": ControllerTelemetry,
+    "events": Event,
+    "stats/plant": NodeStats,
+    "stats/controller": NodeStats,
+}
+
+
+class Hub:
+    """The test's Zenoh session: listens, collects hil/<rig>/** (FIFO, decoded later), tracks tokens."""
+
+    def __init__(self, rig: str) -> None:
+        self.rig = rig
+        self.endpoint = free_tcp_endpoint()
+        self.session = open_session(ZenohArgs(listen=[self.endpoint]))
+        self._cond = threading.Condition()
+        self._raw: list[tuple[str, bytes, int]] = []
+        self.alive: set[str] = set()
+        self.session.declare_subscriber(f"hil/{rig}/**", self._on_sample)
+        self.session.liveliness().declare_subscriber(f"hil/{rig}/alive/*", self._on_token, history=True)
+        self._events = self.session.declare_publisher(f"hil/{rig}/events", congestion_control=zenoh.CongestionControl.BLOCK)
+        self._ev_seq = 0
+        self._pubs: dict[str, zenoh.Publisher] = {}
+
+    # callbacks: store and notify only
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        item = (str(sample.key_expr)[len(f"hil/{self.rig}/"):], sample.payload.to_bytes(), time.monotonic_ns())
+        with self._cond:
+            self._raw.append(item)
+            self._cond.notify_all()
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        node = str(sample.key_expr).rsplit("/", 1)[1]
+        with self._cond:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.alive.add(node)
+            else:
+                self.alive.discard(node)
+            self._cond.notify_all()
+
+    def wait_until(self, pred: Callable[[], bool], timeout_s: float, what: str) -> None:
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while not pred():
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+                self._cond.wait(left)
+
+    def snapshot(self, settle_ns: int = 200_000_000) -> tuple[dict[str, list[Any]], int]:
+        """All messages decoded from one consistent copy, and the copy's time. Compare only
+        messages sampled before ``t_copy - settle_ns``: streams from different publishers
+        arrive over different links, so the newest ones may still miss their counterparts."""
+        with self._cond:
+            raw = list(self._raw)
+        t_copy = time.monotonic_ns()
+        out: dict[str, list[Any]] = {s: [] for s in MODELS}
+        for s, b, _ in raw:
+            if s in MODELS:
+                out[s].append(decode(MODELS[s], b))
+        return out, t_copy - settle_ns
+
+    def messages(self, stream: str) -> list[Any]:
+        with self._cond:
+            raw = [(b, t) for s, b, t in self._raw if s == stream]
+        model = MODELS[stream]
+        return [decode(model, b) for b, _ in raw]
+
+    def count(self, stream: str) -> int:  # call with the condition held (inside predicates)
+        return sum(1 for s, _, _ in self._raw if s == stream)
+
+    def final_stats(self, node: str) -> NodeStats | None:
+        for st in self.messages(f"stats/{node}"):
+            if st.final:
+                return st
+        return None
+
+    def has_final(self, node: str) -> bool:  # inside predicates
+        return any(s == f"stats/{node}" and b'"final":true' in b for s, b, _ in self._raw)
+
+    def publish_event(self, kind: str) -> int:
+        now = time.monotonic_ns()
+        self._events.put(encode(Event(seq=self._ev_seq, t_sample_ns=now, t_pub_ns=now, node="test", kind=kind)))
+        self._ev_seq += 1
+        return now
+
+    def put(self, stream: str, payload: bytes) -> None:
+        if stream not in self._pubs:
+            self._pubs[stream] = self.session.declare_publisher(
+                f"hil/{self.rig}/{stream}", congestion_control=zenoh.CongestionControl.BLOCK)
+        self._pubs[stream].put(payload)
+
+    def close(self) -> None:
+        close_session(self.session)
+
+
+@pytest.fixture
+def rig() -> str:
+    return f"t{uuid.uuid4().hex[:10]}"
+
+
+@pytest.fixture
+def hub(rig: str) -> Iterator[Hub]:
+    h = Hub(rig)
+    try:
+        yield h
+    finally:
+        h.close()
+
+
+class Nodes:
+    """Spawned node processes; killed at teardown if a test left them running."""
+
+    def __init__(self, tmp: Path, hub: Hub) -> None:
+        self.tmp = tmp
+        self.hub = hub
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+
+    def scenario(self, extra: str = "") -> Path:
+        p = self.tmp / "scenario.toml"
+        p.write_text(f'name = "process-test"\nrig = "{self.hub.rig}"\n{extra}\n')
+        return p
+
+    def spawn(self, node: str, scenario: Path) -> subprocess.Popen[bytes]:
+        log = open(self.tmp / f"{node}.log", "wb")
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "harness.node", node, "--scenario", str(scenario), "--connect", self.hub.endpoint,
+             "--run-id", f"run-{self.hub.rig}"],
+            cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
+        )
+        log.close()
+        self.procs[node] = proc
+        return proc
+
+    def log(self, node: str) -> str:
+        return (self.tmp / f"{node}.log").read_text(errors="replace")
+
+    def wait_alive(self, *nodes: str, timeout_s: float = 20.0) -> None:
+        def ok() -> bool:
+            for n in nodes:
+                if self.procs[n].poll() is not None:
+                    raise AssertionError(f"{n} exited early ({self.procs[n].returncode}):\n{self.log(n)}")
+            return all(n in self.hub.alive for n in nodes)
+
+        self.hub.wait_until(ok, timeout_s, f"liveliness tokens of {nodes}")
+
+    def stop(self, node: str, sig: int, timeout_s: float = 10.0) -> int:
+        proc = self.procs[node]
+        proc.send_signal(sig)
+        rc = proc.wait(timeout_s)
+        return rc
+
+    def cleanup(self) -> None:
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait(5)
+
+
+@pytest.fixture
+def nodes(tmp_path: Path, hub: Hub) -> Iterator[Nodes]:
+    ns = Nodes(tmp_path, hub)
+    try:
+        yield ns
+    finally:
+        ns.cleanup()
+
+
+def _ready_pids(hub: Hub) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for ev in hub.messages("events"):
+        if ev.kind == "ready":
+            out[ev.node] = int(ev.detail.split()[0].removeprefix("pid="))
+    return out
+
+
+def _stop_and_check(nodes: Nodes, node: str, sig: int) -> NodeStats:
+    rc = nodes.stop(node, sig)
+    assert rc == 0, f"{node} exit code {rc} after {signal.Signals(sig).name}:\n{nodes.log(node)}"
+    nodes.hub.wait_until(lambda: nodes.hub.has_final(node), 5.0, f"final NodeStats of {node}")
+    final = nodes.hub.final_stats(node)
+    assert final is not None and final.final and final.node == node
+    assert final.pid == nodes.procs[node].pid
+    assert any(e.node == node and e.kind == "stopping" for e in nodes.hub.messages("events"))
+    return final
+
+
+# ----------------------------------------------------------------------------- closed loop
+def test_closed_loop_across_processes(hub: Hub, nodes: Nodes) -> None:
+    sc = nodes.scenario()
+    nodes.spawn("plant", sc)
+    nodes.spawn("controller", sc)
+    nodes.wait_alive("plant", "controller")
+    hub.wait_until(lambda: len(_ready_pids(hub)) == 2, 5.0, "ready events")
+    pids = _ready_pids(hub)
+    assert pids == {"plant": nodes.procs["plant"].pid, "controller": nodes.procs["controller"].pid}
+    assert len({*pids.values(), os.getpid()}) == 3  # three distinct OS processes
+    assert all(f"run_id=run-{hub.rig}" in e.detail for e in hub.messages("events") if e.kind == "ready")
+    # before start: sensors flow, no commands
+    hub.wait_until(lambda: hub.count("sensors/wheels") >= 5, 5.0, "sensors before start")
+    assert hub.count("cmd/wheel_torque") == 0
+    t_start = hub.publish_event("start")
+    hub.wait_until(lambda: hub.count("plant/applied") >= 300, 15.0, "300 applied commands (~3 s)")
+
+    snap, settled_ns = hub.snapshot()
+    sensors = {m.seq: m for m in snap["sensors/wheels"]}
+    cmds = [c for c in snap["cmd/wheel_torque"] if c.t_sample_ns < settled_ns]
+    applied = [a for a in snap["plant/applied"] if a.t_sample_ns < settled_ns]
+    truth = [t for t in snap["plant/truth"] if t.t_sample_ns < settled_ns]
+    tel = snap["controller/telemetry"]
+    assert all(c.t_sample_ns >= t_start for c in cmds)
+    # every command answers a real measurement (seq and sample time match what the plant sent)
+    # (control traffic is DROP: the hub itself may miss a rare sensor sample under load)
+    seen = [c for c in cmds if c.meas_seq in sensors]
+    assert len(seen) >= 0.97 * len(cmds)
+    for c in seen:
+        assert sensors[c.meas_seq].t_sample_ns == c.meas_t_sample_ns, c
+    assert all(c.meas_seq <= max(sensors) for c in cmds)
+    # the plant applies them: nearly all commands, each once, in order
+    by_seq = {c.seq: c for c in cmds}
+    applied_seqs = [a.cmd_seq for a in applied]
+    assert applied_seqs == sorted(set(applied_seqs))
+    assert applied_seqs[-1] <= max(by_seq)
+    known = [a for a in applied if a.cmd_seq in by_seq]  # the hub, too, may miss a rare DROP sample
+    assert len(known) >= 0.97 * len(applied)
+    # (a command superseded by a newer one within one plant wake-up is not applied: count them)
+    assert len(applied_seqs) >= 0.75 * (applied_seqs[-1] - applied_seqs[0] + 1)
+    for a in known:
+        c = by_seq[a.cmd_seq]
+        assert (a.meas_seq, a.meas_t_sample_ns, a.cmd_t_pub_ns) == (c.meas_seq, c.meas_t_sample_ns, c.t_pub_ns)
+        assert a.t_sample_ns >= c.t_pub_ns
+    # truth: the applied torque is the held command's (within the actuator limit)
+    checked = 0
+    for t in truth:
+        if t.held_cmd_seq in by_seq:
+            want = np.clip(by_seq[t.held_cmd_seq].tau_nm, -6.0, 6.0)
+            assert np.allclose(t.tau_applied_nm, want), t
+            checked += 1
+    assert checked > 200
+    # tracking stays bounded (figure-eight start, default TARC): small measured and true errors
+    assert len(tel) >= 250
+    assert max(float(np.linalg.norm(m.e_rad)) for m in tel) < 0.2
+    assert all(math.isfinite(v) for t in truth for v in t.q_rad)
+    assert not any(t.watchdog_tripped for t in truth if t.t_sample_ns > t_start + 300_000_000)
+    # measured loop figures: command publication -> applied, and measurement age when applied
+    lat_us = sorted((a.t_sample_ns - a.cmd_t_pub_ns) / 1e3 for a in applied)
+    age_ms = sorted((a.t_sample_ns - a.meas_t_sample_ns) / 1e6 for a in applied)
+    print(f"\ncmd pub->applied p50 {lat_us[len(lat_us) // 2]:.0f} us, p99 {lat_us[int(0.99 * len(lat_us))]:.0f} us;"
+          f" measurement age at application p50 {age_ms[len(age_ms) // 2]:.2f} ms")
+    assert lat_us[len(lat_us) // 2] < 5000
+    # stop: plant with SIGTERM, controller with SIGINT; exit 0 and a final NodeStats each
+    fc = _stop_and_check(nodes, "controller", signal.SIGINT)
+    fp = _stop_and_check(nodes, "plant", signal.SIGTERM)
+    assert fc.sent.get("cmd/wheel_torque", 0) >= len(applied)
+    assert fc.received.get("sensors/wheels", 0) > 0 and not fc.rejected
+    assert fp.received.get("cmd/wheel_torque", 0) >= len(applied)
+    assert not fp.rejected
+    cmd_in = fp.received["cmd/wheel_torque"]
+    assert fp.sent["plant/applied"] + fp.counters.get("cmd_superseded", 0) == cmd_in
+
+
+# ----------------------------------------------------------------------------- fuzz
+def test_fuzz_commands_are_rejected_counted_and_never_applied(hub: Hub, nodes: Nodes) -> None:
+    """The test plays the controller: valid commands (tau = ±0.2) interleaved with garbage."""
+    nodes.spawn("plant", nodes.scenario("[transport]\nwatchdog_s = 0.5"))
+    nodes.wait_alive("plant")
+    hub.wait_until(lambda: hub.count("sensors/wheels") >= 1, 5.0, "sensors")
+    hub.publish_event("start")
+    good = [0.2, -0.2]
+    seq = 10
+    valid_seqs: list[int] = []
+    expected: dict[str, int] = {}
+    garbage_taus = {5.5, 4.4, 3.3}
+
+    def latest_meas() -> WheelSensors:
+        return hub.messages("sensors/wheels")[-1]
+
+    def valid_cmd(s: int, m: WheelSensors, tau: list[float], meas_t: int | None = None) -> bytes:
+        now = time.monotonic_ns()
+        return encode(TorqueCommand(seq=s, t_sample_ns=now, t_pub_ns=now, tau_nm=tau, meas_seq=m.seq,
+                                    meas_t_sample_ns=m.t_sample_ns if meas_t is None else meas_t))
+
+    def raw(d: dict[str, Any]) -> bytes:
+        return json.dumps(d).encode()
+
+    for rnd in range(6):
+        for _ in range(3):
+            m = latest_meas()
+            hub.put("cmd/wheel_torque", valid_cmd(seq, m, good))
+            valid_seqs.append(seq)
+            seq += 1
+            time.sleep(0.01)  # pacing of the sender (100 Hz), not synchronisation
+        m = latest_meas()
+        now = time.monotonic_ns()
+        base = dict(seq=seq + 1000, t_sample_ns=now, t_pub_ns=now, meas_seq=m.seq, meas_t_sample_ns=m.t_sample_ns)
+        cases: list[tuple[str, bytes]] = [
+            ("invalid_json", b"{this is not json"),
+            ("invalid_json", b"\xff\xfe\x00garbage"),
+            ("schema", b"[1, 2, 3]"),
+            ("schema", raw({**base, "tau_nm": "lots"})),
+            ("schema", raw({**base, "tau_nm": [5.5, 5.5], "extra_field": 1})),
+            ("schema", raw({k: v for k, v in {**base, "tau_nm": [5.5, 5.5]}.items() if k != "meas_seq"})),
+            ("non_finite", json.dumps({**base, "tau_nm": [float("nan"), 5.5]}).encode()),
+            ("non_finite", json.dumps({**base, "tau_nm": [float("inf"), 5.5]}).encode()),
+            ("dimension", raw({**base, "tau_nm": [5.5, 5.5, 5.5]})),
+            ("dimension", raw({**base, "tau_nm": [5.5]})),
+            ("stale_seq", valid_cmd(max(valid_seqs) - 1, m, [4.4, 4.4])),
+            ("stale_seq", valid_cmd(0, m, [4.4, 4.4])),
+        ]
+        for reason, payload in cases:
+            hub.put("cmd/wheel_torque", payload)
+            expected[reason] = expected.get(reason, 0) + 1
+        # a fresh seq answering a measurement older than the held one
+        hub.put("cmd/wheel_torque", valid_cmd(seq, m, [3.3, 3.3], meas_t=1))
+        expected["stale_measurement"] = expected.get("stale_measurement", 0) + 1
+        seq += 1
+        time.sleep(0.01)
+    m = latest_meas()
+    hub.put("cmd/wheel_torque", valid_cmd(seq, m, good))
+    valid_seqs.append(seq)
+    last = seq
+    hub.wait_until(lambda: any(b'"cmd_seq":%d' % last in b for s, b, _ in hub._raw if s == "plant/applied"),
+                   5.0, "the last valid command applied")
+
+    applied = hub.messages("plant/applied")
+    assert applied and {a.cmd_seq for a in applied} <= set(valid_seqs)
+    truth = hub.messages("plant/truth")
+    for t in truth:
+        assert not (set(t.tau_applied_nm) & garbage_taus), t
+        assert all(abs(v) <= 0.2 + 1e-12 for v in t.tau_applied_nm), t
+    assert any(t.tau_applied_nm == good for t in truth)
+    final = _stop_and_check(nodes, "plant", signal.SIGTERM)
+    rejected = final.rejected.get("cmd/wheel_torque", {})
+    assert rejected == expected, (rejected, expected)
+    total_sent = len(valid_seqs) + sum(expected.values())
+    assert final.received["cmd/wheel_torque"] == total_sent
+    assert final.counters.get("watchdog_trips", 0) == 0
+
+
+def test_fuzz_sensors_are_rejected_counted_and_never_used(hub: Hub, nodes: Nodes) -> None:
+    sc = nodes.scenario()
+    nodes.spawn("plant", sc)
+    nodes.spawn("controller", sc)
+    nodes.wait_alive("plant", "controller")
+    hub.publish_event("start")
+    hub.wait_until(lambda: hub.count("plant/applied") >= 20, 10.0, "closed loop running")
+    bogus_t = 12345
+    expected: dict[str, int] = {}
+
+    def raw(d: dict[str, Any]) -> bytes:
+        return json.dumps(d).encode()
+
+    base = dict(seq=10**6, t_sample_ns=bogus_t, t_pub_ns=bogus_t)
+    cases: list[tuple[str, bytes]] = [
+        ("invalid_json", b"not json at all"),
+        ("schema", b'"a string"'),
+        ("schema", raw({**base, "q_rad": [1000.0, 1000.0]})),  # ticks missing
+        ("schema", raw({**base, "q_rad": [1000.0, 1000.0], "ticks": [1.5, 2.5]})),
+        ("non_finite", json.dumps({**base, "q_rad": [float("nan"), 0.0], "ticks": [0, 0]}).encode()),
+        ("dimension", raw({**base, "q_rad": [1000.0, 1000.0, 1000.0], "ticks": [0, 0, 0]})),
+        ("stale_seq", raw({**base, "seq": 0, "q_rad": [1000.0, 1000.0], "ticks": [0, 0]})),
+    ]
+    for _ in range(5):
+        for reason, payload in cases:
+            hub.put("sensors/wheels", payload)
+            expected[reason] = expected.get(reason, 0) + 1
+        time.sleep(0.02)  # spread the garbage over several control samples (pacing)
+    n0 = len(hub.messages("plant/applied"))
+    hub.wait_until(lambda: hub.count("plant/applied") >= n0 + 30, 10.0, "loop keeps running after garbage")
+    cmds = hub.messages("cmd/wheel_torque")
+    assert all(c.meas_t_sample_ns != bogus_t for c in cmds)
+    tel = hub.messages("controller/telemetry")
+    assert max(float(np.linalg.norm(m.e_rad)) for m in tel) < 0.2
+    fc = _stop_and_check(nodes, "controller", signal.SIGTERM)
+    assert fc.rejected.get("sensors/wheels", {}) == expected
+    _stop_and_check(nodes, "plant", signal.SIGINT)
+
+
+# ----------------------------------------------------------------------------- watchdog
+def test_watchdog_without_controller_zeroes_torque_and_recovers(hub: Hub, nodes: Nodes) -> None:
+    watchdog_s = 0.25
+    nodes.spawn("plant", nodes.scenario(f"[transport]\nwatchdog_s = {watchdog_s}"))
+    nodes.wait_alive("plant")
+    t_start = hub.publish_event("start")
+
+    def tripped() -> bool:  # the event and the first tripped truth sample (they travel separately)
+        return (any(s == "events" and b'"kind":"watchdog"' in b for s, b, _ in hub._raw)
+                and any(s == "plant/truth" and b'"watchdog_tripped":true' in b for s, b, _ in hub._raw))
+
+    hub.wait_until(tripped, 5.0, "watchdog event and tripped truth")
+    truth = [t for t in hub.messages("plant/truth") if t.t_sample_ns >= t_start]
+    first = next(t for t in truth if t.watchdog_tripped)
+    # the receipt of start is a little after t_start; the trip is at t0 + watchdog_s
+    delay_s = (first.t_sample_ns - t_start) / 1e9
+    assert watchdog_s <= delay_s < watchdog_s + 0.25, delay_s
+    assert all(not t.watchdog_tripped for t in truth if t.t_sample_ns < t_start + int(watchdog_s * 1e9))
+    assert first.tau_applied_nm == [0.0, 0.0] and first.held_cmd_seq == -1
+    # a fresh command clears it and is applied
+    m = hub.messages("sensors/wheels")[-1]
+    now = time.monotonic_ns()
+    hub.put("cmd/wheel_torque", encode(TorqueCommand(seq=0, t_sample_ns=now, t_pub_ns=now, tau_nm=[0.3, 0.3],
+                                                      meas_seq=m.seq, meas_t_sample_ns=m.t_sample_ns)))
+    hub.wait_until(lambda: hub.count("plant/applied") >= 1, 5.0, "command applied")
+    t_applied = hub.messages("plant/applied")[0].t_sample_ns
+    # ... and after watchdog_s without another one, it trips again (a second event)
+    hub.wait_until(lambda: sum(1 for s, b, _ in hub._raw if s == "events" and b'"kind":"watchdog"' in b) >= 2,
+                   5.0, "second watchdog event")
+    truth = [t for t in hub.messages("plant/truth") if t.t_sample_ns > t_applied]
+    on = [t for t in truth if not t.watchdog_tripped]
+    assert on and all(t.tau_applied_nm == [0.3, 0.3] and t.held_cmd_seq == 0 for t in on)
+    assert all(t.t_sample_ns <= t_applied + int(watchdog_s * 1e9) for t in on)
+    final = _stop_and_check(nodes, "plant", signal.SIGTERM)
+    assert final.counters["watchdog_trips"] == 2 and final.counters["watchdog_recoveries"] == 1
+    assert [e.kind for e in hub.messages("events") if e.node == "plant"].count("watchdog") == 2
+
+
+def test_watchdog_after_controller_killed(hub: Hub, nodes: Nodes) -> None:
+    sc = nodes.scenario()  # default watchdog max(0.1 s, 5 h) = 0.1 s
+    nodes.spawn("plant", sc)
+    nodes.spawn("controller", sc)
+    nodes.wait_alive("plant", "controller")
+    hub.publish_event("start")
+    hub.wait_until(lambda: hub.count("plant/applied") >= 50, 10.0, "closed loop running")
+    nodes.procs["controller"].kill()
+    t_kill = time.monotonic_ns()
+    nodes.procs["controller"].wait(5)
+    hub.wait_until(lambda: "controller" not in hub.alive, 5.0, "controller token gone")
+    hub.wait_until(lambda: any(s == "events" and b'"kind":"watchdog"' in b for s, b, _ in hub._raw),
+                   5.0, "watchdog event")
+    last_applied = hub.messages("plant/applied")[-1].t_sample_ns
+    assert last_applied <= t_kill + 50_000_000
+    hub.wait_until(lambda: hub.count("plant/truth") > 0 and
+                   decode(PlantTruth, [b for s, b, _ in hub._raw if s == "plant/truth"][-1]).t_sample_ns
+                   > last_applied + 150_000_000, 5.0, "truth after the trip")
+    after = [t for t in hub.messages("plant/truth") if t.t_sample_ns > last_applied + 110_000_000]
+    assert after and all(t.watchdog_tripped and t.tau_applied_nm == [0.0, 0.0] for t in after)
+    # the orchestrator's `stop` event ends a node cleanly too
+    hub.publish_event("stop")
+    assert nodes.procs["plant"].wait(10) == 0, nodes.log("plant")
+    hub.wait_until(lambda: hub.has_final("plant"), 5.0, "final NodeStats of plant")
+
+
+def test_no_start_within_timeout_exits_1(hub: Hub, nodes: Nodes) -> None:
+    proc = nodes.spawn("controller", nodes.scenario("[transport]\nstart_timeout_s = 0.5"))
+    assert proc.wait(30) == 1
+    assert "no start event" in nodes.log("controller")
+    assert any(e.node == "controller" and e.kind == "error" for e in hub.messages("events"))
+
+
+# ----------------------------------------------------------------------------- exits
+def test_bad_flags_exit_with_code_2_naming_the_value(tmp_path: Path) -> None:
+    for extra, shown in ((["--cfg", "no/such/key:1"], "no/such/key:1"),
+                         (["--connect", "bogus-endpoint"], "bogus-endpoint"),
+                         (["--scenario", str(tmp_path / "missing.toml")], "missing.toml"),
+                         (["--rig", "bad rig!"], "bad rig!")):
+        r = subprocess.run([sys.executable, "-m", "harness.node", "plant", *extra], cwd=ROOT,
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2, (extra, r.stderr)
+        assert shown in r.stderr, r.stderr
+
+
+def test_node_main_in_a_thread_with_stop_event(hub: Hub) -> None:
+    """main(scenario, zenoh, stop) called directly (no signal handlers off the main thread)."""
+    from harness.scenario import load_scenario
+    from plant_emulator.node import main as plant_main
+
+    scenario = load_scenario(None, {"rig": hub.rig})
+    stop = threading.Event()
+    result: list[int] = []
+    th = threading.Thread(target=lambda: result.append(plant_main(scenario, ZenohArgs(connect=[hub.endpoint]), stop)))
+    th.start()
+    try:
+        hub.wait_until(lambda: "plant" in hub.alive, 10.0, "plant token")
+        hub.wait_until(lambda: hub.count("sensors/wheels") >= 3, 5.0, "sensors")
+    finally:
+        stop.set()
+        th.join(10)
+    assert result == [0]
+    hub.wait_until(lambda: hub.has_final("plant"), 5.0, "final stats")
