@@ -104,6 +104,21 @@ class TransportSection(BaseModel):
     connect: list[str] = Field(default_factory=list, description="extra Zenoh endpoints to connect to")
     listen: list[str] = Field(default_factory=list, description="extra Zenoh endpoints to listen on")
     sensing_rate_hz: float = Field(200.0, gt=0.0, description="plant emulator sensor publication rate, Hz")
+    controller_phase_s: float | None = Field(
+        None, ge=0.0, description="controller samples this long after each sensing instant (< h), s; "
+        "None = min(1 ms, h/4); 0 aligns both clocks and the controller then uses the previous sample")
+    watchdog_s: float | None = Field(None, gt=0.0, description="plant command watchdog, s; None = max(0.1 s, 5·h)")
+    heartbeat_s: float = Field(0.2, gt=0.0, description="NodeStats heartbeat period of every node, s")
+    start_timeout_s: float | None = Field(600.0, gt=0.0, description="a node waits this long for `start`, s; None = forever")
+    max_catch_up_s: float = Field(0.05, gt=0.0, description="plant integrates at most this much late wall time per wake-up, s (the rest is dropped and counted)")
+
+    def phase_for(self, h_s: float) -> float:
+        """The effective controller phase, s: controller_phase_s or min(1 ms, h/4)."""
+        return self.controller_phase_s if self.controller_phase_s is not None else min(0.001, h_s / 4.0)
+
+    def watchdog_for(self, h_s: float) -> float:
+        """The effective watchdog timeout, s: watchdog_s or max(0.1 s, 5·h)."""
+        return self.watchdog_s if self.watchdog_s is not None else max(0.1, 5.0 * h_s)
 
 
 class VerdictSection(BaseModel):
@@ -112,13 +127,14 @@ class VerdictSection(BaseModel):
     A run fails if a node died, hung (no heartbeat for ``heartbeat_timeout_s``) or was not ready
     within ``readiness_timeout_s``; if it was interrupted; if max ‖e1‖ > sim.divergence_error_rad;
     if the max cross-track distance (t >= sim.transient_s) exceeds ``max_cross_track_m``; or if
-    the plant applied no command. Default 0.10 m: the Pioneer-3 DX is ~0.38 m wide, the in-process
-    sim of the default scenario stays at a few centimetres, so 10 cm off the path means the loop
-    is clearly degraded while jitter of a healthy distributed run stays well inside it.
+    the plant applied no command. Default 0.05 m: the in-process sim of the default scenario stays
+    within ~1 mm of the path (TARC 0.6 mm, TDC 1.3 mm at h = 10 ms) and the Pioneer-3 DX is ~0.38 m
+    wide, so 5 cm off the path is a loop clearly degraded by the transport, while a healthy
+    distributed run (a few ms of extra delay) stays one to two orders of magnitude inside it.
     """
 
     model_config = _FROZEN
-    max_cross_track_m: float = Field(0.10, gt=0.0, description="max distance of the robot to the path, m (WMR only)")
+    max_cross_track_m: float = Field(0.05, gt=0.0, description="max distance of the robot to the path, m (WMR only)")
     heartbeat_timeout_s: float = Field(0.75, gt=0.0, description="no NodeStats heartbeat for this long = node hung, s")
     readiness_timeout_s: float = Field(30.0, gt=0.0, description="every node must declare its liveliness token within this, s")
 
@@ -148,6 +164,8 @@ class Scenario(BaseModel):
             raise ConfigError("h_s", self.h_s, "sampling interval must be a finite number > 0 s")
         if self.h_s > self.duration_s:
             raise ConfigError("h_s", self.h_s, f"sampling interval must not exceed duration_s = {self.duration_s} s")
+        if self.transport.phase_for(self.h_s) >= self.h_s:
+            raise ConfigError("transport.controller_phase_s", self.transport.controller_phase_s, f"must be < h_s = {self.h_s} s")
         substep = self.plant_config.substep_s
         if substep > self.h_s:
             raise ConfigError(f"{self.plant}.substep_s", substep, f"integration step must be <= h_s = {self.h_s} s")

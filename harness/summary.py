@@ -1,0 +1,597 @@
+"""Metrics and verdict of a distributed run, from the collected messages (pure functions).
+
+The orchestrator collects every message on ``hil/<rig>/**`` (FIFO) and hands the decoded list to
+``summarize``; nothing here reads a clock, a socket or a file, so the unit tests feed synthetic
+message lists. Every timing figure comes from the recorded timestamps (integer ns of
+CLOCK_MONOTONIC, shared by all processes on one host and by network namespaces on one machine),
+never from the configuration:
+
+- ``loop_latency_s``: per applied command, ``CommandApplied.t_sample_ns − meas_t_sample_ns`` —
+  from the sensor sample to the moment the plant applied the answering torque.
+- ``effective_delay_s``: per PlantTruth sample with a held command, ``t_sample_ns −
+  held_meas_t_sample_ns`` — the age of the data behind the torque acting at that instant
+  (loop latency plus the zero-order hold).
+- ``sampling_interval_s``: differences of consecutive controller sample times
+  (ControllerTelemetry.t_sample_ns; TorqueCommand.t_sample_ns when no telemetry was collected).
+- ``measurement_age_s`` + ``command_path_s`` = the loop latency split at the controller's sample
+  instant (TorqueCommand.t_sample_ns), see ``timing_metrics``.
+
+Each is reported as ``{p50, p99, max}`` (numpy linear-interpolation percentiles) over the run
+window [t_start_ns, t_stop_ns] — the orchestrator's ``start`` event and the end of supervision.
+
+Tracking metrics use the same definitions as ``harness.sim.SimResult``: e1 = q_true − q^d(t) with
+q_true from PlantTruth and the reference evaluated at the truth's run time t = (t_sample_ns −
+t0_ns)/1e9. t0_ns is the *controller's* origin (its monotonic time on receipt of ``start``; the
+reference it tracks is q^d((t − t0)/1e9)), taken from ``time_origin``: reported by a node in an
+Event detail ``{"t0_ns": …}``, else recovered exactly from the controller's telemetry
+(``controller_t0_ns``), else the orchestrator's start event (then biased by that event's one-way
+latency, 0.2–1.2 ms measured). ``rms_tracking_error_rad`` is the RMS over samples
+with t >= sim.transient_s of ‖e1‖₂ (Euclidean norm over axes). Cross-track: distance of the true
+pose to the path (plant_emulator.reference.CrossTrack) over the same window.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Iterable, Literal, Mapping, Sequence
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict
+
+from harness.messages import (
+    CommandApplied,
+    ControllerTelemetry,
+    Event,
+    Header,
+    NodeStats,
+    PlantTruth,
+    TorqueCommand,
+    WheelSensors,
+)
+from harness.scenario import Scenario
+
+CONSUMERS: dict[str, str] = {"sensors/wheels": "controller", "cmd/wheel_torque": "plant"}
+"""Topic -> the node whose NodeStats count its receipts; every other topic is consumed (only) by the
+orchestrator's collector, which counts it itself."""
+
+COLLECTOR = "orchestrator"
+
+
+class Percentiles(BaseModel):
+    """p50, p99 and max of a set of samples, in the unit named by the field holding it."""
+
+    model_config = ConfigDict(frozen=True)
+    p50: float
+    p99: float
+    max: float
+    n: int
+
+
+class MessageCounts(BaseModel):
+    """Per-topic accounting; see ``message_accounting`` for how each number is computed."""
+
+    model_config = ConfigDict(frozen=True)
+    sent: int
+    received: int
+    rejected: int
+    lost: int
+    consumer: str
+
+
+class ProcessInfo(BaseModel):
+    """One node: pid (None for an external node), exit code (None while running / external)."""
+
+    model_config = ConfigDict(frozen=True)
+    pid: int | None
+    exit_code: int | None
+    external: bool = False
+
+
+class RunSummary(BaseModel):
+    """DIR/summary.json of ``tarc-hil run``. Times in s, errors in rad, distances in m.
+
+    duration_s is measured (t_stop_ns − t_start_ns: the orchestrator's start event and the end of
+    the run window, monotonic ns); h_s is the configured sampling interval (the measured one is
+    sampling_interval_s); t0_ns/t0_source: the origin of run time for the tracking metrics
+    (``time_origin``). processes: spawned nodes' pid and exit code (−N: killed by signal N);
+    external nodes' pid from their NodeStats, exit code None. node_counters: each node's last
+    NodeStats.counters (overruns, stale_measurement, watchdog_trips, …).
+    """
+
+    model_config = ConfigDict(frozen=True)
+    verdict: Literal["pass", "fail"]
+    reasons: list[str]
+    run_id: str
+    rig: str
+    scenario: dict[str, Any]
+    controller: str
+    plant: str
+    h_s: float
+    duration_s: float | None
+    t_start_ns: int | None
+    t_stop_ns: int | None
+    t0_ns: int | None
+    t0_source: str
+    processes: dict[str, ProcessInfo]
+    topology: str
+    sampling_interval_s: Percentiles | None
+    loop_latency_s: Percentiles | None
+    effective_delay_s: Percentiles | None
+    measurement_age_s: Percentiles | None = None
+    command_path_s: Percentiles | None = None
+    messages: dict[str, MessageCounts]
+    deadline_misses: int | None
+    node_counters: dict[str, dict[str, int]] = {}
+    commands_applied: int
+    watchdog_trips: int
+    diverged: bool
+    rms_tracking_error_rad: float | None
+    max_tracking_error_rad: float | None
+    rms_cross_track_m: float | None
+    max_cross_track_m: float | None
+    theory: dict[str, Any] | None
+    theory_reason: str | None = None
+    artifacts: dict[str, str | None]
+    wall_time_s: float | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        return _clean(self.model_dump(mode="json"))
+
+
+def _clean(v: Any) -> Any:
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: _clean(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_clean(x) for x in v]
+    return v
+
+
+@dataclass(frozen=True)
+class Collected:
+    """What the orchestrator's collector gathered: decoded messages in arrival order.
+
+    messages: (topic relative to hil/<rig>/, message). collector_rejected: per topic, payloads
+    the collector could not decode (``harness.messages.decode`` raised MessageRejected).
+    """
+
+    messages: Sequence[tuple[str, Header]]
+    collector_rejected: Mapping[str, int] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class RunFacts:
+    """What supervision observed, beside the messages (all times monotonic ns)."""
+
+    run_id: str
+    t_start_ns: int | None  # the orchestrator's start event (None: never started)
+    t_stop_ns: int | None  # when the run window ended (duration reached, failure or interrupt)
+    processes: Mapping[str, ProcessInfo]
+    failures: Sequence[str] = ()  # supervision reasons: died / hung / not ready, naming the node
+    interrupted: bool = False
+    interrupt_signal: str | None = None  # e.g. "SIGINT"; None = stopped by the caller's stop event
+    topology: str = ""
+    theory: Mapping[str, Any] | None = None
+    theory_reason: str | None = None
+    wall_time_s: float | None = None
+
+
+# ---------------------------------------------------------------------------------------- stats
+def percentiles(values: Iterable[float]) -> Percentiles | None:
+    """{p50, p99, max, n} of the finite values (numpy linear percentiles); None when empty."""
+    arr = np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=float)
+    if arr.size == 0:
+        return None
+    return Percentiles(p50=float(np.percentile(arr, 50)), p99=float(np.percentile(arr, 99)),
+                       max=float(np.max(arr)), n=int(arr.size))
+
+
+def topic_of(key: str, rig: str) -> str:
+    """'hil/<rig>/sensors/wheels' -> 'sensors/wheels'; a key already relative is returned as is."""
+    prefix = f"hil/{rig}/"
+    return key[len(prefix):] if key.startswith(prefix) else key
+
+
+def _in_window(t_ns: int, t_start_ns: int | None, t_stop_ns: int | None) -> bool:
+    if t_start_ns is not None and t_ns < t_start_ns:
+        return False
+    if t_stop_ns is not None and t_ns > t_stop_ns:
+        return False
+    return True
+
+
+def of_type(collected: Collected, model: type, topic: str | None = None) -> list[Any]:
+    """Messages of one model (optionally one topic), in arrival order."""
+    return [m for t, m in collected.messages if isinstance(m, model) and (topic is None or t == topic)]
+
+
+def last_stats(collected: Collected, rig: str = "") -> dict[str, NodeStats]:
+    """Per node, its last NodeStats: the final one if it arrived, else the highest seq."""
+    out: dict[str, NodeStats] = {}
+    for m in of_type(collected, NodeStats):
+        cur = out.get(m.node)
+        if cur is None or (m.final, m.seq) >= (cur.final, cur.seq):
+            out[m.node] = m
+    return out
+
+
+# ---------------------------------------------------------------------------------------- messages
+PUBLISHERS: dict[str, str] = {
+    "sensors/wheels": "plant", "plant/truth": "plant", "plant/applied": "plant",
+    "cmd/wheel_torque": "controller", "controller/telemetry": "controller",
+}
+"""Data topic -> its publishing node (events and stats/<node> name their publisher in the message)."""
+
+
+def message_accounting(collected: Collected, rig: str) -> dict[str, MessageCounts]:
+    """topic -> {sent, received, rejected, lost, consumer}.
+
+    sent: summed over the topic's publishers; per publisher ``NodeStats.sent[topic]`` of its last
+      (final, when it arrived) NodeStats, or — when that publisher does not count the topic (the
+      orchestrator's own events, a node's own stats/<node>) — max(seq) + 1 of what it published,
+      i.e. the number of sequence numbers it used.
+    received / rejected: for sensors/wheels (controller) and cmd/wheel_torque (plant) from the
+      consumer's last NodeStats: rejected = the sum over reasons of ``rejected[topic]``; received =
+      ``received[topic]`` − rejected, i.e. the messages the node *accepted* (the nodes count every
+      arrival in ``received``, rejected ones included). For every other topic the consumer is the
+      orchestrator's collector: received = messages it decoded, rejected = payloads it could not.
+    lost = max(0, sent − received − rejected): never arrived — dropped in transit
+      (CongestionControl.DROP), still in flight, or published after the consumer had already stopped
+      (at shutdown the plant outlives the controller by some ms: its last sensors count as lost).
+    Keys in NodeStats may be relative ('sensors/wheels') or full ('hil/<rig>/sensors/wheels').
+    """
+    stats = last_stats(collected)
+    counted: dict[tuple[str, str], int] = {}  # (publisher, topic) -> sent per its NodeStats
+    for node, st in stats.items():
+        for k, v in st.sent.items():
+            counted[(node, topic_of(k, rig))] = counted.get((node, topic_of(k, rig)), 0) + int(v)
+    seen_seq: dict[tuple[str, str], int] = {}
+    got: dict[str, int] = {}
+    for t, m in collected.messages:
+        got[t] = got.get(t, 0) + 1
+        pub = m.node if isinstance(m, (Event, NodeStats)) else PUBLISHERS.get(t, "?")
+        seen_seq[(pub, t)] = max(seen_seq.get((pub, t), -1), m.seq)
+    topics = {t for _, t in counted} | set(got) | set(collected.collector_rejected) | set(CONSUMERS)
+    out: dict[str, MessageCounts] = {}
+    for t in sorted(topics):
+        pubs = {p for p, tt in counted if tt == t} | {p for p, tt in seen_seq if tt == t}
+        s = sum(counted[(p, t)] if (p, t) in counted else seen_seq[(p, t)] + 1 for p in pubs)
+        consumer = CONSUMERS.get(t, COLLECTOR)
+        if consumer == COLLECTOR:
+            rec = got.get(t, 0)
+            rej = int(collected.collector_rejected.get(t, 0))
+        else:
+            st = stats.get(consumer)
+            rec = rej = 0
+            if st is not None:
+                arrived = sum(int(v) for k, v in st.received.items() if topic_of(k, rig) == t)
+                rej = sum(int(c) for k, reasons in st.rejected.items() if topic_of(k, rig) == t
+                          for c in reasons.values())
+                rec = max(0, arrived - rej)
+        out[t] = MessageCounts(sent=s, received=rec, rejected=rej, lost=max(0, s - rec - rej), consumer=consumer)
+    return out
+
+
+# ---------------------------------------------------------------------------------------- timing
+def timing_metrics(collected: Collected, t_start_ns: int | None,
+                   t_stop_ns: int | None) -> dict[str, Percentiles | None]:
+    """loop_latency_s, effective_delay_s, sampling_interval_s (see the module docstring), and the
+    two parts of the loop latency: measurement_age_s (TorqueCommand.t_sample_ns −
+    meas_t_sample_ns: how old the freshest measurement was at the controller's sample instant)
+    and command_path_s (CommandApplied.t_sample_ns − the command's t_sample_ns: compute, Zenoh
+    hop(s) and the plant's wake-up)."""
+    applied = [m for m in of_type(collected, CommandApplied) if _in_window(m.t_sample_ns, t_start_ns, t_stop_ns)]
+    loop = [(m.t_sample_ns - m.meas_t_sample_ns) / 1e9 for m in applied]
+    truth = [m for m in of_type(collected, PlantTruth) if _in_window(m.t_sample_ns, t_start_ns, t_stop_ns)]
+    eff = [(m.t_sample_ns - m.held_meas_t_sample_ns) / 1e9 for m in truth
+           if m.held_cmd_seq >= 0 and m.held_meas_t_sample_ns >= 0]
+    ts = sorted({m.t_sample_ns for m in of_type(collected, ControllerTelemetry)
+                 if _in_window(m.t_sample_ns, t_start_ns, t_stop_ns)})
+    if len(ts) < 2:
+        ts = sorted({m.t_sample_ns for m in of_type(collected, TorqueCommand)
+                     if _in_window(m.t_sample_ns, t_start_ns, t_stop_ns)})
+    intervals = list(np.diff(np.asarray(ts, dtype=np.int64)) / 1e9) if len(ts) >= 2 else []
+    cmds = {m.seq: m for m in of_type(collected, TorqueCommand)}
+    age = [(c.t_sample_ns - c.meas_t_sample_ns) / 1e9 for c in cmds.values()
+           if _in_window(c.t_sample_ns, t_start_ns, t_stop_ns)]
+    path = [(m.t_sample_ns - cmds[m.cmd_seq].t_sample_ns) / 1e9 for m in applied if m.cmd_seq in cmds]
+    return {
+        "measurement_age_s": percentiles(age),
+        "command_path_s": percentiles(path),
+        "loop_latency_s": percentiles(loop),
+        "effective_delay_s": percentiles(eff),
+        "sampling_interval_s": percentiles(intervals),
+    }
+
+
+def deadline_misses(collected: Collected) -> int | None:
+    """The controller's cumulative deadline-miss counter: the max of its telemetry's and of its last
+    NodeStats ``counters["deadline_misses"]`` (None: neither seen)."""
+    vals = [m.deadline_misses for m in of_type(collected, ControllerTelemetry)]
+    st = last_stats(collected).get("controller")
+    if st is not None and "deadline_misses" in st.counters:
+        vals.append(int(st.counters["deadline_misses"]))
+    return max(vals, default=None)
+
+
+# ---------------------------------------------------------------------------------------- tracking
+@dataclass(frozen=True)
+class Tracking:
+    diverged: bool
+    max_error_all_rad: float | None  # max ‖e1‖ over the whole run window (divergence check)
+    rms_tracking_error_rad: float | None
+    max_tracking_error_rad: float | None
+    rms_cross_track_m: float | None
+    max_cross_track_m: float | None
+    samples: int
+
+
+def _cross_track(scenario: Scenario, reference: Any, x: np.ndarray, y: np.ndarray, t_end_s: float) -> np.ndarray:
+    """Adapter over plant_emulator's CrossTrack (as harness/sim.py uses it)."""
+    from plant_emulator.reference import CrossTrack
+
+    try:
+        ct = CrossTrack(scenario.path, reference.path_parameter(t_end_s))
+    except TypeError:  # pragma: no cover - alternative constructor (path, reference)
+        ct = CrossTrack(scenario.path, reference)
+    if hasattr(ct, "distance_m"):
+        return np.asarray(ct.distance_m(x, y), dtype=float)
+    return np.asarray(ct(x, y), dtype=float)
+
+
+def tracking_metrics(scenario: Scenario, truths: Sequence[PlantTruth], t0_ns: int,
+                     t_stop_ns: int | None = None, reference: Any = None) -> Tracking:
+    """Tracking and cross-track metrics of PlantTruth samples (module docstring). Samples before
+    t0_ns or after t_stop_ns are ignored; duplicates (same seq) are counted once."""
+    if reference is None:
+        from plant_emulator.reference import make_reference
+
+        reference = make_reference(scenario.plant, scenario.plant_config, scenario.reference_config)
+    by_seq: dict[int, PlantTruth] = {}
+    for m in truths:
+        if _in_window(m.t_sample_ns, t0_ns, t_stop_ns):
+            by_seq.setdefault(m.seq, m)
+    rows = sorted(by_seq.values(), key=lambda m: m.t_sample_ns)
+    if not rows:
+        return Tracking(False, None, None, None, None, None, 0)
+    t = np.array([(m.t_sample_ns - t0_ns) / 1e9 for m in rows])
+    q = np.array([m.q_rad for m in rows], dtype=float)
+    qd = np.array([reference.sample(float(ti)).q for ti in t], dtype=float)
+    e = np.linalg.norm(q - qd, axis=1)
+    max_all = float(np.max(e))
+    diverged = not math.isfinite(max_all) or max_all > scenario.sim.divergence_error_rad
+    window = t >= scenario.sim.transient_s
+    rms_e = max_e = rms_ct = max_ct = None
+    if np.any(window):
+        rms_e = float(np.sqrt(np.mean(e[window] ** 2)))
+        max_e = float(np.max(e[window]))
+        poses = [m.pose for m in rows]
+        if scenario.plant == "pioneer3dx" and all(p is not None for p in poses):
+            pose = np.array(poses, dtype=float)[window]
+            ct = _cross_track(scenario, reference, pose[:, 0], pose[:, 1], float(t[-1]))
+            rms_ct = float(np.sqrt(np.mean(ct**2)))
+            max_ct = float(np.max(ct))
+    return Tracking(diverged, max_all, rms_e, max_e, rms_ct, max_ct, len(rows))
+
+
+# ---------------------------------------------------------------------------------------- verdict
+def verdict_reasons(scenario: Scenario, facts: RunFacts, tracking: Tracking, commands_applied: int) -> list[str]:
+    """Every reason the run fails (empty list = pass). Supervision reasons come first, as given."""
+    reasons = list(facts.failures)
+    if facts.interrupted:
+        reasons.append("interrupted" + (f" by {facts.interrupt_signal}" if facts.interrupt_signal else ""))
+    if tracking.diverged:
+        reasons.append(f"tracking error diverged: max ‖e1‖ = {tracking.max_error_all_rad:.4g} rad > "
+                       f"sim.divergence_error_rad = {scenario.sim.divergence_error_rad:g} rad")
+    limit = scenario.verdict.max_cross_track_m
+    if tracking.max_cross_track_m is not None and tracking.max_cross_track_m > limit:
+        reasons.append(f"max cross-track {tracking.max_cross_track_m:.4g} m > verdict.max_cross_track_m = {limit:g} m")
+    if commands_applied == 0:
+        reasons.append("no commands were applied by the plant (plant/applied empty)")
+    return reasons
+
+
+def node_t0_ns(collected: Collected, node: str = "plant") -> int | None:
+    """The run-time origin a node reports for itself: an Event from ``node`` whose detail is JSON
+    with an integer ``t0_ns`` (the node's monotonic time on receipt of ``start``). None if absent."""
+    import json
+
+    for m in of_type(collected, Event):
+        if m.node != node or "t0_ns" not in m.detail:
+            continue
+        try:
+            v = json.loads(m.detail).get("t0_ns")
+        except (ValueError, AttributeError):
+            continue
+        if isinstance(v, int) and v > 0:
+            return v
+    return None
+
+
+def controller_t0_ns(collected: Collected, reference: Any, guess_t0_ns: int, samples: int = 9) -> int | None:
+    """The controller's time origin, recovered exactly from its own telemetry.
+
+    The controller evaluates the reference at t = (meas_t_sample_ns − t0)/1e9 and reports the
+    result (ControllerTelemetry.q_ref_rad, with meas_seq; the measurement's t_sample_ns comes from
+    the collected WheelSensors). Solving q^d(t) = q_ref_rad for t by Newton steps along q̇^d (from
+    the guess) gives t0 = meas_t_sample_ns − t; the median over ``samples`` telemetry messages spread
+    over the run, each accepted only if the residual is < 1e-6 rad and the reference moves
+    (‖q̇^d‖ > 1e-3 rad/s). None when nothing qualifies (e.g. no telemetry collected)."""
+    sensors = {m.seq: m.t_sample_ns for m in of_type(collected, WheelSensors)}
+    tel = [m for m in of_type(collected, ControllerTelemetry)
+           if not m.stale_measurement and m.meas_seq in sensors and sensors[m.meas_seq] > guess_t0_ns]
+    if not tel:
+        return None
+    step = max(1, len(tel) // (samples + 1))
+    estimates: list[float] = []
+    for m in tel[step::step][:samples]:
+        meas_ns = sensors[m.meas_seq]
+        target = np.asarray(m.q_ref_rad, dtype=float)
+        t = (meas_ns - guess_t0_ns) / 1e9
+        ok = False
+        for _ in range(12):
+            r = reference.sample(max(t, 0.0))
+            v = np.asarray(r.qd, dtype=float)
+            vv = float(v @ v)
+            if vv < 1e-6 or target.shape != v.shape:
+                break
+            dt = float((target - np.asarray(r.q)) @ v) / vv
+            t += dt
+            if abs(dt) < 1e-10:
+                ok = True
+                break
+        if ok and t > 0.0 and float(np.linalg.norm(np.asarray(reference.sample(t).q) - target)) < 1e-6:
+            estimates.append(meas_ns - t * 1e9)
+    if not estimates:
+        return None
+    return int(round(float(np.median(estimates))))
+
+
+def time_origin(collected: Collected, reference: Any, t_start_ns: int) -> tuple[int, str]:
+    """(t0_ns, source) for the tracking metrics: what the controller tracked against.
+
+    1. a node-reported origin (Event detail {"t0_ns": …} from the controller, then the plant);
+    2. the controller's origin recovered from its telemetry (``controller_t0_ns``);
+    3. the orchestrator's start event (biased by that event's one-way latency, ~1 ms measured)."""
+    for node in ("controller", "plant"):
+        t0 = node_t0_ns(collected, node)
+        if t0 is not None:
+            return t0, f"reported by the {node}"
+    t0 = controller_t0_ns(collected, reference, t_start_ns)
+    if t0 is not None:
+        return t0, f"controller t0 from its telemetry (start event + {(t0 - t_start_ns) / 1e6:.3f} ms)"
+    return t_start_ns, "orchestrator start event"
+
+
+def _with_stats_pids(processes: Mapping[str, ProcessInfo], collected: Collected) -> dict[str, ProcessInfo]:
+    """External nodes get the pid they report in NodeStats."""
+    stats = last_stats(collected)
+    out = {}
+    for name, p in processes.items():
+        st = stats.get(name)
+        if p.pid is None and st is not None and st.pid is not None:
+            p = p.model_copy(update={"pid": st.pid})
+        out[name] = p
+    return out
+
+
+def summarize(scenario: Scenario, collected: Collected, facts: RunFacts, reference: Any = None) -> RunSummary:
+    """The whole RunSummary of one run: metrics from the messages, verdict from the rules.
+
+    The reference is evaluated at t = (t_sample_ns − t0_ns)/1e9 with t0_ns from ``time_origin``:
+    the controller's own origin, so the error is the one the loop actually regulated."""
+    rig = scenario.rig
+    if reference is None:
+        from plant_emulator.reference import make_reference
+
+        reference = make_reference(scenario.plant, scenario.plant_config, scenario.reference_config)
+    timing = timing_metrics(collected, facts.t_start_ns, facts.t_stop_ns)
+    applied = [m for m in of_type(collected, CommandApplied) if _in_window(m.t_sample_ns, facts.t_start_ns, facts.t_stop_ns)]
+    commands_applied = len({m.seq for m in applied}) if facts.t_start_ns is not None else 0
+    truths = of_type(collected, PlantTruth)
+    if facts.t_start_ns is not None:
+        t0, t0_source = time_origin(collected, reference, facts.t_start_ns)
+        tracking = tracking_metrics(scenario, truths, t0, facts.t_stop_ns, reference)
+    else:
+        t0, t0_source = None, "never started"
+        tracking = Tracking(False, None, None, None, None, None, 0)
+    watchdog = sum(1 for m in of_type(collected, Event) if m.kind == "watchdog")
+    reasons = verdict_reasons(scenario, facts, tracking, commands_applied)
+    duration = None
+    if facts.t_start_ns is not None and facts.t_stop_ns is not None:
+        duration = (facts.t_stop_ns - facts.t_start_ns) / 1e9
+    return RunSummary(
+        verdict="fail" if reasons else "pass",
+        reasons=reasons,
+        run_id=facts.run_id,
+        rig=rig,
+        scenario=scenario.model_dump(mode="json"),
+        controller=scenario.controller.kind,
+        plant=scenario.plant,
+        h_s=scenario.h_s,
+        duration_s=duration,
+        t_start_ns=facts.t_start_ns,
+        t_stop_ns=facts.t_stop_ns,
+        t0_ns=t0,
+        t0_source=t0_source,
+        processes=_with_stats_pids(facts.processes, collected),
+        topology=facts.topology,
+        sampling_interval_s=timing["sampling_interval_s"],
+        loop_latency_s=timing["loop_latency_s"],
+        effective_delay_s=timing["effective_delay_s"],
+        measurement_age_s=timing["measurement_age_s"],
+        command_path_s=timing["command_path_s"],
+        messages=message_accounting(collected, rig),
+        deadline_misses=deadline_misses(collected),
+        node_counters={n: dict(st.counters) for n, st in last_stats(collected).items()},
+        commands_applied=commands_applied,
+        watchdog_trips=watchdog,
+        diverged=tracking.diverged,
+        rms_tracking_error_rad=tracking.rms_tracking_error_rad,
+        max_tracking_error_rad=tracking.max_tracking_error_rad,
+        rms_cross_track_m=tracking.rms_cross_track_m,
+        max_cross_track_m=tracking.max_cross_track_m,
+        theory=dict(facts.theory) if facts.theory is not None else None,
+        theory_reason=facts.theory_reason,
+        artifacts={"mcap": None, "report": None},
+        wall_time_s=facts.wall_time_s,
+    )
+
+
+# ---------------------------------------------------------------------------------------- text
+def _fmt(v: Any, digits: int = 4) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return f"{v:.{digits}g}"
+    return str(v)
+
+
+def _table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    cells = [[_fmt(c) for c in row] for row in rows]
+    widths = [max([len(h)] + [len(r[i]) for r in cells]) for i, h in enumerate(headers)]
+
+    def line(items: Sequence[str]) -> str:
+        return "  ".join(s.ljust(w) if i == 0 else s.rjust(w) for i, (s, w) in enumerate(zip(items, widths)))
+
+    return "\n".join([line(headers), line(["-" * w for w in widths]), *(line(r) for r in cells)])
+
+
+def _ms(p: Percentiles | None) -> list[Any]:
+    return ["-", "-", "-"] if p is None else [p.p50 * 1e3, p.p99 * 1e3, p.max * 1e3]
+
+
+def summary_table(s: RunSummary) -> str:
+    """The end-of-run table printed by ``tarc-hil run``."""
+    head = [
+        f"verdict: {s.verdict.upper()}" + ("" if not s.reasons else "  (" + "; ".join(s.reasons) + ")"),
+        f"run {s.run_id}  rig={s.rig}  plant={s.plant}  controller={s.controller}  h={s.h_s:g} s  "
+        f"duration={_fmt(s.duration_s)} s  topology: {s.topology}",
+    ]
+    metrics = _table(["metric", "value"], [
+        ["rms tracking error (rad)", s.rms_tracking_error_rad],
+        ["max tracking error (rad)", s.max_tracking_error_rad],
+        ["rms cross-track (m)", s.rms_cross_track_m],
+        ["max cross-track (m)", s.max_cross_track_m],
+        ["commands applied", s.commands_applied],
+        ["deadline misses", s.deadline_misses],
+        ["watchdog trips", s.watchdog_trips],
+        ["theorem 1 h_max (s)", (s.theory or {}).get("theorem1_h_max_s")],
+        ["theorem 2 h_max (s)", (s.theory or {}).get("theorem2_h_max_s")],
+    ])
+    timing = _table(["timing (ms)", "p50", "p99", "max"], [
+        ["sampling interval", *_ms(s.sampling_interval_s)],
+        ["loop latency", *_ms(s.loop_latency_s)],
+        ["effective delay", *_ms(s.effective_delay_s)],
+        ["  loop = meas. age", *_ms(s.measurement_age_s)],
+        ["       + cmd path", *_ms(s.command_path_s)],
+    ])
+    msgs = _table(["topic", "sent", "received", "rejected", "lost", "consumer"],
+                  [[t, c.sent, c.received, c.rejected, c.lost, c.consumer] for t, c in s.messages.items()])
+    procs = _table(["process", "pid", "exit code"],
+                   [[n, "external" if p.external else p.pid, p.exit_code] for n, p in s.processes.items()])
+    return "\n\n".join(["\n".join(head), metrics, timing, msgs, procs])

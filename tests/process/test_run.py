@@ -1,0 +1,352 @@
+"""`tarc-hil run` end to end with real OS processes and real Zenoh sessions (issue 4).
+
+No wall-clock assertions: every wait is on a condition (a line on the orchestrator's stderr, a file,
+a process exit) with a generous timeout. Runs use a unique rig and a fresh out dir each, so they
+may run concurrently with anything else on the machine.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+
+from harness.orchestrator import ManagedProcess, launcher_argv, pids_alive, stop_processes
+from harness.summary import RunSummary
+
+REPO = Path(__file__).resolve().parents[2]
+RUN_TIMEOUT_S = 120.0
+
+
+def _nodes_available() -> str | None:
+    try:
+        import harness.node  # noqa: F401
+        import controller.node  # noqa: F401
+        import plant_emulator.node  # noqa: F401
+    except ImportError as exc:
+        return f"the node processes are not available yet ({exc})"
+    return None
+
+
+needs_nodes = pytest.mark.skipif(_nodes_available() is not None, reason=str(_nodes_available()))
+
+
+def wait_for(cond, timeout_s: float, what: str, period_s: float = 0.02):
+    deadline = time.monotonic() + timeout_s
+    while True:
+        v = cond()
+        if v:
+            return v
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+        time.sleep(period_s)
+
+
+def run_processes(marker: str) -> list[int]:
+    """Live processes whose command line contains ``marker`` (the run's out dir): a /proc scan."""
+    found = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit() or int(d.name) == os.getpid():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if marker in cmd:
+            found.append(int(d.name))
+    return pids_alive(found)
+
+
+class Orch:
+    """``python -m harness.cli run …`` as a subprocess, its stderr lines in a queue."""
+
+    def __init__(self, tmp: Path, *args: str, rig: str | None = None, duration_s: float = 6.0) -> None:
+        self.rig = rig or f"t{uuid.uuid4().hex[:10]}"
+        self.out = tmp / f"run-{self.rig}"
+        argv = [sys.executable, "-m", "harness.cli", "run", "--duration", str(duration_s), "--rig", self.rig,
+                "--out", str(self.out), *args]
+        self.proc = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                     env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        self.lines: queue.Queue[str] = queue.Queue()
+        self.stderr: list[str] = []
+        self.stdout = ""
+        self._t_err = threading.Thread(target=self._read_err, daemon=True)
+        self._t_err.start()
+        self._t_out = threading.Thread(target=self._read_out, daemon=True)
+        self._t_out.start()
+
+    def _read_err(self) -> None:
+        assert self.proc.stderr is not None
+        for line in self.proc.stderr:
+            self.stderr.append(line)
+            self.lines.put(line)
+
+    def _read_out(self) -> None:
+        assert self.proc.stdout is not None
+        self.stdout = self.proc.stdout.read()
+
+    def wait_line(self, needle: str, timeout_s: float = 60.0) -> str:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise AssertionError(f"no stderr line containing {needle!r}; got:\n{''.join(self.stderr)}")
+            try:
+                line = self.lines.get(timeout=min(left, 0.5))
+            except queue.Empty:
+                if self.proc.poll() is not None and self.lines.empty():
+                    raise AssertionError(f"orchestrator exited ({self.proc.returncode}) before {needle!r}:\n"
+                                         f"{''.join(self.stderr)}") from None
+                continue
+            if needle in line:
+                return line
+
+    def node_pids(self) -> dict[str, int]:
+        pids = {}
+        for line in self.stderr:
+            if line.startswith("node ") and ": pid " in line:
+                name, rest = line[len("node "):].split(": pid ", 1)
+                pids[name] = int(rest.split()[0])
+        return pids
+
+    def finish(self, timeout_s: float = RUN_TIMEOUT_S) -> int:
+        try:
+            code = self.proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            raise
+        self._t_err.join(timeout=10)
+        self._t_out.join(timeout=10)
+        return code
+
+    def summary(self) -> RunSummary:
+        return RunSummary.model_validate(json.loads((self.out / "summary.json").read_text()))
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(timeout=30)
+
+
+@pytest.fixture
+def orchs():
+    started: list[Orch] = []
+    yield started
+    for o in started:
+        o.kill()
+        for pid in run_processes(str(o.out)):  # never leave anything behind, even on failure
+            os.kill(pid, signal.SIGKILL)
+
+
+def assert_no_orphans(o: Orch, pids: dict[str, int]) -> None:
+    assert pids_alive(pids.values()) == [], f"node processes still alive: {pids}"
+    assert run_processes(str(o.out)) == []
+
+
+# ------------------------------------------------------------------------------ full runs
+@pytest.mark.process
+@needs_nodes
+def test_default_run_passes_with_separate_processes(tmp_path, orchs):
+    o = Orch(tmp_path, duration_s=6.0)
+    orchs.append(o)
+    code = o.finish()
+    assert code == 0, "".join(o.stderr) + o.stdout
+    s = o.summary()
+    assert s.verdict == "pass" and s.reasons == []
+    pids = {name: p.pid for name, p in s.processes.items()}
+    assert set(pids) == {"plant", "controller"}
+    assert len(set(pids.values()) | {o.proc.pid}) == 3, pids  # plant, controller, orchestrator: three processes
+    assert all(p.exit_code == 0 for p in s.processes.values()), s.processes
+    assert s.commands_applied > 0 and s.loop_latency_s is not None and s.effective_delay_s is not None
+    assert s.messages["cmd/wheel_torque"].sent > 0 and s.messages["sensors/wheels"].received > 0
+    assert all(c.lost >= 0 for c in s.messages.values())
+    assert s.rms_tracking_error_rad is not None and s.max_cross_track_m is not None
+    assert s.scenario["rig"] == o.rig and s.scenario["duration_s"] == 6.0
+    assert "verdict: PASS" in o.stdout
+    assert_no_orphans(o, pids)
+
+
+@pytest.mark.process
+@needs_nodes
+@pytest.mark.parametrize("victim", ["plant", "controller"])
+def test_sigkill_of_a_node_fails_the_run_naming_it(tmp_path, orchs, victim):
+    o = Orch(tmp_path, duration_s=60.0)
+    orchs.append(o)
+    o.wait_line("start: run for")
+    pids = o.node_pids()
+    assert set(pids) == {"plant", "controller"}
+    os.kill(pids[victim], signal.SIGKILL)
+    code = o.finish()
+    assert code == 1, "".join(o.stderr)
+    s = o.summary()
+    assert s.verdict == "fail"
+    assert any(r.startswith(f"node {victim}") and "SIGKILL" in r for r in s.reasons), s.reasons
+    assert s.duration_s is not None and s.duration_s < 60.0  # ended by the failure, not by the clock
+    assert s.processes[victim].exit_code == -signal.SIGKILL
+    assert_no_orphans(o, pids)
+
+
+@pytest.mark.process
+@needs_nodes
+def test_hung_node_is_detected_by_its_heartbeat(tmp_path, orchs):
+    o = Orch(tmp_path, duration_s=60.0)
+    orchs.append(o)
+    o.wait_line("start: run for")
+    pids = o.node_pids()
+    os.kill(pids["controller"], signal.SIGSTOP)
+    try:
+        code = o.finish()
+    finally:
+        if pids_alive([pids["controller"]]):
+            os.kill(pids["controller"], signal.SIGCONT)
+    assert code == 1
+    s = o.summary()
+    assert any(r.startswith("node controller hung") for r in s.reasons), s.reasons
+    assert_no_orphans(o, pids)
+
+
+@pytest.mark.process
+@needs_nodes
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_sigint_or_sigterm_to_the_orchestrator_stops_cleanly(tmp_path, orchs, sig):
+    o = Orch(tmp_path, duration_s=60.0)
+    orchs.append(o)
+    o.wait_line("start: run for")
+    pids = o.node_pids()
+    o.proc.send_signal(sig)
+    code = o.finish()
+    assert code == 1, "".join(o.stderr)  # documented: interrupted = verdict fail, exit 1, summary written
+    s = o.summary()
+    assert s.verdict == "fail" and f"interrupted by {sig.name}" in s.reasons
+    assert all(p.exit_code is not None for p in s.processes.values())
+    assert_no_orphans(o, pids)
+
+
+@pytest.mark.process
+@needs_nodes
+def test_two_concurrent_runs_with_different_rigs_both_pass(tmp_path, orchs):
+    a = Orch(tmp_path, duration_s=6.0)
+    b = Orch(tmp_path, duration_s=6.0)
+    orchs.extend([a, b])
+    codes = [a.finish(), b.finish()]
+    assert codes == [0, 0], "".join(a.stderr) + "".join(b.stderr)
+    sa, sb = a.summary(), b.summary()
+    assert sa.rig != sb.rig and sa.verdict == sb.verdict == "pass"
+    assert set(p.pid for p in sa.processes.values()).isdisjoint(p.pid for p in sb.processes.values())
+
+
+# ------------------------------------------------------------------------------ configuration errors
+@pytest.mark.process
+@pytest.mark.parametrize("args, needles", [
+    (["--h", "-0.5"], ["h_s", "-0.5"]),
+    (["--set", "verdict.max_cross_track_m=-1"], ["verdict.max_cross_track_m", "-1"]),
+    (["--can", "vcan0"], ["--can", "vcan0"]),
+    (["--external", "bridge"], ["--external", "bridge"]),
+])
+def test_invalid_configuration_exits_2_naming_the_value(tmp_path, args, needles):
+    res = subprocess.run([sys.executable, "-m", "harness.cli", "run", "--out", str(tmp_path / "x"), *args],
+                         cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2, res.stderr
+    assert "configuration error" in res.stderr
+    for n in needles:
+        assert n in res.stderr
+    assert not (tmp_path / "x" / "summary.json").exists()
+
+
+@pytest.mark.process
+@pytest.mark.parametrize("role", ["bridge", "link", "recorder"])
+def test_node_not_available_yet_exits_2(role):
+    res = subprocess.run([sys.executable, "-m", "harness.cli", "node", role, "--scenario", "x.toml"],
+                         cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2
+    assert "not available yet" in res.stderr and role in res.stderr
+
+
+# ------------------------------------------------------------------------------ process management (dummy children)
+def _script(tmp: Path, name: str, body: str) -> Path:
+    p = tmp / f"{name}.py"
+    p.write_text(textwrap.dedent(body))
+    return p
+
+
+@pytest.mark.process
+def test_stop_escalates_to_sigkill_when_sigterm_is_ignored(tmp_path):
+    ready = tmp_path / "ready"
+    script = _script(tmp_path, "stubborn", f"""
+        import signal, time, pathlib
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        pathlib.Path({str(ready)!r}).write_text("x")
+        time.sleep(120)
+    """)
+    p = ManagedProcess("stubborn", [sys.executable, str(script)], tmp_path / "stubborn.log").start()
+    wait_for(ready.exists, 30, "the child to ignore SIGTERM")
+    stop_processes([p], grace_s=0.3)
+    assert p.exit_code() == -signal.SIGKILL
+    assert pids_alive([p.pid]) == []
+
+
+@pytest.mark.process
+def test_clean_child_exits_on_sigterm_and_group_is_killed(tmp_path):
+    gpid_file = tmp_path / "gpid"
+    script = _script(tmp_path, "parent", f"""
+        import pathlib, subprocess, sys, time
+        g = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"])
+        pathlib.Path({str(gpid_file)!r}).write_text(str(g.pid))
+        time.sleep(120)
+    """)
+    p = ManagedProcess("parent", [sys.executable, str(script)], tmp_path / "parent.log").start()
+    assert os.getpgid(p.pid) == p.pid != os.getpgid(0)  # its own process group
+    gpid = int(wait_for(lambda: gpid_file.exists() and gpid_file.read_text(), 30, "the grandchild pid"))
+    assert os.getpgid(gpid) == p.pid
+    stop_processes([p], grace_s=5.0)
+    assert p.exit_code() == -signal.SIGTERM
+    wait_for(lambda: pids_alive([gpid]) == [], 10, "the grandchild to die with its group")
+
+
+@pytest.mark.process
+def test_children_die_with_the_orchestrator_pdeathsig(tmp_path):
+    ready = tmp_path / "sleeper-ready"
+    (tmp_path / "sleeper.py").write_text(f"import pathlib, time\npathlib.Path({str(ready)!r}).write_text('x')\n"
+                                         "time.sleep(120)\n")
+    cpid_file = tmp_path / "cpid"
+    script = _script(tmp_path, "orch", f"""
+        import pathlib, sys, time
+        sys.path.insert(0, {str(REPO)!r})
+        from harness.orchestrator import ManagedProcess, launcher_argv
+        p = ManagedProcess("sleeper", launcher_argv("sleeper", [])).start()
+        pathlib.Path({str(cpid_file)!r}).write_text(str(p.pid))
+        time.sleep(120)
+    """)
+    env = {**os.environ, "PYTHONPATH": f"{tmp_path}{os.pathsep}{REPO}"}
+    orch = subprocess.Popen([sys.executable, str(script)], env=env)
+    try:
+        cpid = int(wait_for(lambda: cpid_file.exists() and cpid_file.read_text(), 30, "the child pid"))
+        wait_for(ready.exists, 30, "the child to run its module (past the launcher's prctl)")
+        assert os.getpgid(cpid) == cpid  # own process group: only PR_SET_PDEATHSIG can take it down
+        orch.kill()
+        orch.wait(timeout=10)
+        wait_for(lambda: pids_alive([cpid]) == [], 10, "PR_SET_PDEATHSIG to kill the orphan")
+    finally:
+        if orch.poll() is None:
+            orch.kill()
+
+
+@pytest.mark.process
+def test_launcher_runs_module_with_args(tmp_path):
+    (tmp_path / "echoargs.py").write_text("import sys, pathlib\npathlib.Path(sys.argv[1]).write_text(' '.join(sys.argv))\n")
+    out = tmp_path / "args.txt"
+    env = {**os.environ, "PYTHONPATH": f"{tmp_path}{os.pathsep}{REPO}"}
+    p = ManagedProcess("echo", launcher_argv("echoargs", [str(out), "--x", "1"]), env=env).start()
+    wait_for(lambda: p.exit_code() is not None, 30, "the launcher to exit")
+    assert p.reap() == 0
+    assert out.read_text().endswith(f"{out} --x 1")
