@@ -170,7 +170,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 # ----------------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="tarc-hil", description=__doc__.splitlines()[0] if __doc__ else None)
+    parser = argparse.ArgumentParser(
+        prog="tarc-hil",
+        description="Hardware-in-the-loop test harness for the TARC controller of Roy & Kar "
+        "(with TDC, F-TDC and ASMC baselines): in-process sim, theory, distributed runs over Zenoh.",
+        epilog="exit codes: 0 success/pass, 1 failure (verdict fail, diverged), 2 configuration error",
+    )
     parser.add_argument("--version", action="version", version=f"tarc-hil {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
