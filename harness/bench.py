@@ -16,7 +16,7 @@ import numpy as np
 from controller import make_law
 from controller.errors import ConfigError
 from controller.types import RefSample
-from harness.report_text import table
+from harness.tables import table
 from harness.scenario import Scenario
 from plant_emulator import make_plant, make_reference
 

@@ -50,6 +50,7 @@ from harness.messages import (
     WheelSensors,
 )
 from harness.scenario import Scenario
+from harness.tables import fmt, table
 
 CONSUMERS: dict[str, str] = {"sensors/wheels": "controller", "cmd/wheel_torque": "plant"}
 """Topic -> the node whose NodeStats count its receipts; every other topic is consumed (only) by the
@@ -541,26 +542,6 @@ def summarize(scenario: Scenario, collected: Collected, facts: RunFacts, referen
 
 
 # ---------------------------------------------------------------------------------------- text
-def _fmt(v: Any, digits: int = 4) -> str:
-    if v is None:
-        return "-"
-    if isinstance(v, bool):
-        return "yes" if v else "no"
-    if isinstance(v, float):
-        return f"{v:.{digits}g}"
-    return str(v)
-
-
-def _table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
-    cells = [[_fmt(c) for c in row] for row in rows]
-    widths = [max([len(h)] + [len(r[i]) for r in cells]) for i, h in enumerate(headers)]
-
-    def line(items: Sequence[str]) -> str:
-        return "  ".join(s.ljust(w) if i == 0 else s.rjust(w) for i, (s, w) in enumerate(zip(items, widths)))
-
-    return "\n".join([line(headers), line(["-" * w for w in widths]), *(line(r) for r in cells)])
-
-
 def _ms(p: Percentiles | None) -> list[Any]:
     return ["-", "-", "-"] if p is None else [p.p50 * 1e3, p.p99 * 1e3, p.max * 1e3]
 
@@ -570,9 +551,9 @@ def summary_table(s: RunSummary) -> str:
     head = [
         f"verdict: {s.verdict.upper()}" + ("" if not s.reasons else "  (" + "; ".join(s.reasons) + ")"),
         f"run {s.run_id}  rig={s.rig}  plant={s.plant}  controller={s.controller}  h={s.h_s:g} s  "
-        f"duration={_fmt(s.duration_s)} s  topology: {s.topology}",
+        f"duration={fmt(s.duration_s)} s  topology: {s.topology}",
     ]
-    metrics = _table(["metric", "value"], [
+    metrics = table(["metric", "value"], [
         ["rms tracking error (rad)", s.rms_tracking_error_rad],
         ["max tracking error (rad)", s.max_tracking_error_rad],
         ["rms cross-track (m)", s.rms_cross_track_m],
@@ -583,15 +564,15 @@ def summary_table(s: RunSummary) -> str:
         ["theorem 1 h_max (s)", (s.theory or {}).get("theorem1_h_max_s")],
         ["theorem 2 h_max (s)", (s.theory or {}).get("theorem2_h_max_s")],
     ])
-    timing = _table(["timing (ms)", "p50", "p99", "max"], [
+    timing = table(["timing (ms)", "p50", "p99", "max"], [
         ["sampling interval", *_ms(s.sampling_interval_s)],
         ["loop latency", *_ms(s.loop_latency_s)],
         ["effective delay", *_ms(s.effective_delay_s)],
         ["  loop = meas. age", *_ms(s.measurement_age_s)],
         ["       + cmd path", *_ms(s.command_path_s)],
     ])
-    msgs = _table(["topic", "sent", "received", "rejected", "lost", "consumer"],
+    msgs = table(["topic", "sent", "received", "rejected", "lost", "consumer"],
                   [[t, c.sent, c.received, c.rejected, c.lost, c.consumer] for t, c in s.messages.items()])
-    procs = _table(["process", "pid", "exit code"],
+    procs = table(["process", "pid", "exit code"],
                    [[n, "external" if p.external else p.pid, p.exit_code] for n, p in s.processes.items()])
     return "\n\n".join(["\n".join(head), metrics, timing, msgs, procs])
