@@ -50,16 +50,6 @@ def _netns_unavailable() -> str | None:
     return None
 
 
-def _nodes_unavailable() -> str | None:
-    try:
-        import controller.node  # noqa: F401
-        import harness.node  # noqa: F401
-        import plant_emulator.node  # noqa: F401
-    except ImportError as exc:
-        return f"the node processes are not available yet ({exc})"
-    return None
-
-
 @pytest.fixture
 def netns_pair():
     reason = _netns_unavailable()
@@ -113,7 +103,6 @@ class _Lines:
 
 
 @pytest.mark.multihost
-@pytest.mark.skipif(_nodes_unavailable() is not None, reason=str(_nodes_unavailable()))
 def test_plant_and_controller_in_separate_namespaces(netns_pair, tmp_path):
     ns_a, ns_b = netns_pair
     rig = f"mh{uuid.uuid4().hex[:8]}"

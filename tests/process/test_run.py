@@ -28,19 +28,6 @@ REPO = Path(__file__).resolve().parents[2]
 RUN_TIMEOUT_S = 120.0
 
 
-def _nodes_available() -> str | None:
-    try:
-        import harness.node  # noqa: F401
-        import controller.node  # noqa: F401
-        import plant_emulator.node  # noqa: F401
-    except ImportError as exc:
-        return f"the node processes are not available yet ({exc})"
-    return None
-
-
-needs_nodes = pytest.mark.skipif(_nodes_available() is not None, reason=str(_nodes_available()))
-
-
 def wait_for(cond, timeout_s: float, what: str, period_s: float = 0.02):
     deadline = time.monotonic() + timeout_s
     while True:
@@ -155,7 +142,6 @@ def assert_no_orphans(o: Orch, pids: dict[str, int]) -> None:
 
 # ------------------------------------------------------------------------------ full runs
 @pytest.mark.process
-@needs_nodes
 def test_default_run_passes_with_separate_processes(tmp_path, orchs):
     o = Orch(tmp_path, duration_s=6.0)
     orchs.append(o)
@@ -177,7 +163,6 @@ def test_default_run_passes_with_separate_processes(tmp_path, orchs):
 
 
 @pytest.mark.process
-@needs_nodes
 @pytest.mark.parametrize("victim", ["plant", "controller"])
 def test_sigkill_of_a_node_fails_the_run_naming_it(tmp_path, orchs, victim):
     o = Orch(tmp_path, duration_s=60.0)
@@ -197,7 +182,6 @@ def test_sigkill_of_a_node_fails_the_run_naming_it(tmp_path, orchs, victim):
 
 
 @pytest.mark.process
-@needs_nodes
 def test_hung_node_is_detected_by_its_heartbeat(tmp_path, orchs):
     o = Orch(tmp_path, duration_s=60.0)
     orchs.append(o)
@@ -216,7 +200,6 @@ def test_hung_node_is_detected_by_its_heartbeat(tmp_path, orchs):
 
 
 @pytest.mark.process
-@needs_nodes
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_sigint_or_sigterm_to_the_orchestrator_stops_cleanly(tmp_path, orchs, sig):
     o = Orch(tmp_path, duration_s=60.0)
@@ -233,7 +216,6 @@ def test_sigint_or_sigterm_to_the_orchestrator_stops_cleanly(tmp_path, orchs, si
 
 
 @pytest.mark.process
-@needs_nodes
 def test_two_concurrent_runs_with_different_rigs_both_pass(tmp_path, orchs):
     a = Orch(tmp_path, duration_s=6.0)
     b = Orch(tmp_path, duration_s=6.0)
