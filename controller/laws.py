@@ -68,12 +68,10 @@ class _LawBase:
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
-        """Forget all history: empty window, τ_h = 0, no valid q̈ estimate, telemetry zeroed."""
+        """Forget all history: empty window, τ_h = 0, telemetry zeroed."""
         self._win.clear()
         z = self._zeros
         self._tau_h = z.copy()
-        self._qddot_h = z.copy()
-        self._qddot_h_valid = False
         self._t_prev: float | None = None
         self._e = z.copy()
         self._edot = z.copy()
@@ -198,10 +196,15 @@ class Ftdc(_LawBase):
         N̂ = τ_h − M̂ q̈̂_h                     (h hat new)
 
     The paper prints u_h in (h hat new); following (approx) and DESIGN §4 we use the applied torque
-    τ_h. q̈̂_h is the Lemma-1 estimate computed at the previous sample. The estimator uses the
-    samples of the last ``estimator.window_s`` seconds. Fallback: while that window holds fewer than
-    Λ+1 samples (start-up, or a gap in the data) q̇̂, q̈̂ come from backward differences as in
-    :class:`Tdc`; N̂ = 0 until a q̈ estimate from the previous sample exists.
+    τ_h. Sampled-data reading of q̈̂_h: τ_h is held over [t−h, t) (zero-order hold), so the
+    acceleration estimate that contains its effect is the Lemma-1 estimate computed from the
+    samples up to q(t), i.e. at the current sample (with Λ+1 = 3 samples it is the second divided
+    difference centred at t−h, exactly TDC's q̈_h). The literal alternative, the estimate computed
+    at the previous sample, sees none of τ_h's effect and adds a sample of delay: with it F-TDC and
+    TARC diverged on a double integrator with M̂ = M (tests/unit/test_laws.py checks that they now
+    converge there). The estimator uses the samples of the last ``estimator.window_s`` seconds.
+    Fallback: while that window holds fewer than Λ+1 samples (start-up, or a gap in the data)
+    q̇̂, q̈̂ come from backward differences as in :class:`Tdc`; N̂ = 0 until a q̈ estimate exists.
     """
 
     name = "ftdc"
@@ -224,9 +227,7 @@ class Ftdc(_LawBase):
         e = q - ref.q
         edot = qdot - ref.qd
         u = ref.qdd - self._k1 @ e - self._k2 @ edot
-        n_hat = self._tau_h - self._m_hat @ self._qddot_h if self._qddot_h_valid else self._zeros
-        self._qddot_h = qddot
-        self._qddot_h_valid = valid
+        n_hat = self._tau_h - self._m_hat @ qddot if valid else self._zeros
         self._e, self._edot, self._qdot, self._qddot, self._n_hat = e, edot, qdot, qddot, n_hat
         return self._m_hat @ u + n_hat, dt
 

@@ -46,29 +46,31 @@ class AsmcParams(BaseModel):
     """ASMC-only parameters (see controller.config.AsmcConfig)."""
 
     model_config = _FROZEN
-    lambda_s: MatrixSpec = 20.0
+    lambda_s: MatrixSpec = 40.0
     c_bar: float = 50.0
     gamma: float = 0.01
     c_hat0: float = 0.01
     threshold: Literal["fixed", "sampling"] = "fixed"
     rho: float = 0.05
-    epsilon: float = 0.3
+    epsilon: float = 1.0
     derivative: Literal["backward", "algebraic"] = "backward"
 
 
 class EstimatorSection(BaseModel):
-    """Lemma-1 estimator of F-TDC/TARC: Λ and ς. window_s None = Λ·h (auto: the shortest window holding Λ+1 samples).
+    """Lemma-1 estimator of F-TDC/TARC: Λ and ς. window_s None = (Λ + ½)·h (auto).
 
-    Measured on our emulator (README): longer windows smooth the estimate, but their lag
-    destabilises the time-delay estimate N̂ = τ_h − M̂ q̈̂_h unless M̂ is well below M.
+    The auto window holds Λ+1 samples with half a sample of slack for jitter. With exactly Λ+1
+    samples the moment conditions fix the weights, so the estimate is the exact finite-difference
+    one (no smoothing). Measured on our emulator (README): windows of 3.5·h or more smooth the
+    estimate, but their lag destabilises the time-delay estimate N̂ = τ_h − M̂ q̈̂ at M̂ = nominal.
     """
 
     model_config = _FROZEN
     lam: int = Field(2, description="Λ, polynomial degree (>= 2)")
-    window_s: float | None = Field(None, description="ς, s; None = Λ·h")
+    window_s: float | None = Field(None, description="ς, s; None = (Λ + ½)·h")
 
     def resolve(self, h_s: float) -> EstimatorParams:
-        window = self.window_s if self.window_s is not None else self.lam * h_s
+        window = self.window_s if self.window_s is not None else (self.lam + 0.5) * h_s
         return EstimatorParams(lam=self.lam, window_s=window)
 
 
@@ -80,7 +82,7 @@ class ControllerSection(BaseModel):
     k1: MatrixSpec = Field(25.0, description="K1, 1/s²")
     k2: MatrixSpec = Field(10.0, description="K2, 1/s")
     m_hat: MatrixSpec | Literal["nominal"] = "nominal"
-    m_hat_scale: float = Field(0.5, gt=0.0, description="M̂ = m_hat_scale · (nominal or given M̂); TDC practice: M̂ below M")
+    m_hat_scale: float = Field(1.0, gt=0.0, description="M̂ = m_hat_scale · (nominal or given M̂); TDC practice: M̂ below M")
     torque_limit_nm: float | None = Field(None, description="law-side limit; None = the plant's actuator limit")
     estimator: EstimatorSection = EstimatorSection()
     tarc: TarcParams = TarcParams()

@@ -61,7 +61,7 @@ class PlantState:
     t_s: plant time, s; q: positions, rad; qdot: rates, rad/s; qddot: accelerations, rad/s²,
     evaluated from the equations of motion at (t_s, q, qdot) with the held torque;
     tau_applied_nm: torque actually applied (after saturation), N·m; saturated: True where the
-    command was clipped; pose: (x_m, y_m, phi_rad) of the axle midpoint for the WMR, None for the
+    actuator is at its limit (|τ_cmd| >= limit: clipped here, or already clipped by the law); pose: (x_m, y_m, phi_rad) of the axle midpoint for the WMR, None for the
     arm; disturbance_nm: d(t_s), N·m.
     """
 
@@ -186,8 +186,8 @@ class _TwoAxisPlant:
         if not (math.isfinite(dt) and dt >= 0.0):
             raise PlantInputError(f"dt_s={dt_s!r}: must be finite and >= 0")
         lim = self._limit
-        s0 = abs(t0) > lim
-        s1 = abs(t1) > lim
+        s0 = abs(t0) >= lim  # at the limit (a law clipping to it exactly) counts as saturated
+        s1 = abs(t1) >= lim
         if s0:
             t0 = math.copysign(lim, t0)
         if s1:

@@ -67,9 +67,9 @@ def simulate(
     return np.array(errs), np.array(taus)
 
 
-# F-TDC/TARC: the Lemma-1 q̈̂ is a delayed, smoothed acceleration, so the time-delay-estimation
-# loop needs M̂ below M (here M̂ = M/2); TDC with exact backward differences tolerates M̂ = M.
-M_HAT_FTDC = [0.75, 0.4]
+# M̂ = M for every law: with q̈̂ estimated at the current sample (see Ftdc's docstring) the
+# time-delay estimate of F-TDC/TARC is as well-behaved as TDC's.
+M_HAT_FTDC = [1.5, 0.8]
 EST = EstimatorParams(lam=2, window_s=0.02)
 
 
@@ -90,6 +90,15 @@ def test_each_law_converges_nominally(law) -> None:
     assert errs[-100:].max() < 2e-2
     tel = law.telemetry
     assert tel.tau_nm.shape == (2,) and tel.e.shape == (2,)
+
+
+@pytest.mark.parametrize("window_s", [0.02, 0.03])
+@pytest.mark.parametrize("cls,cfg_cls", [(Ftdc, FtdcConfig), (Tarc, TarcConfig)], ids=["ftdc", "tarc"])
+def test_lemma1_laws_converge_with_exact_inertia_and_longer_windows(cls, cfg_cls, window_s) -> None:
+    """Regression: with the previous sample's q̈̂ in N̂ these diverged (‖e‖ ~ 1e26) at M̂ = M."""
+    law = cls(cfg_cls(h_s=H_S, m_hat=[1.5, 0.8], estimator=EstimatorParams(lam=2, window_s=window_s)))
+    errs, _ = simulate(law)
+    assert errs[-100:].max() < 2e-2
 
 
 def test_laws_generic_dimension_three() -> None:

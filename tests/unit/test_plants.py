@@ -188,6 +188,8 @@ def test_saturation_clips_and_flags() -> None:
         s = plant.state
         np.testing.assert_array_equal(s.tau_applied_nm, [lim * 0.5, -lim])
         np.testing.assert_array_equal(s.saturated, [False, True])
+        plant.advance(np.array([lim, -lim * 0.99]), 0.001)  # exactly at the limit: saturated
+        np.testing.assert_array_equal(plant.state.saturated, [True, False])
     # the clipped torque is what acts: same motion as commanding the limit
     a, b = _ideal_wmr(), _ideal_wmr()
     a.advance(np.array([100.0, -50.0]), 0.1)

@@ -41,8 +41,8 @@ def test_toml_then_overrides(tmp_path: Path) -> None:
 
 def test_auto_estimator_window_follows_h() -> None:
     s = load_scenario(overrides={"h_s": 0.05})
-    assert s.law_config(np.eye(2)).estimator.window_s == pytest.approx(0.1)
-    assert load_scenario().law_config(np.eye(2)).estimator.window_s == pytest.approx(0.02)
+    assert s.law_config(np.eye(2)).estimator.window_s == pytest.approx(0.125)
+    assert load_scenario().law_config(np.eye(2)).estimator.window_s == pytest.approx(0.025)
 
 
 @pytest.mark.parametrize(

@@ -66,6 +66,15 @@ def test_default_scenario_bounded_for_all_laws_and_cross_track_reported() -> Non
     assert by["tdc"].final_c_hat is None and by["ftdc"].final_c_hat is None
 
 
+def test_saturated_fraction_counts_torque_at_the_limit() -> None:
+    r = run_sim(load_scenario(overrides={"duration_s": 3.0, "sim.initial_error_rad": 6.0}), keep_trace=True)
+    assert r.trace is not None
+    limit = load_scenario().pioneer3dx.torque_limit_nm
+    at_limit = np.any(np.abs(r.trace.tau_nm) >= limit, axis=1)
+    assert at_limit.any() and r.saturated_fraction == pytest.approx(at_limit.mean())
+    assert run_sim(load_scenario(overrides={"duration_s": 3.0})).saturated_fraction == 0.0
+
+
 def test_same_seed_same_result_other_seed_differs() -> None:
     sc = load_scenario(overrides={"duration_s": 4.0})
     a, b = run_sim(sc), run_sim(sc)
