@@ -130,18 +130,23 @@ def cmd_theory(args: argparse.Namespace) -> int:
 
         empirical_fn = empirical_margin
     if args.omega_sweep:
-        omegas = [float(w) for w in args.omega_sweep.split(",")]
+        try:
+            omegas = [float(w) for w in args.omega_sweep.split(",")]
+        except ValueError:
+            raise ConfigError("--omega-sweep", args.omega_sweep, "must be comma-separated numbers (rad/s)") from None
         rows = theory_sweep(omegas, args.zeta, args.lam, args.varsigma, empirical_fn=empirical_fn)
         if args.json:
             _print_json(rows)
         else:
             print(format_sweep_markdown(rows))
         return EXIT_OK
+    n = args.n
     if args.gains_file:
         k1, k2 = load_gain_file(args.gains_file)
+        n = int(k1.shape[0])
     else:
         k1, k2 = args.k1, args.k2
-    report = theory_report(k1, k2, n=args.n, lam=args.lam, varsigma=args.varsigma,
+    report = theory_report(k1, k2, n=n, lam=args.lam, varsigma=args.varsigma,
                            empirical=args.empirical, empirical_fn=empirical_fn)
     if args.json:
         _print_json(report)
@@ -192,10 +197,12 @@ def build_parser() -> argparse.ArgumentParser:
     p_th.add_argument("--k1", type=float, default=25.0, help="K1 (scalar times identity), 1/s²")
     p_th.add_argument("--k2", type=float, default=10.0, help="K2 (scalar times identity), 1/s")
     p_th.add_argument("--gains-file", metavar="FILE", help="JSON or TOML file with matrices k1, k2")
-    p_th.add_argument("--n", type=int, default=2, help="plant dimension for scalar gains")
+    p_th.add_argument("--n", type=int, default=2, help="plant dimension for scalar gains (a gains file sets its own)")
     p_th.add_argument("--lambda", type=int, dest="lam", default=2, help="Λ of Lemma 1")
     p_th.add_argument("--varsigma", type=float, default=0.03, help="ς of Lemma 1, s")
-    p_th.add_argument("--empirical", action="store_true", help="also bisect the largest h at which each law stays bounded in the sim")
+    p_th.add_argument("--empirical", action="store_true",
+                      help="also bisect the largest h at which each law stays bounded in the default sim scenario "
+                      "(its estimator window follows h: ς = (Λ + ½)·h, not --varsigma)")
     p_th.add_argument("--omega-sweep", metavar="W1,W2,…", help="table over K1 = ω², K2 = 2ζω for these ω")
     p_th.add_argument("--zeta", type=float, default=1.0, help="ζ for --omega-sweep")
     p_th.add_argument("--json", action="store_true")

@@ -129,14 +129,16 @@ def theory_report(
         "theorem1": {
             "h_max_s": float(t1.h_max_s),
             "lambda_min": float(t1.lambda_min),
-            "certificate": {"Q": _mat(c1.Q), "D": _mat(c1.D), "beta": float(c1.beta), "xi": float(c1.xi)},
+            "certificate": {"Q": _mat(c1.Q), "D": _mat(c1.D), "beta": float(c1.beta), "xi": float(c1.xi),
+                            "P": _mat(c1.P)},
         },
         "theorem2": {
             "h_max_s": float(t2.h_max_s),
             "lambda_min": _f(t2.lambda_min),
             "certificate": None
             if c2 is None
-            else {"Q": _mat(c2.Q), "D": _mat(c2.D), "L": _mat(c2.L), "beta": float(c2.beta), "xi": float(c2.xi)},
+            else {"Q": _mat(c2.Q), "D": _mat(c2.D), "L": _mat(c2.L), "beta": float(c2.beta), "xi": float(c2.xi),
+                  "P": _mat(c2.P)},
             "reason": t2.reason,
         },
         "exact_delay_margin_s": _f(exact),

@@ -58,3 +58,16 @@ def test_parse_sweep_errors() -> None:
     for bad in ("h_s", "=1,2", "h_s=", "h_s=1,,2"):
         with pytest.raises(ConfigError):
             parse_sweep(bad)
+
+
+def test_theory_gains_file_sets_dimension(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    f = tmp_path / "gains3.json"
+    f.write_text(json.dumps({"k1": [25.0, 16.0, 9.0], "k2": [10.0, 8.0, 6.0]}), encoding="utf-8")
+    assert main(["theory", "--gains-file", str(f), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert len(out["gains"]["k1"]) == 3 and len(out["theorem1"]["certificate"]["P"]) == 6
+
+
+def test_theory_bad_omega_sweep_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["theory", "--omega-sweep", "1,x"]) == 2
+    assert "--omega-sweep='1,x'" in capsys.readouterr().err
