@@ -274,7 +274,7 @@ def test_theory_report_shape_and_format():
     assert set(rep) == {"gains", "theorem1", "theorem2", "exact_delay_margin_s", "empirical_margin_s"}
     assert rep["gains"]["k1"] == [[25.0, 0.0], [0.0, 25.0]]
     assert set(rep["theorem1"]) == {"h_max_s", "lambda_min", "certificate"}
-    assert set(rep["theorem1"]["certificate"]) == {"Q", "D", "beta", "xi"}
+    assert set(rep["theorem1"]["certificate"]) == {"Q", "D", "beta", "xi", "P"}
     assert np.asarray(rep["theorem1"]["certificate"]["Q"]).shape == (4, 4)
     assert {"h_max_s", "lambda_min", "certificate"} <= set(rep["theorem2"])
     assert rep["theorem2"]["h_max_s"] == 0.0 and rep["theorem2"]["certificate"] is None
