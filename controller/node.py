@@ -2,12 +2,17 @@
 
 Ports (keys under ``hil/<rig>/``):
 - in  ``sensors/wheels``        WheelSensors — every payload decoded and validated (reasons of
-  ``harness.messages.decode``, ``stale_seq``, ``overflow``); the freshest valid one is used;
+  ``harness.messages.decode``, ``future_timestamp``, ``stale_seq``, ``overflow``; a SeqGuard
+  resync — restarted plant, poisoned seq — is counted as ``seq_resync``); the freshest valid one
+  is used;
 - out ``cmd/wheel_torque``      TorqueCommand — once per sample, carrying meas_seq/meas_t_sample_ns;
 - out ``controller/telemetry``  ControllerTelemetry — once per sample;
 - out ``stats/controller``, ``events`` and the liveliness token ``alive/controller``.
 
-Timing: t0_ns = local monotonic time of receipt of ``start``; sample k runs at the absolute
+Timing: t0_ns = local monotonic time of receipt of ``start``, published at once as
+Event(kind="t0", detail='{"t0_ns": …}') (on the plant's clock: t0_ns − clock_offset_ns, which
+equals t0_ns on one host) — the origin of the reference time the run summary uses; a second
+``start`` is ignored and counted (``duplicate_start``). Sample k runs at the absolute
 deadline t0 + φ + k·h with φ = transport.phase_for(h) (sleep until it; never accumulate
 drift). The phase φ puts the sample just after the plant's sensing instant (which starts at
 t0 too), so the measurement taken at that instant is the one used, not the one before.
@@ -16,18 +21,24 @@ sample time t = (t_sample_ns − t0)/1e9 s with the reference evaluated there (c
 reference start). A measurement already used (same seq) is not fed again: the held torque is
 re-sent with a new seq and the same meas_seq, telemetry says ``stale_measurement`` and the
 counter ``stale_measurement`` grows. Until a first measurement arrives nothing is sent
-(``no_measurement``). A deadline miss is a sample whose work finished after t0 + φ + (k+1)·h;
+(``no_measurement``). Once the freshest measurement is older than
+``transport.max_measurement_age_s`` (default max(0.05 s, 5·h); plant timestamps mapped by
+``clock_offset_ns``) the held torque is no longer sent: zero-torque commands answering that
+measurement are (``stale_zero``), until fresh data arrives. On any stop (signal, ``stop`` event,
+the orchestrator's token lost after ``start``) one zero-torque command is sent before closing. A deadline miss is a sample whose work finished after t0 + φ + (k+1)·h;
 deadlines already past are skipped (``skipped_samples``), keeping the phase.
 """
 
 from __future__ import annotations
 
+import json
 import math
 import threading
 import time
 from contextlib import nullcontext
 
 import numpy as np
+import zenoh
 from pydantic import ValidationError
 
 from controller.errors import TarcHilError
@@ -38,6 +49,7 @@ from harness.messages import (
     SeqGuard,
     TorqueCommand,
     WheelSensors,
+    check_not_future,
     decode,
     encode,
 )
@@ -80,6 +92,8 @@ class _ControllerNode:
         self.n = scenario.n
         _plant, self.reference, self.law = build_loop(scenario)  # the plant only gives M̂ (nominal)
         self.h_ns = int(round(scenario.h_s * 1e9))
+        self.max_age_ns = int(round(scenario.transport.measurement_age_for(scenario.h_s) * 1e9))
+        self.clock_offset_ns = scenario.transport.clock_offset_ns  # controller clock − plant clock
         self.zargs = zenoh_args.with_transport(scenario.transport)
         self.stop = stop
         self.guard = SeqGuard()
@@ -99,11 +113,26 @@ class _ControllerNode:
                 rt.ready(f"law={self.law.name} h_ns={self.h_ns} " + node_args_summary(self.zargs))
                 t0 = rt.wait_for_start(self.sc.transport.start_timeout_s, tick=lambda now: self._take_sensors())
                 if t0 is not None:
-                    self._loop(t0)
+                    rt.publish_event("t0", json.dumps({"t0_ns": t0 - self.clock_offset_ns}))
+                    try:
+                        self._loop(t0)
+                    finally:
+                        self._send_zero_on_stop()
             except TarcHilError as exc:
-                rt.publish_event("error", str(exc)[:500])
+                rt.publish_event("error", str(exc)[:500], block=True)
                 raise
         return 0
+
+    def _send_zero_on_stop(self) -> None:
+        """Deactivate: one zero-torque command answering the latest measurement (if any)."""
+        m = self.latest
+        if m is None or self.rt.session.is_closed():
+            return
+        try:
+            self._send(time.monotonic_ns(), [0.0] * self.n, m, None, None, 0, stale=False)
+            self.rt.counters.count("stop_zero")
+        except zenoh.ZError:
+            pass
 
     # ------------------------------------------------------------------ input
     def _take_sensors(self) -> None:
@@ -112,14 +141,18 @@ class _ControllerNode:
         if lost:
             counters.received(SENSORS, lost)
             counters.rejected(SENSORS, "overflow", lost)
+        now = time.monotonic_ns()
         for payload, _recv_ns in items:
             counters.received(SENSORS)
             try:
                 m = decode(WheelSensors, payload, self.n)
+                check_not_future(m, now, offset_ns=self.clock_offset_ns)
                 gap = self.guard.check(m.seq)
             except MessageRejected as exc:
                 counters.rejected(SENSORS, exc.reason)
                 continue
+            if self.guard.resynced:
+                counters.count("seq_resync")
             if gap:
                 counters.count("sensors_seq_gaps", gap)
             self.latest = m
@@ -142,12 +175,15 @@ class _ControllerNode:
             m = self.latest
             if m is None:
                 rt.counters.count("no_measurement")
+            elif t_wake - (m.t_sample_ns + self.clock_offset_ns) > self.max_age_ns:
+                rt.counters.count("stale_zero")  # the sensor path is dead or late: hold no torque
+                self._send(t_wake, [0.0] * self.n, m, last_tel, last_ref, 0, stale=True)
             elif m.seq == used_seq:
                 rt.counters.count("stale_measurement")
                 if held is not None:
                     self._send(t_wake, held[0], held[1], last_tel, last_ref, 0, stale=True)
             else:
-                t_s = (m.t_sample_ns - t_start) / 1e9
+                t_s = (m.t_sample_ns + self.clock_offset_ns - t_start) / 1e9
                 ref = self.reference.sample(max(t_s, 0.0))
                 c0 = time.perf_counter_ns()
                 tau = self.law.step(t_s, np.asarray(m.q_rad, dtype=float), ref)

@@ -8,6 +8,8 @@ Their JSON Schema doubles as the MCAP schema (Foxglove reads recordings directly
 
 Decoding is strict: invalid JSON, schema violations, NaN/inf and wrong dimensions are rejected
 with ``MessageRejected`` carrying a short ``reason`` used as the per-topic counter key.
+Consumers also apply ``check_not_future`` (reason ``future_timestamp``) and a ``SeqGuard``
+(``stale_seq``, resynchronising after ``resync_after`` consecutive stale messages).
 """
 
 from __future__ import annotations
@@ -172,20 +174,60 @@ _VECTOR_FIELDS: dict[str, tuple[str, ...]] = {
 }
 
 
+FUTURE_TOLERANCE_NS = 1_000_000_000
+"""A timestamp later than the receiver's now + this (after the clock offset) is rejected."""
+
+
+def check_not_future(msg: Header, now_ns: int, offset_ns: int = 0,
+                     tolerance_ns: int = FUTURE_TOLERANCE_NS) -> None:
+    """Raise MessageRejected('future_timestamp') if ``msg`` claims a time in the future.
+
+    Rule: ``t_sample_ns + offset_ns > now_ns + tolerance_ns`` is rejected; for a TorqueCommand
+    ``meas_t_sample_ns`` is checked too (it is the plant's own clock, so without the offset).
+    ``offset_ns`` maps the sender's clock onto the receiver's (0 on one host / network namespaces
+    sharing CLOCK_MONOTONIC). A poisoned far-future time would otherwise block every later
+    message (the plant rejects commands answering a measurement older than the held one).
+    """
+    limit = now_ns + tolerance_ns
+    if msg.t_sample_ns + offset_ns > limit:
+        raise MessageRejected("future_timestamp", f"t_sample_ns {msg.t_sample_ns} + offset {offset_ns} > now {now_ns} + {tolerance_ns}")
+    if isinstance(msg, TorqueCommand) and msg.meas_t_sample_ns > limit:
+        raise MessageRejected("future_timestamp", f"meas_t_sample_ns {msg.meas_t_sample_ns} > now {now_ns} + {tolerance_ns}")
+
+
 class SeqGuard:
-    """Rejects stale or out-of-order messages per topic: seq must strictly increase.
+    """Rejects stale or out-of-order messages per topic: seq must strictly increase — with resync.
 
     ``check(seq)`` returns the number of messages skipped (lost) since the last accepted one,
-    or raises MessageRejected('stale_seq') when seq <= the last accepted seq.
+    or raises MessageRejected('stale_seq') when seq <= the last accepted seq. After
+    ``resync_after`` consecutive stale rejections the next stale seq is accepted as the new
+    sequence (``resynced`` is True after that call, ``resyncs`` counts them; the node counts
+    ``seq_resync``): one poisoned seq = 10**15 or a restarted publisher (seq from 0 again) locks
+    the consumer out for at most ``resync_after`` messages, not forever.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, resync_after: int = 10) -> None:
+        if resync_after < 1:
+            raise ValueError(f"resync_after must be >= 1, got {resync_after}")
+        self.resync_after = resync_after
         self.last_seq: int | None = None
+        self.stale_run = 0
+        self.resyncs = 0
+        self.resynced = False
 
     def check(self, seq: int) -> int:
+        self.resynced = False
         if self.last_seq is not None and seq <= self.last_seq:
-            raise MessageRejected("stale_seq", f"seq {seq} <= last accepted {self.last_seq}")
+            if self.stale_run < self.resync_after:
+                self.stale_run += 1
+                raise MessageRejected("stale_seq", f"seq {seq} <= last accepted {self.last_seq}")
+            self.resynced = True
+            self.resyncs += 1
+            self.stale_run = 0
+            self.last_seq = seq
+            return 0
         lost = 0 if self.last_seq is None else seq - self.last_seq - 1
+        self.stale_run = 0
         self.last_seq = seq
         return lost
 

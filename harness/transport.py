@@ -22,8 +22,11 @@ other peers (a router would, at the cost of a second hop).
 
 Node lifecycle (``NodeRuntime``): open session → declare publishers/subscribers → declare the
 liveliness token ``hil/<rig>/alive/<node>`` and publish ``ready`` → wait for ``start`` (t0_ns =
-local monotonic time of receipt) → run → on stop (SIGINT/SIGTERM, a ``stop`` event or the
-caller's Event) publish ``stopping`` and a final NodeStats, undeclare the token, close.
+local monotonic time of receipt; a second ``start`` is counted, ``duplicate_start``) → run → on
+stop (SIGINT/SIGTERM, a ``stop`` event, the orchestrator's token ``hil/<rig>/alive/orchestrator``
+deleted after ``start``, or the caller's Event) publish ``stopping`` and a final NodeStats,
+undeclare the token, close. Heartbeats and events from inside a loop are DROP (a blocked put can
+stall Zenoh 1.x for seconds); only the final NodeStats and ``stopping`` block.
 Callbacks only store what arrived (plus a tiny decode for the low-rate events topic); they never
 call Zenoh.
 """
@@ -55,6 +58,7 @@ T = TypeVar("T")
 STATS_STREAM = "stats"
 EVENTS_STREAM = "events"
 ALIVE_STREAM = "alive"
+ORCHESTRATOR = "orchestrator"  # the orchestrator's liveliness token: hil/<rig>/alive/orchestrator
 RUN_ID_ENV = "TARC_HIL_RUN_ID"  # set by ``harness.node --run-id``; shown in the ready event
 
 
@@ -234,13 +238,34 @@ def control_publisher(session: zenoh.Session, key_expr: str) -> zenoh.Publisher:
 
 
 def reliable_publisher(session: zenoh.Session, key_expr: str) -> zenoh.Publisher:
-    """Publisher for lifecycle events and stats: block rather than drop, sent at once."""
+    """Publisher that blocks rather than drops (sent at once). Never call it from a real-time
+    loop: in Zenoh 1.x a blocked put can wait seconds. Nodes use ``lifecycle_publisher`` in
+    their loops and ``put_blocking`` for the last messages at shutdown."""
     return session.declare_publisher(
         key_expr,
         congestion_control=zenoh.CongestionControl.BLOCK,
         priority=zenoh.Priority.INTERACTIVE_HIGH,
         express=True,
     )
+
+
+def lifecycle_publisher(session: zenoh.Session, key_expr: str) -> zenoh.Publisher:
+    """Publisher for heartbeats and events sent from inside a control/integration loop: drop
+    under congestion (a heartbeat repeats anyway; a put never stalls the loop), high priority,
+    sent at once."""
+    return session.declare_publisher(
+        key_expr,
+        congestion_control=zenoh.CongestionControl.DROP,
+        priority=zenoh.Priority.INTERACTIVE_HIGH,
+        express=True,
+    )
+
+
+def put_blocking(session: zenoh.Session, key_expr: str, payload: bytes) -> None:
+    """One put that blocks rather than drops: only for the final NodeStats and the ``stopping``
+    (or ``error``) event at shutdown, outside every loop."""
+    session.put(key_expr, payload, congestion_control=zenoh.CongestionControl.BLOCK,
+                priority=zenoh.Priority.INTERACTIVE_HIGH, express=True)
 
 
 # ----------------------------------------------------------------------------- receive side
@@ -365,22 +390,29 @@ class Heartbeat:
     """Publishes the node's NodeStats on ``hil/<rig>/stats/<node>`` every ``period_s``.
 
     Driven by the node's own loop (``tick(now_ns)``), so a stalled loop stops the heartbeat and
-    the orchestrator notices. ``final()`` publishes the last one with ``final=true``.
+    the orchestrator notices. Periodic ones are DROP (never stall the loop); ``final()``
+    publishes the last one with ``final=true`` and blocks rather than drops (shutdown only).
     """
 
     def __init__(self, session: zenoh.Session, rig: str, node: str, counters: TopicCounters, period_s: float) -> None:
         self.node = node
         self.counters = counters
         self.period_ns = int(round(period_s * 1e9))
-        self._pub = reliable_publisher(session, key(rig, f"{STATS_STREAM}/{node}"))
+        self._session = session
+        self._key = key(rig, f"{STATS_STREAM}/{node}")
+        self._pub = lifecycle_publisher(session, self._key)
         self._seq = 0
         self._next_ns = 0
 
     def publish(self, now_ns: int | None = None, final: bool = False) -> NodeStats:
+        """Publish NodeStats now (DROP; BLOCK when ``final``)."""
         now = time.monotonic_ns() if now_ns is None else now_ns
         msg = self.counters.stats(self.node, self._seq, now, final=final)
         self._seq += 1
-        self._pub.put(encode(msg))
+        if final:
+            put_blocking(self._session, self._key, encode(msg))
+        else:
+            self._pub.put(encode(msg))
         self._next_ns = now + self.period_ns
         return msg
 
@@ -419,6 +451,15 @@ class NodeRuntime:
 
     Use as a context manager around the node's run: ``__exit__`` publishes ``stopping`` and the
     final NodeStats, undeclares the liveliness token and closes the session (idempotent).
+
+    Start/stop rules: the first ``start`` event latches ``t0_ns`` (local receipt time); a later
+    ``start`` is ignored and counted (``duplicate_start``). A ``stop`` event from another node
+    sets ``stop``. The orchestrator holds the liveliness token ``hil/<rig>/alive/orchestrator``
+    from before ``start`` until after the nodes stopped: if it is deleted *after* ``start`` (the
+    orchestrator died or lost the link), ``orchestrator_lost`` and ``stop`` are set and the
+    counter ``orchestrator_lost`` grows — the node stops as on a ``stop`` event (its own shutdown
+    leaves the actuators safe). Before ``start`` a deletion is ignored (the start timeout covers
+    an orchestrator that never starts the run).
     """
 
     def __init__(self, node: str, rig: str, zargs: ZenohArgs, heartbeat_s: float,
@@ -429,14 +470,17 @@ class NodeRuntime:
         self.counters = TopicCounters()
         self.start = threading.Event()
         self.t0_ns: int | None = None
+        self.orchestrator_lost = threading.Event()
         self._closed = False
         self._token: Any = None
         self._event_seq = 0
         self.session = open_session(zargs)
         try:
-            self._events_pub = reliable_publisher(self.session, key(rig, EVENTS_STREAM))
+            self._events_pub = lifecycle_publisher(self.session, key(rig, EVENTS_STREAM))
             self.heartbeat = Heartbeat(self.session, rig, node, self.counters, heartbeat_s)
             self._events_sub = self.session.declare_subscriber(key(rig, EVENTS_STREAM), self._on_event)
+            self._orch_sub = self.session.liveliness().declare_subscriber(
+                key(rig, f"{ALIVE_STREAM}/{ORCHESTRATOR}"), self._on_orchestrator_token, history=True)
         except BaseException:
             close_session(self.session)
             raise
@@ -453,18 +497,32 @@ class NodeRuntime:
         except MessageRejected as exc:
             self.counters.rejected(EVENTS_STREAM, exc.reason)
             return
-        if ev.kind == "start" and not self.start.is_set():
-            self.t0_ns = now
-            self.start.set()
+        if ev.kind == "start":
+            if self.start.is_set():
+                self.counters.count("duplicate_start")
+            else:
+                self.t0_ns = now
+                self.start.set()
         elif ev.kind == "stop" and ev.node != self.node:
             self.stop.set()
 
-    def publish_event(self, kind: str, detail: str = "") -> None:
+    def _on_orchestrator_token(self, sample: zenoh.Sample) -> None:
+        """Tiny: after ``start``, the orchestrator's token going away stops the node."""
+        if sample.kind == zenoh.SampleKind.DELETE and self.start.is_set() and not self.orchestrator_lost.is_set():
+            self.counters.count("orchestrator_lost")
+            self.orchestrator_lost.set()
+            self.stop.set()
+
+    def publish_event(self, kind: str, detail: str = "", block: bool = False) -> None:
+        """Publish an Event. DROP by default (safe inside a loop); ``block=True`` only at shutdown."""
         now = time.monotonic_ns()
         ev = Event(seq=self._event_seq, t_sample_ns=now, t_pub_ns=now, node=self.node, kind=kind, detail=detail)
         self._event_seq += 1
         try:
-            self._events_pub.put(encode(ev))
+            if block:
+                put_blocking(self.session, key(self.rig, EVENTS_STREAM), encode(ev))
+            else:
+                self._events_pub.put(encode(ev))
             self.counters.sent(EVENTS_STREAM)
         except zenoh.ZError as exc:
             raise TransportError(f"cannot publish event {kind!r}: {_short(exc)}") from None
@@ -502,7 +560,8 @@ class NodeRuntime:
         self._closed = True
         try:
             if not self.session.is_closed():
-                self.publish_event("stopping")
+                detail = "orchestrator_lost" if self.orchestrator_lost.is_set() else ""
+                self.publish_event("stopping", detail, block=True)
                 self.heartbeat.final()
                 if self._token is not None:
                     self._token.undeclare()
@@ -545,8 +604,10 @@ __all__: Sequence[str] = (
     "close_session",
     "control_publisher",
     "free_tcp_endpoint",
+    "lifecycle_publisher",
     "open_session",
     "parse_cfg_item",
+    "put_blocking",
     "reliable_publisher",
     "sleep_until_ns",
     "stop_on_signals",

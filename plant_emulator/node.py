@@ -9,25 +9,39 @@ Ports (keys under ``hil/<rig>/``):
 - out ``stats/plant``, ``events`` and the liveliness token ``alive/plant`` (harness.transport).
 
 Real-time loop: the node sleeps until the next sensing instant *or* the arrival of a command,
-whichever is first; on every wake-up it integrates the wall time elapsed since the last one
-(RK4 substeps of ``substep_s``, torque held), then latches the newest valid command, then — at
-a sensing instant — samples the encoders. A command is therefore applied within one wake-up
-latency of its arrival, not up to one sensing period later. If the loop wakes later than
+whichever is first; on every wake-up it drains the command inbox, takes ``now`` (so every
+drained command arrived before ``now``), integrates the wall time elapsed since the last
+wake-up up to ``now`` (RK4 substeps of ``substep_s``, the old torque held), then latches the
+newest valid command from ``now`` on, then — at a sensing instant — samples the encoders. A
+command is therefore applied within one wake-up latency of its arrival, never before it
+(CommandApplied.t_sample_ns = ``now`` >= its receipt >= its t_pub_ns, by construction). If the loop wakes later than
 ``transport.max_catch_up_s`` after the previous wake-up, only that much is integrated; the
 rest is dropped and counted (``catch_up_overruns``, ``dropped_ns``); sensing instants missed
 entirely are counted as ``overruns``.
 
-Safety: torque saturation is the plant model's; the watchdog trips when no fresh command has
-been accepted for ``watchdog_s`` (default max(0.1 s, 5·h)) after ``start``: the integration is
-split at the expiry instant, torque becomes zero, truth shows ``watchdog_tripped=true`` and one
-``watchdog`` event is published; the next valid command clears it. Rejected commands (reasons
-of ``harness.messages.decode``, ``stale_seq``, ``stale_measurement``, ``overflow``) are counted in NodeStats and never applied.
+Safety: torque saturation is the plant model's. The **watchdog** judges the *data* behind the
+torque, not the command's arrival: a command is fresh only if the measurement it answers is —
+``now − cmd.meas_t_sample_ns <= watchdog_ns`` (``watchdog_s``, default max(0.1 s, 5·h)). The
+measurement time is the plant's own sensor timestamp echoed back, so the rule needs no clock
+offset even across hosts. The watchdog expires at ``held.meas_t_sample_ns + watchdog_ns`` (or
+t0 + watchdog_ns if nothing is held): the integration is split at the expiry instant, torque
+becomes zero, truth shows ``watchdog_tripped=true`` and one ``watchdog`` event is published; the
+next fresh valid command clears it. A late controller that keeps re-sending its held torque
+for one old measurement (new seq each sample) therefore cannot keep the plant driven: its
+commands are rejected as ``expired_measurement``. Rejected commands (reasons of
+``harness.messages.decode``, ``future_timestamp``, ``stale_measurement``, ``expired_measurement``,
+``stale_seq``, ``overflow``) are counted in NodeStats and never applied; a SeqGuard resync
+(after 10 consecutive ``stale_seq``: a restarted controller or a poisoned seq) is counted as
+``seq_resync``.
 
-Before ``start`` the plant is frozen at rest on the reference start and still publishes sensors
-and truth, so the controller has a first measurement at t0. A valid command arriving before
-``start`` (the controller's first command can overtake the start event: they travel on different
-links) is held, not rejected; the watchdog counts its age from its receipt, so a stale one trips
-the watchdog at once when the plant starts.
+Lifecycle: before ``start`` the plant is frozen at rest on the reference start and still
+publishes sensors and truth, so the controller has a first measurement at t0; with no ``start``
+within ``transport.start_timeout_s`` it exits 1 (SupervisionError). A valid command arriving
+before ``start`` (the controller's first command can overtake the start event: they travel on
+different links) is held, not rejected; its data age counts from its measurement, so a stale
+one trips the watchdog at once when the plant starts. On any stop (signal, ``stop`` event, the
+orchestrator's token lost after ``start``, the caller's Event) the plant integrates up to now,
+applies zero torque and publishes a last PlantTruth showing it, then exits 0.
 """
 
 from __future__ import annotations
@@ -38,7 +52,7 @@ from contextlib import nullcontext
 
 import numpy as np
 
-from controller.errors import TarcHilError
+from controller.errors import SupervisionError, TarcHilError
 from harness.messages import (
     CommandApplied,
     MessageRejected,
@@ -46,6 +60,7 @@ from harness.messages import (
     SeqGuard,
     TorqueCommand,
     WheelSensors,
+    check_not_future,
     decode,
     encode,
 )
@@ -81,6 +96,7 @@ class _PlantNode:
         self.period_ns = int(round(1e9 / tr.sensing_rate_hz))
         self.watchdog_ns = int(round(tr.watchdog_for(scenario.h_s) * 1e9))
         self.max_catch_up_ns = int(round(tr.max_catch_up_s * 1e9))
+        self.clock_offset_ns = tr.clock_offset_ns  # controller clock − plant clock
         self.zargs = zenoh_args.with_transport(tr)
         self.stop = stop
         # state of the actuator path
@@ -106,23 +122,29 @@ class _PlantNode:
                 rt.ready(f"sensing_rate_hz={self.sc.transport.sensing_rate_hz} watchdog_ns={self.watchdog_ns} "
                          + node_args_summary(self.zargs))
                 self._loop()
+                self._safe_stop()
             except TarcHilError as exc:
-                rt.publish_event("error", str(exc)[:500])
+                rt.publish_event("error", str(exc)[:500], block=True)
                 raise
         return 0
 
     def _loop(self) -> None:
         rt = self.rt
+        timeout_s = self.sc.transport.start_timeout_s
         self.next_sense_ns = time.monotonic_ns()
+        start_deadline = None if timeout_s is None else self.next_sense_ns + int(timeout_s * 1e9)
         while not self.stop.is_set():
             wait_ns = self.next_sense_ns - time.monotonic_ns()
             if wait_ns > 0:
                 self.inbox.arrived.wait(min(wait_ns / 1e9, 0.05))
             self._maybe_start()
-            now = time.monotonic_ns()
+            items = self.inbox.drain()
+            now = time.monotonic_ns()  # after the drain: every drained command arrived before now
             if self.started:
                 self._integrate(now)
-            self._take_commands(now)
+            elif start_deadline is not None and now > start_deadline:
+                raise SupervisionError(f"{NODE}: no start event on {rt.key('events')} within {timeout_s} s")
+            self._take_commands(items, now)
             if self.started:
                 self._check_watchdog(now)
             if now >= self.next_sense_ns:
@@ -141,7 +163,7 @@ class _PlantNode:
             assert t0 is not None
             self.started = True
             self.last_int_ns = t0
-            if self.held is None:  # a command held from before start keeps its own (older) age
+            if self.held is None:  # a command held from before start keeps its data's (older) age
                 self.last_fresh_ns = t0
             self.next_sense_ns = t0  # first post-start sample at once
 
@@ -177,43 +199,66 @@ class _PlantNode:
         self.plant.advance(self.tau_held, 0.0)  # latch zero torque
         self.rt.counters.count("watchdog_trips")
         last = "none" if self.held is None else f"cmd_seq={self.held.seq}"
-        self.rt.publish_event("watchdog", f"no fresh command for {self.watchdog_ns} ns (last {last}); torque zeroed "
-                                          f"at t_ns={at_ns}")
+        self.rt.publish_event("watchdog", f"no command on data fresher than {self.watchdog_ns} ns (last {last}); "
+                                          f"torque zeroed at t_ns={at_ns}")
+
+    def _safe_stop(self) -> None:
+        """Deactivate: integrate up to now, zero the torque, publish the truth showing it."""
+        now = time.monotonic_ns()
+        if self.started:
+            self._integrate(now)
+        self.tau_held = np.zeros(self.n)
+        self.plant.advance(self.tau_held, 0.0)  # latch zero torque
+        self.held = None
+        self._publish_truth(now)
 
     # ------------------------------------------------------------------ commands
-    def _take_commands(self, now: int) -> None:
+    def _take_commands(self, drained: tuple[list[tuple[bytes, int]], int], now: int) -> None:
+        """Validate every drained command (all received before ``now``); apply the newest valid one.
+
+        Order of the checks: decode (schema, n), ``future_timestamp`` (t_sample_ns mapped by the
+        clock offset, meas_t_sample_ns on our clock), ``stale_measurement`` (older data than the
+        held command's), ``expired_measurement`` (now − meas_t_sample_ns > watchdog: the data is
+        too old to justify torque), then the SeqGuard (``stale_seq``; a resync is counted)."""
         counters = self.rt.counters
-        items, lost = self.inbox.drain()
+        items, lost = drained
         if lost:
             counters.received(CMD, lost)
             counters.rejected(CMD, "overflow", lost)
-        newest: tuple[TorqueCommand, int] | None = None
+        newest: TorqueCommand | None = None
         ref_meas_ns = -1 if self.held is None else self.held.meas_t_sample_ns
-        for payload, recv_ns in items:
+        for payload, _recv_ns in items:
             counters.received(CMD)
             try:
                 cmd = decode(TorqueCommand, payload, self.n)
+                check_not_future(cmd, now, offset_ns=-self.clock_offset_ns)
                 if cmd.meas_t_sample_ns < ref_meas_ns:
                     raise MessageRejected("stale_measurement",
                                           f"meas_t_sample_ns {cmd.meas_t_sample_ns} older than held {ref_meas_ns}")
+                if now - cmd.meas_t_sample_ns > self.watchdog_ns:
+                    raise MessageRejected("expired_measurement",
+                                          f"answers data {now - cmd.meas_t_sample_ns} ns old > watchdog {self.watchdog_ns} ns")
                 lost_cmds = self.guard.check(cmd.seq)
             except MessageRejected as exc:
                 counters.rejected(CMD, exc.reason)
                 continue
+            if self.guard.resynced:
+                counters.count("seq_resync")
             if lost_cmds:
                 counters.count("cmd_seq_gaps", lost_cmds)
             if newest is not None:
                 counters.count("cmd_superseded")
-            newest = (cmd, recv_ns)
+            newest = cmd
             ref_meas_ns = cmd.meas_t_sample_ns
         if newest is not None:
-            self._apply(newest[0], newest[1], now)
+            self._apply(newest, now)
 
-    def _apply(self, cmd: TorqueCommand, recv_ns: int, now: int) -> None:
+    def _apply(self, cmd: TorqueCommand, now: int) -> None:
+        """Hold ``cmd`` from ``now`` on; its data time (fresh, checked) re-arms the watchdog."""
         self.held = cmd
         self.tau_held = np.array(cmd.tau_nm, dtype=float)
         self.plant.advance(self.tau_held, 0.0)  # latch (saturates) from this instant on
-        self.last_fresh_ns = recv_ns
+        self.last_fresh_ns = cmd.meas_t_sample_ns
         if self.tripped:
             self.tripped = False
             self.rt.counters.count("watchdog_recoveries")
@@ -235,6 +280,11 @@ class _PlantNode:
         sensors = WheelSensors(seq=self.seq[SENSORS], t_sample_ns=now, t_pub_ns=t_pub,
                                q_rad=p.measure().tolist(), ticks=[int(x) for x in p.measure_ticks()])
         self._put(SENSORS, encode(sensors))
+        self._publish_truth(now)
+
+    def _publish_truth(self, now: int) -> None:
+        p = self.plant
+        st = p.state
         held = None if self.tripped else self.held  # the command being applied now
         truth = PlantTruth(
             seq=self.seq[TRUTH], t_sample_ns=now, t_pub_ns=time.monotonic_ns(),

@@ -3,7 +3,11 @@
 The test owns a Zenoh session listening on a free loopback port (the orchestrator's role): the
 nodes are started as ``python -m harness.node …`` subprocesses that --connect to it, then find
 each other through Zenoh gossip and talk peer to peer. Synchronisation is by events with
-timeouts (liveliness tokens, message predicates), never by bare sleeps.
+timeouts (liveliness tokens, message predicates), never by bare sleeps. Like the orchestrator,
+the test session holds the token ``hil/<rig>/alive/orchestrator``; nodes are spawned through
+``harness.orchestrator.launcher_argv`` (PR_SET_PDEATHSIG: a killed pytest takes them along) and
+every test scenario has a short ``start_timeout_s``. No assertion on wall-clock durations:
+timing properties are checked as orderings of recorded timestamps; timeouts only bound waits.
 """
 
 from __future__ import annotations
@@ -11,6 +15,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -35,6 +40,7 @@ from harness.messages import (
     decode,
     encode,
 )
+from harness.orchestrator import launcher_argv
 from harness.transport import ZenohArgs, close_session, free_tcp_endpoint, open_session
 
 pytestmark = pytest.mark.process
@@ -67,6 +73,13 @@ class Hub:
         self._events = self.session.declare_publisher(f"hil/{rig}/events", congestion_control=zenoh.CongestionControl.BLOCK)
         self._ev_seq = 0
         self._pubs: dict[str, zenoh.Publisher] = {}
+        self._orch_token: Any = self.session.liveliness().declare_token(f"hil/{rig}/alive/orchestrator")
+
+    def lose_orchestrator(self) -> None:
+        """Undeclare the orchestrator's liveliness token (as if the orchestrator died)."""
+        if self._orch_token is not None:
+            self._orch_token.undeclare()
+            self._orch_token = None
 
     # callbacks: store and notify only
     def _on_sample(self, sample: zenoh.Sample) -> None:
@@ -162,16 +175,20 @@ class Nodes:
         self.hub = hub
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
 
-    def scenario(self, extra: str = "") -> Path:
+    def scenario(self, **transport: float) -> Path:
+        """A scenario file for this rig; ``transport`` entries go to [transport] (start_timeout_s
+        defaults to 30 s, so a node orphaned before ``start`` exits by itself)."""
+        items = {"start_timeout_s": 30.0, **transport}
         p = self.tmp / "scenario.toml"
-        p.write_text(f'name = "process-test"\nrig = "{self.hub.rig}"\n{extra}\n')
+        body = "".join(f"{k} = {v}\n" for k, v in items.items())
+        p.write_text(f'name = "process-test"\nrig = "{self.hub.rig}"\n[transport]\n{body}')
         return p
 
     def spawn(self, node: str, scenario: Path) -> subprocess.Popen[bytes]:
         log = open(self.tmp / f"{node}.log", "wb")
         proc = subprocess.Popen(
-            [sys.executable, "-m", "harness.node", node, "--scenario", str(scenario), "--connect", self.hub.endpoint,
-             "--run-id", f"run-{self.hub.rig}"],
+            launcher_argv("harness.node", [node, "--scenario", str(scenario), "--connect", self.hub.endpoint,
+                                           "--run-id", f"run-{self.hub.rig}"]),
             cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
         )
         log.close()
@@ -220,6 +237,21 @@ def _ready_pids(hub: Hub) -> dict[str, int]:
     return out
 
 
+def _reported_t0(hub: Hub) -> int | None:
+    """t0_ns of the controller's ``t0`` event (the contract harness/summary.py reads)."""
+    for ev in hub.messages("events"):
+        if ev.node == "controller" and ev.kind == "t0":
+            return int(json.loads(ev.detail)["t0_ns"])
+    return None
+
+
+def _trip_ns(ev: Event) -> int:
+    """The trip instant a plant ``watchdog`` event reports (``t_ns=…``)."""
+    found = re.search(r"t_ns=(\d+)", ev.detail)
+    assert found, ev
+    return int(found.group(1))
+
+
 def _stop_and_check(nodes: Nodes, node: str, sig: int) -> NodeStats:
     rc = nodes.stop(node, sig)
     assert rc == 0, f"{node} exit code {rc} after {signal.Signals(sig).name}:\n{nodes.log(node)}"
@@ -246,6 +278,7 @@ def test_closed_loop_across_processes(hub: Hub, nodes: Nodes) -> None:
     hub.wait_until(lambda: hub.count("sensors/wheels") >= 5, 5.0, "sensors before start")
     assert hub.count("cmd/wheel_torque") == 0
     t_start = hub.publish_event("start")
+    hub.publish_event("start")  # a second start is ignored (and counted)
     hub.wait_until(lambda: hub.count("plant/applied") >= 300, 15.0, "300 applied commands (~3 s)")
 
     snap, settled_ns = hub.snapshot()
@@ -293,10 +326,18 @@ def test_closed_loop_across_processes(hub: Hub, nodes: Nodes) -> None:
     age_ms = sorted((a.t_sample_ns - a.meas_t_sample_ns) / 1e6 for a in applied)
     print(f"\ncmd pub->applied p50 {lat_us[len(lat_us) // 2]:.0f} us, p99 {lat_us[int(0.99 * len(lat_us))]:.0f} us;"
           f" measurement age at application p50 {age_ms[len(age_ms) // 2]:.2f} ms")
-    assert lat_us[len(lat_us) // 2] < 5000
+    # the controller reports its time origin: its receipt of start, before its first command
+    t0 = _reported_t0(hub)
+    assert t0 is not None and t_start <= t0 <= min(c.t_sample_ns for c in cmds)
     # stop: plant with SIGTERM, controller with SIGINT; exit 0 and a final NodeStats each
     fc = _stop_and_check(nodes, "controller", signal.SIGINT)
+    last_cmd = max(hub.messages("cmd/wheel_torque"), key=lambda c: c.seq)
+    assert last_cmd.tau_nm == [0.0, 0.0]  # the controller's last word is zero torque
+    hub.wait_until(lambda: any(b'"cmd_seq":%d' % last_cmd.seq in b for s, b, _ in hub._raw if s == "plant/applied"),
+                   5.0, "the stop command applied")
     fp = _stop_and_check(nodes, "plant", signal.SIGTERM)
+    assert fc.counters.get("duplicate_start") == 1 and fp.counters.get("duplicate_start") == 1
+    assert fc.counters.get("stop_zero") == 1
     assert fc.sent.get("cmd/wheel_torque", 0) >= len(applied)
     assert fc.received.get("sensors/wheels", 0) > 0 and not fc.rejected
     assert fp.received.get("cmd/wheel_torque", 0) >= len(applied)
@@ -308,7 +349,7 @@ def test_closed_loop_across_processes(hub: Hub, nodes: Nodes) -> None:
 # ----------------------------------------------------------------------------- fuzz
 def test_fuzz_commands_are_rejected_counted_and_never_applied(hub: Hub, nodes: Nodes) -> None:
     """The test plays the controller: valid commands (tau = ±0.2) interleaved with garbage."""
-    nodes.spawn("plant", nodes.scenario("[transport]\nwatchdog_s = 0.5"))
+    nodes.spawn("plant", nodes.scenario(watchdog_s=0.5))
     nodes.wait_alive("plant")
     hub.wait_until(lambda: hub.count("sensors/wheels") >= 1, 5.0, "sensors")
     hub.publish_event("start")
@@ -352,6 +393,10 @@ def test_fuzz_commands_are_rejected_counted_and_never_applied(hub: Hub, nodes: N
             ("dimension", raw({**base, "tau_nm": [5.5]})),
             ("stale_seq", valid_cmd(max(valid_seqs) - 1, m, [4.4, 4.4])),
             ("stale_seq", valid_cmd(0, m, [4.4, 4.4])),
+            # a far-future sample time (and a poisoning seq): rejected before the SeqGuard sees it
+            ("future_timestamp", encode(TorqueCommand(seq=10**15, t_sample_ns=now + 10**12, t_pub_ns=now, tau_nm=[4.4, 4.4],
+                                                      meas_seq=m.seq, meas_t_sample_ns=m.t_sample_ns))),
+            ("future_timestamp", valid_cmd(10**15, m, [4.4, 4.4], meas_t=now + 10**12)),
         ]
         for reason, payload in cases:
             hub.put("cmd/wheel_torque", payload)
@@ -425,7 +470,8 @@ def test_fuzz_sensors_are_rejected_counted_and_never_used(hub: Hub, nodes: Nodes
 # ----------------------------------------------------------------------------- watchdog
 def test_watchdog_without_controller_zeroes_torque_and_recovers(hub: Hub, nodes: Nodes) -> None:
     watchdog_s = 0.25
-    nodes.spawn("plant", nodes.scenario(f"[transport]\nwatchdog_s = {watchdog_s}"))
+    wd_ns = int(watchdog_s * 1e9)
+    nodes.spawn("plant", nodes.scenario(watchdog_s=watchdog_s))
     nodes.wait_alive("plant")
     t_start = hub.publish_event("start")
 
@@ -436,10 +482,12 @@ def test_watchdog_without_controller_zeroes_torque_and_recovers(hub: Hub, nodes:
     hub.wait_until(tripped, 5.0, "watchdog event and tripped truth")
     truth = [t for t in hub.messages("plant/truth") if t.t_sample_ns >= t_start]
     first = next(t for t in truth if t.watchdog_tripped)
-    # the receipt of start is a little after t_start; the trip is at t0 + watchdog_s
-    delay_s = (first.t_sample_ns - t_start) / 1e9
-    assert watchdog_s <= delay_s < watchdog_s + 0.25, delay_s
-    assert all(not t.watchdog_tripped for t in truth if t.t_sample_ns < t_start + int(watchdog_s * 1e9))
+    # ordering: the plant's t0 (receipt of start) >= t_start, its trip at t0 + watchdog_s, so
+    # never before t_start + watchdog_s; the first tripped truth sample not before the trip
+    trip = _trip_ns(next(e for e in hub.messages("events") if e.kind == "watchdog"))
+    assert t_start + wd_ns <= trip <= first.t_sample_ns
+    assert all(not t.watchdog_tripped for t in truth if t.t_sample_ns < t_start + wd_ns)
+    assert all(t.watchdog_tripped and t.tau_applied_nm == [0.0, 0.0] for t in truth if t.t_sample_ns >= trip)
     assert first.tau_applied_nm == [0.0, 0.0] and first.held_cmd_seq == -1
     # a fresh command clears it and is applied
     m = hub.messages("sensors/wheels")[-1]
@@ -454,7 +502,10 @@ def test_watchdog_without_controller_zeroes_torque_and_recovers(hub: Hub, nodes:
     truth = [t for t in hub.messages("plant/truth") if t.t_sample_ns > t_applied]
     on = [t for t in truth if not t.watchdog_tripped]
     assert on and all(t.tau_applied_nm == [0.3, 0.3] and t.held_cmd_seq == 0 for t in on)
-    assert all(t.t_sample_ns <= t_applied + int(watchdog_s * 1e9) for t in on)
+    # the data behind that command (measurement m) expires at m.t_sample_ns + watchdog_s
+    assert all(t.t_sample_ns <= m.t_sample_ns + wd_ns for t in on)
+    trip2 = _trip_ns([e for e in hub.messages("events") if e.kind == "watchdog"][1])
+    assert trip2 >= m.t_sample_ns + wd_ns
     final = _stop_and_check(nodes, "plant", signal.SIGTERM)
     assert final.counters["watchdog_trips"] == 2 and final.counters["watchdog_recoveries"] == 1
     assert [e.kind for e in hub.messages("events") if e.node == "plant"].count("watchdog") == 2
@@ -468,29 +519,41 @@ def test_watchdog_after_controller_killed(hub: Hub, nodes: Nodes) -> None:
     hub.publish_event("start")
     hub.wait_until(lambda: hub.count("plant/applied") >= 50, 10.0, "closed loop running")
     nodes.procs["controller"].kill()
-    t_kill = time.monotonic_ns()
     nodes.procs["controller"].wait(5)
+    t_dead = time.monotonic_ns()  # the controller can publish nothing after this
     hub.wait_until(lambda: "controller" not in hub.alive, 5.0, "controller token gone")
     hub.wait_until(lambda: any(s == "events" and b'"kind":"watchdog"' in b for s, b, _ in hub._raw),
                    5.0, "watchdog event")
-    last_applied = hub.messages("plant/applied")[-1].t_sample_ns
-    assert last_applied <= t_kill + 50_000_000
+    wd_ns = 100_000_000
+    applied = hub.messages("plant/applied")
+    assert all(a.cmd_t_pub_ns < t_dead for a in applied)
+    last = max(applied, key=lambda a: a.cmd_seq)
+    trip = _trip_ns(next(e for e in hub.messages("events") if e.kind == "watchdog"))
+    # ordering: not before watchdog_s after the last fresh data, torque zero from the trip on
+    assert trip >= last.meas_t_sample_ns + wd_ns and trip >= last.t_sample_ns
     hub.wait_until(lambda: hub.count("plant/truth") > 0 and
                    decode(PlantTruth, [b for s, b, _ in hub._raw if s == "plant/truth"][-1]).t_sample_ns
-                   > last_applied + 150_000_000, 5.0, "truth after the trip")
-    after = [t for t in hub.messages("plant/truth") if t.t_sample_ns > last_applied + 110_000_000]
+                   > trip + 50_000_000, 5.0, "truth after the trip")
+    truth = hub.messages("plant/truth")
+    after = [t for t in truth if t.t_sample_ns >= trip]
     assert after and all(t.watchdog_tripped and t.tau_applied_nm == [0.0, 0.0] for t in after)
+    assert all(not t.watchdog_tripped for t in truth if last.t_sample_ns <= t.t_sample_ns < trip)
     # the orchestrator's `stop` event ends a node cleanly too
     hub.publish_event("stop")
     assert nodes.procs["plant"].wait(10) == 0, nodes.log("plant")
     hub.wait_until(lambda: hub.has_final("plant"), 5.0, "final NodeStats of plant")
 
 
-def test_no_start_within_timeout_exits_1(hub: Hub, nodes: Nodes) -> None:
-    proc = nodes.spawn("controller", nodes.scenario("[transport]\nstart_timeout_s = 0.5"))
+@pytest.mark.parametrize("node", ["controller", "plant"])
+def test_no_start_within_timeout_exits_1(hub: Hub, nodes: Nodes, node: str) -> None:
+    """Both nodes honour start_timeout_s; the orchestrator token vanishing before start is ignored
+    (the node keeps waiting for start and then times out: exit 1, not a clean 0)."""
+    proc = nodes.spawn(node, nodes.scenario(start_timeout_s=1.5))
+    nodes.wait_alive(node)
+    hub.lose_orchestrator()
     assert proc.wait(30) == 1
-    assert "no start event" in nodes.log("controller")
-    assert any(e.node == "controller" and e.kind == "error" for e in hub.messages("events"))
+    assert "no start event" in nodes.log(node)
+    assert any(e.node == node and e.kind == "error" for e in hub.messages("events"))
 
 
 # ----------------------------------------------------------------------------- exits
@@ -523,3 +586,119 @@ def test_node_main_in_a_thread_with_stop_event(hub: Hub) -> None:
         th.join(10)
     assert result == [0]
     hub.wait_until(lambda: hub.has_final("plant"), 5.0, "final stats")
+
+
+# ----------------------------------------------------------------------------- data freshness, resync
+def _cmd(seq: int, m: WheelSensors, tau: list[float]) -> bytes:
+    now = time.monotonic_ns()
+    return encode(TorqueCommand(seq=seq, t_sample_ns=now, t_pub_ns=now, tau_nm=tau, meas_seq=m.seq,
+                                meas_t_sample_ns=m.t_sample_ns))
+
+
+def test_stale_controller_cannot_hold_torque(hub: Hub, nodes: Nodes) -> None:
+    """A late controller re-sending its held torque for ONE old measurement (new seq each time):
+    the plant zeroes torque once that measurement is watchdog_s old, whatever keeps arriving."""
+    watchdog_s = 0.25
+    wd_ns = int(watchdog_s * 1e9)
+    nodes.spawn("plant", nodes.scenario(watchdog_s=watchdog_s))
+    nodes.wait_alive("plant")
+    t_start = hub.publish_event("start")
+    hub.wait_until(lambda: hub.count("sensors/wheels") >= 3, 5.0, "sensors")
+    m0 = hub.messages("sensors/wheels")[-1]
+    expiry = m0.t_sample_ns + wd_ns
+
+    def done() -> bool:
+        with hub._cond:
+            tripped = any(s == "events" and b'"kind":"watchdog"' in b for s, b, _ in hub._raw)
+            last = [b for s, b, _ in hub._raw if s == "plant/truth"][-1:]
+        return tripped and bool(last) and decode(PlantTruth, last[0]).t_sample_ns > expiry + wd_ns
+
+    seq = 0
+    deadline = time.monotonic() + 5.0
+    while not done():
+        assert time.monotonic() < deadline, "timed out waiting for the trip and truth after it"
+        hub.put("cmd/wheel_torque", _cmd(seq, m0, [0.3, 0.3]))
+        seq += 1
+        time.sleep(0.01)  # pacing of the stale sender (100 Hz), not synchronisation
+    truth = [t for t in hub.messages("plant/truth") if t.t_sample_ns >= t_start]
+    assert any(t.tau_applied_nm == [0.3, 0.3] for t in truth)  # applied while its data was fresh
+    trip = _trip_ns(next(e for e in hub.messages("events") if e.kind == "watchdog"))
+    assert trip == expiry  # the integration is split exactly at the data's expiry
+    after = [t for t in truth if t.t_sample_ns >= expiry]
+    assert after and all(t.watchdog_tripped and t.tau_applied_nm == [0.0, 0.0] and t.held_cmd_seq == -1 for t in after)
+    assert all(t.t_sample_ns < expiry for t in truth if t.tau_applied_nm != [0.0, 0.0])
+    assert all(a.meas_t_sample_ns == m0.t_sample_ns and a.t_sample_ns - m0.t_sample_ns <= wd_ns
+               for a in hub.messages("plant/applied"))
+    final = _stop_and_check(nodes, "plant", signal.SIGTERM)
+    assert final.counters["watchdog_trips"] == 1 and "watchdog_recoveries" not in final.counters
+    assert final.rejected["cmd/wheel_torque"]["expired_measurement"] >= 1
+
+
+def test_controller_sends_zero_torque_when_its_data_goes_stale(hub: Hub, nodes: Nodes) -> None:
+    """The test plays the plant: sensors for a while, then silence. Commands answering data older
+    than max_measurement_age_s carry zero torque; the controller's last command is zero too."""
+    max_age_ns = 50_000_000
+    nodes.spawn("controller", nodes.scenario(max_measurement_age_s=max_age_ns / 1e9))
+    nodes.wait_alive("controller")
+    t_start = hub.publish_event("start")
+    for s in range(60):  # 0.3 s of sensors at 200 Hz (pacing), then the sensor path dies
+        now = time.monotonic_ns()
+        hub.put("sensors/wheels", encode(WheelSensors(seq=s, t_sample_ns=now, t_pub_ns=now, q_rad=[0.0, 0.0], ticks=[0, 0])))
+        time.sleep(0.005)
+    last_meas = b'"meas_seq":59'
+
+    def stale_zeros() -> int:
+        return sum(1 for s, b, _ in hub._raw if s == "cmd/wheel_torque" and last_meas in b and b'"tau_nm":[0.0,0.0]' in b)
+
+    hub.wait_until(lambda: stale_zeros() >= 5, 5.0, "zero-torque commands on stale data")
+    fc = _stop_and_check(nodes, "controller", signal.SIGTERM)
+    cmds = hub.messages("cmd/wheel_torque")
+    assert any(c.tau_nm != [0.0, 0.0] for c in cmds)  # it did drive on fresh data
+    for c in cmds:
+        if c.t_sample_ns - c.meas_t_sample_ns > max_age_ns:
+            assert c.tau_nm == [0.0, 0.0], c
+    assert max(cmds, key=lambda c: c.seq).tau_nm == [0.0, 0.0]
+    assert fc.counters["stale_zero"] >= 5 and fc.counters["stop_zero"] == 1
+    t0 = _reported_t0(hub)
+    assert t0 is not None and t_start <= t0 <= min(c.t_sample_ns for c in cmds)
+
+
+def test_orchestrator_death_stops_both_nodes_safely(hub: Hub, nodes: Nodes) -> None:
+    sc = nodes.scenario()
+    nodes.spawn("plant", sc)
+    nodes.spawn("controller", sc)
+    nodes.wait_alive("plant", "controller")
+    hub.publish_event("start")
+    hub.wait_until(lambda: hub.count("plant/applied") >= 50, 10.0, "closed loop running")
+    hub.lose_orchestrator()
+    for node in ("controller", "plant"):
+        assert nodes.procs[node].wait(10) == 0, nodes.log(node)
+        hub.wait_until(lambda: hub.has_final(node), 5.0, f"final NodeStats of {node}")
+        final = hub.final_stats(node)
+        assert final is not None and final.counters.get("orchestrator_lost") == 1
+    stopping = [e for e in hub.messages("events") if e.kind == "stopping"]
+    assert {e.node for e in stopping if e.detail == "orchestrator_lost"} == {"plant", "controller"}
+    last_truth = max(hub.messages("plant/truth"), key=lambda t: t.seq)
+    assert last_truth.tau_applied_nm == [0.0, 0.0]
+    assert max(hub.messages("cmd/wheel_torque"), key=lambda c: c.seq).tau_nm == [0.0, 0.0]
+
+
+def test_plant_resyncs_after_a_poisoned_command_seq(hub: Hub, nodes: Nodes) -> None:
+    """One valid command with seq = 10**15, then a (restarted) sender from seq 0: the plant
+    rejects resync_after = 10 of them as stale_seq, then follows the new sequence."""
+    nodes.spawn("plant", nodes.scenario(watchdog_s=1.0))
+    nodes.wait_alive("plant")
+    hub.publish_event("start")
+    hub.wait_until(lambda: hub.count("sensors/wheels") >= 3, 5.0, "sensors")
+    hub.put("cmd/wheel_torque", _cmd(10**15, hub.messages("sensors/wheels")[-1], [0.1, 0.1]))
+    hub.wait_until(lambda: hub.count("plant/applied") >= 1, 5.0, "the poison applied (it is valid)")
+    for s in range(15):
+        hub.put("cmd/wheel_torque", _cmd(s, hub.messages("sensors/wheels")[-1], [0.2, 0.2]))
+        time.sleep(0.01)  # pacing of the sender
+    hub.wait_until(lambda: any(b'"cmd_seq":14,' in b for s, b, _ in hub._raw if s == "plant/applied"),
+                   5.0, "the new sequence applied")
+    seqs = [a.cmd_seq for a in hub.messages("plant/applied")]
+    assert seqs[0] == 10**15 and min(seqs[1:]) >= 10 and seqs[-1] == 14
+    final = _stop_and_check(nodes, "plant", signal.SIGTERM)
+    assert final.rejected["cmd/wheel_torque"] == {"stale_seq": 10}
+    assert final.counters["seq_resync"] == 1

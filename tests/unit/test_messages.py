@@ -12,11 +12,13 @@ from hypothesis import strategies as st
 from harness.messages import (
     TOPIC_MODELS,
     MessageRejected,
+    FUTURE_TOLERANCE_NS,
     SeqGuard,
     TorqueCommand,
     WheelSensors,
     decode,
     encode,
+    check_not_future,
     key,
 )
 
@@ -66,6 +68,68 @@ def test_seq_guard_counts_losses_and_rejects_stale() -> None:
             g.check(stale)
         assert info.value.reason == "stale_seq"
     assert g.check(5) == 0
+    assert g.stale_run == 0 and g.resyncs == 0
+
+
+def test_seq_guard_recovers_from_a_poisoned_seq_within_resync_after() -> None:
+    """One schema-valid seq = 10**15 must not lock the consumer out forever."""
+    g = SeqGuard(resync_after=10)
+    for s in range(5):
+        g.check(s)
+    g.check(10**15)  # the poison is accepted (it is the newest seq seen)
+    rejected = 0
+    for s in range(5, 30):
+        try:
+            g.check(s)
+        except MessageRejected as exc:
+            assert exc.reason == "stale_seq"
+            rejected += 1
+            continue
+        break
+    assert rejected == 10 and g.resynced and g.resyncs == 1 and g.last_seq == 15
+    assert g.check(16) == 0 and not g.resynced
+    assert g.check(18) == 1
+
+
+def test_seq_guard_recovers_from_a_restarted_publisher() -> None:
+    g = SeqGuard(resync_after=3)
+    for s in range(100):
+        g.check(s)
+    outcomes = []
+    for s in range(6):  # the publisher restarted: seq from 0 again
+        try:
+            g.check(s)
+            outcomes.append(("ok", g.resynced))
+        except MessageRejected:
+            outcomes.append(("stale", False))
+    assert outcomes == [("stale", False)] * 3 + [("ok", True), ("ok", False), ("ok", False)]
+    assert g.last_seq == 5
+
+
+def test_seq_guard_run_of_stale_is_reset_by_a_valid_message() -> None:
+    g = SeqGuard(resync_after=2)
+    g.check(10)
+    for _ in range(3):  # interleaved stale/valid: never resyncs, every stale one rejected
+        with pytest.raises(MessageRejected):
+            g.check(0)
+        g.check(g.last_seq + 1)  # type: ignore[operator]
+    assert g.resyncs == 0
+    with pytest.raises(ValueError):
+        SeqGuard(resync_after=0)
+
+
+def test_future_timestamps_are_rejected() -> None:
+    now = 5_000_000_000
+    ok = TorqueCommand(**cmd(t_sample_ns=now + FUTURE_TOLERANCE_NS, meas_t_sample_ns=now + FUTURE_TOLERANCE_NS))
+    check_not_future(ok, now)
+    for bad in (cmd(t_sample_ns=now + FUTURE_TOLERANCE_NS + 1), cmd(meas_t_sample_ns=10**18)):
+        with pytest.raises(MessageRejected) as info:
+            check_not_future(TorqueCommand(**bad), now)
+        assert info.value.reason == "future_timestamp"
+    m = WheelSensors(seq=0, t_sample_ns=now, t_pub_ns=now, q_rad=[0.0, 0.0], ticks=[0, 0])
+    check_not_future(m, now)
+    with pytest.raises(MessageRejected):  # the sender's clock runs 2 s behind: offset maps it
+        check_not_future(m, now, offset_ns=2 * FUTURE_TOLERANCE_NS)
 
 
 def test_key_namespaces_by_rig() -> None:

@@ -250,3 +250,19 @@ def test_cores_do_not_import_zenoh() -> None:
             "bad = [m for m in sys.modules if m.startswith('zenoh') or m.endswith('.node')]; "
             "assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
+
+
+def test_loop_publishers_never_block() -> None:
+    """Heartbeats and events sent from inside a node's loop are DROP (a blocked put can stall Zenoh
+    1.x for seconds); only the final NodeStats / ``stopping`` use a one-off blocking put."""
+    from harness.transport import NodeRuntime
+
+    ep = free_tcp_endpoint()
+    rt = NodeRuntime("n", "unit", ZenohArgs(listen=[ep]), heartbeat_s=0.2)
+    try:
+        assert rt.heartbeat._pub.congestion_control == zenoh.CongestionControl.DROP
+        assert rt._events_pub.congestion_control == zenoh.CongestionControl.DROP
+        assert not rt.orchestrator_lost.is_set()
+    finally:
+        rt.close()
+        rt.close()  # idempotent
