@@ -5,9 +5,17 @@ Measured in the same run, on the same machine:
 - ``zenoh_rtt``: round trip of a small JSON payload between two processes, both Zenoh peers
   (multicast scouting off), the echo process connecting to ``tcp/127.0.0.1:<free port>`` of the
   benchmark process; publishers ``CongestionControl.DROP``, ``Priority.REAL_TIME``, ``express=True``;
-  the benchmark waits on a FIFO subscriber's blocking ``recv()``.
+  the benchmark busy-polls a FIFO subscriber's ``try_recv()``. The echo is synchronised by
+  events, never by sleeping: its liveliness token (declared after its subscriber), then a probe
+  answered; it exits on ``quit`` or when the benchmark's own token disappears.
 - ``udp_rtt``: the baseline — the same payload bounced between two Python processes over a
-  plain UDP socket on 127.0.0.1 (blocking ``recvfrom``).
+  plain UDP socket on 127.0.0.1 (busy-polled non-blocking ``recvfrom``; the echo's hello is the
+  readiness handshake).
+
+Every wait has a deadline: each round trip carries its number and is counted ``lost`` (reported
+per row) when no matching answer came within 1 s (both sides publish with DROP, so a trip can be
+lost); more than 1 % lost, no answer at all, or an echo not ready within 30 s raise
+TransportError instead of hanging.
 - ``loop_latency_100hz`` / ``loop_latency_1khz``: short runs of the real distributed loop through
   ``harness.orchestrator.run_hil`` (plant and controller nodes, the orchestrator's router and
   collector), h = 10 ms (sensing at the default 200 Hz) and h = 1 ms (sensing at 1 kHz): the loop
@@ -15,7 +23,7 @@ Measured in the same run, on the same machine:
   parts (age of the measurement at the controller's sample instant; command path controller →
   plant) and the controller's deadline misses.
 
-Times are ``perf_counter_ns`` around each round trip; 200 warm-up round trips are discarded.
+Times are ``perf_counter_ns`` around each answered round trip; 200 warm-up round trips are discarded.
 """
 
 from __future__ import annotations
@@ -59,14 +67,32 @@ def _peer_config(listen: list[str], connect: list[str]) -> Any:
 
 # ------------------------------------------------------------------------------ echo processes
 def _echo_zenoh(endpoint: str, prefix: str) -> int:
+    """Echo every ping back as a pong; declares ``<prefix>/alive`` once its subscriber exists.
+
+    Exits on ``quit``, or when the benchmark's token ``<prefix>/bench`` disappears (its process
+    died), checked between pings (``try_recv`` with a short sleep: never blocks for long)."""
     import zenoh
 
     with zenoh.open(_peer_config([], [endpoint])) as session:
         pub = session.declare_publisher(f"{prefix}/pong", congestion_control=zenoh.CongestionControl.DROP,
                                         priority=zenoh.Priority.REAL_TIME, express=True)
         sub = session.declare_subscriber(f"{prefix}/ping")
+        bench = session.liveliness().declare_subscriber(f"{prefix}/bench", history=True)
         token = session.liveliness().declare_token(f"{prefix}/alive")
-        for sample in sub:
+        seen_bench = False
+        idle_until = time.monotonic() + ECHO_IDLE_S
+        while True:
+            sample = sub.try_recv()
+            if sample is None:
+                ev = bench.try_recv()
+                if ev is not None:
+                    if ev.kind == zenoh.SampleKind.DELETE:
+                        break  # the benchmark went away
+                    seen_bench = True
+                if not seen_bench and time.monotonic() > idle_until:
+                    break  # never saw the benchmark
+                time.sleep(0.0001)
+                continue
             payload = sample.payload.to_bytes()
             if payload == b"quit":
                 break
@@ -78,68 +104,146 @@ def _echo_zenoh(endpoint: str, prefix: str) -> int:
 def _echo_udp(port: int) -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
+        s.settimeout(ECHO_IDLE_S)  # the benchmark went silent: give up instead of blocking forever
         s.sendto(b"hello", ("127.0.0.1", port))
         while True:
-            data, addr = s.recvfrom(65536)
+            try:
+                data, addr = s.recvfrom(65536)
+            except TimeoutError:
+                return 1
             if data == b"quit":
                 return 0
             s.sendto(data, addr)
 
 
 # ------------------------------------------------------------------------------ measurements
+ECHO_IDLE_S = 30.0  # an echo process that hears nothing for this long exits
+READY_TIMEOUT_S = 30.0  # the echo must be up (token, then a probe answered) within this
+TRIP_TIMEOUT_S = 1.0  # a round trip not answered within this is counted lost
+MAX_LOST_FRACTION = 0.01  # more lost round trips than this fraction: TransportError (the p99 means nothing)
+
+
+def _payload(i: int) -> bytes:
+    """PAYLOAD with the trip number in front ('<i>|'), so late pongs of lost trips are recognised."""
+    return f"{i}|".encode() + PAYLOAD
+
+
+def _ping_pong(send: Any, poll: Any, samples: int, what: str) -> tuple[np.ndarray, int]:
+    """WARMUP + samples round trips: ``send(bytes)``; ``poll()`` -> bytes | None without blocking
+    long. Returns (rtt_ns of the answered measured trips, lost trips). A pong whose number is not the
+    current trip's (a late answer to a trip already counted lost) is discarded."""
+    clock = time.perf_counter_ns
+    out = np.empty(samples, dtype=np.int64)
+    n = lost = 0
+    limit_ns = int(TRIP_TIMEOUT_S * 1e9)
+    for i in range(-WARMUP, samples):
+        tag = _payload(i)
+        t0 = clock()
+        send(tag)
+        while True:
+            data = poll()
+            now = clock()
+            if data == tag:
+                if i >= 0:
+                    out[n] = now - t0
+                    n += 1
+                break
+            if now - t0 > limit_ns:
+                if i >= 0:
+                    lost += 1
+                break
+        if lost > max(1, int(MAX_LOST_FRACTION * samples)):
+            raise TransportError(f"{what}: {lost} of {i + 1} round trips lost (no answer within {TRIP_TIMEOUT_S:g} s)")
+    if n == 0:
+        raise TransportError(f"{what}: no round trip answered")
+    return out[:n], lost
+
+
 def zenoh_round_trip(samples: int, tmp: Path) -> dict[str, Any]:
     import zenoh
 
-    endpoint = free_tcp_endpoint()
     prefix = f"bench/{os.getpid()}"
-    with zenoh.open(_peer_config([endpoint], [])) as session:
+    session = None
+    for _ in range(8):  # free_tcp_endpoint releases the port before zenoh binds it: retry if taken
+        endpoint = free_tcp_endpoint()
+        try:
+            session = zenoh.open(_peer_config([endpoint], []))
+            break
+        except Exception as exc:  # zenoh.ZError
+            if "in use" not in str(exc).lower():
+                raise
+    if session is None:
+        raise TransportError("no free TCP port for the zenoh benchmark after 8 attempts")
+    with session:
         sub = session.declare_subscriber(f"{prefix}/pong")
         alive = session.liveliness().declare_subscriber(f"{prefix}/alive", history=True)
+        me = session.liveliness().declare_token(f"{prefix}/bench")
         pub = session.declare_publisher(f"{prefix}/ping", congestion_control=zenoh.CongestionControl.DROP,
                                         priority=zenoh.Priority.REAL_TIME, express=True)
         proc = ManagedProcess("zenoh-echo", launcher_argv("harness.bench_transport", ["--echo-zenoh", endpoint, prefix]),
                               tmp / "zenoh-echo.log").start()
         try:
-            if alive.recv() is None:  # blocks until the echo declared its token
-                raise TransportError("zenoh echo process never became ready")
-            time.sleep(0.1)  # let the echo's subscriber declaration settle
-            out = np.empty(samples, dtype=np.int64)
-            clock = time.perf_counter_ns
-            for i in range(-WARMUP, samples):
-                t0 = clock()
-                pub.put(PAYLOAD)
-                sub.recv()
-                dt = clock() - t0
-                if i >= 0:
-                    out[i] = dt
+            deadline = time.monotonic() + READY_TIMEOUT_S
+            while alive.try_recv() is None:  # the echo declares its token after its subscriber
+                if time.monotonic() > deadline or proc.exit_code() is not None:
+                    raise TransportError(f"zenoh echo process not ready within {READY_TIMEOUT_S:g} s "
+                                         f"(exit code {proc.exit_code()}; log {tmp / 'zenoh-echo.log'})")
+                time.sleep(0.001)
+            # The token says the echo exists, not that the ping/pong routes are in place: probe until a
+            # pong comes back (the handshake replaces a guessed sleep).
+            probe = b"probe"
+            answered = False
+            while not answered:
+                if time.monotonic() > deadline or proc.exit_code() is not None:
+                    raise TransportError(f"zenoh echo process never answered a probe within {READY_TIMEOUT_S:g} s")
+                pub.put(probe)
+                t_probe = time.monotonic() + 0.05
+                while time.monotonic() < t_probe:
+                    m = sub.try_recv()
+                    if m is not None and m.payload.to_bytes() == probe:
+                        answered = True
+                        break
+                    if m is None:
+                        time.sleep(0.0005)
+
+            def poll() -> bytes | None:
+                m = sub.try_recv()
+                return None if m is None else m.payload.to_bytes()
+
+            out, lost = _ping_pong(pub.put, poll, samples, "zenoh round trip")
             pub.put(b"quit")
         finally:
+            me.undeclare()
             stop_processes([proc], grace_s=2.0)
-    return _row("zenoh_rtt", out, topology="2 peers, tcp/127.0.0.1, express, REAL_TIME")
+    return _row("zenoh_rtt", out, lost=lost, topology="2 peers, tcp/127.0.0.1, express, REAL_TIME, DROP; "
+                "busy-polled try_recv")
 
 
 def udp_round_trip(samples: int, tmp: Path) -> dict[str, Any]:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
-        s.settimeout(30.0)
+        s.settimeout(READY_TIMEOUT_S)
         port = s.getsockname()[1]
         proc = ManagedProcess("udp-echo", launcher_argv("harness.bench_transport", ["--echo-udp", str(port)]),
                               tmp / "udp-echo.log").start()
         try:
-            hello, peer = s.recvfrom(64)
-            out = np.empty(samples, dtype=np.int64)
-            clock = time.perf_counter_ns
-            for i in range(-WARMUP, samples):
-                t0 = clock()
-                s.sendto(PAYLOAD, peer)
-                s.recvfrom(65536)
-                dt = clock() - t0
-                if i >= 0:
-                    out[i] = dt
+            try:
+                _hello, peer = s.recvfrom(64)  # the echo's hello: it is bound and listening
+            except TimeoutError:
+                raise TransportError(f"udp echo process not ready within {READY_TIMEOUT_S:g} s") from None
+            s.setblocking(False)
+
+            def poll() -> bytes | None:
+                try:
+                    return s.recvfrom(65536)[0]
+                except BlockingIOError:
+                    return None
+
+            out, lost = _ping_pong(lambda b: s.sendto(b, peer), poll, samples, "udp round trip")
             s.sendto(b"quit", peer)
         finally:
             stop_processes([proc], grace_s=2.0)
-    return _row("udp_rtt", out, topology="2 Python processes, UDP 127.0.0.1")
+    return _row("udp_rtt", out, lost=lost, topology="2 Python processes, UDP 127.0.0.1, busy-polled non-blocking recvfrom")
 
 
 def loop_latency(h_s: float, duration_s: float, tmp: Path, sensing_rate_hz: float) -> dict[str, Any]:

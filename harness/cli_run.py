@@ -1,9 +1,11 @@
 """`tarc-hil run` and `tarc-hil node` (issue 4), registered by harness/cli.py when this module exists.
 
 Exit codes (as the rest of the CLI): 0 verdict pass, 1 verdict fail (a node died / hung / was not
-ready, the tracking diverged, cross-track beyond the limit, no command applied — or the run was
-interrupted by SIGINT/SIGTERM: clean stop, summary written, exit 1 so the summary is not hidden
-behind 130), 2 configuration error (the message names the value and the rule).
+ready, the tracking diverged, cross-track beyond the limit, no command applied, the plant's
+watchdog tripped, the effective delay beyond ``verdict.max_effective_delay_s`` — see
+harness.scenario.VerdictSection — or the run was interrupted by SIGINT/SIGTERM at any time before
+summary.json was written: clean stop, summary written, exit 1 so the summary is not hidden behind
+130), 2 configuration error (the message names the value and the rule).
 """
 
 from __future__ import annotations

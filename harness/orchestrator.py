@@ -6,7 +6,9 @@ Lifecycle of one run (``run_hil``):
    check ``--can`` / ``--external`` (ConfigError → exit code 2 before anything starts), start the
    theory computation in a low-priority background thread.
 2. open the orchestrator's Zenoh session: mode ``router``, multicast scouting off, listening on an
-   explicit endpoint (``tcp/127.0.0.1:<free port>`` unless ``--listen`` is given); every node
+   explicit endpoint (``tcp/127.0.0.1:<free port>`` unless ``--listen`` is given; zenoh-python
+   cannot report the port bound for ``:0``, so a free port is picked and the open retried on a
+   fresh one if another process took it meanwhile, ``open_router_on_free_port``); every node
    connects to it (and, per harness/transport.py, listens on its own loopback port). Measured
    topology (``ss -tnp`` during a run): plant ↔ orchestrator, controller ↔ orchestrator, and a
    direct plant ↔ controller link made by Zenoh gossip, so control traffic takes one hop while the
@@ -18,7 +20,10 @@ Lifecycle of one run (``run_hil``):
    process group** (``process_group=0``), stdout/stderr to DIR/<node>.log, through a tiny launcher
    that sets ``PR_SET_PDEATHSIG = SIGKILL`` (prctl via ctypes, after exec — no ``preexec_fn``, which
    is unsafe in a process with Zenoh's threads) and exits if the orchestrator already died.
-4. readiness: every node must declare its liveliness token ``hil/<rig>/alive/<node>`` within
+4. readiness: the orchestrator declares its own liveliness token ``hil/<rig>/alive/orchestrator``
+   (kept until the nodes have stopped and their final NodeStats are collected: a node that sees it
+   vanish after ``start`` stops — the plant with zero torque — so an orchestrator that dies leaves
+   the actuators safe); every node must declare its token ``hil/<rig>/alive/<node>`` within
    ``verdict.readiness_timeout_s``; then the orchestrator publishes the ``start`` event.
 5. supervise every 20 ms until ``duration_s`` has elapsed since ``start`` (see ``Supervisor``):
    a spawned node whose process exited (``waitid(WNOWAIT)``, so the pid is not reaped and its
@@ -28,13 +33,18 @@ Lifecycle of one run (``run_hil``):
    + 20 ms for a hang, ~20 ms for a death (well within 1 s).
 6. stop: publish ``stop``, SIGTERM each node's process group, SIGKILL after ``grace_s``, reap;
    SIGINT/SIGTERM to the orchestrator set a flag that triggers the same stop (verdict ``fail``,
-   reason ``interrupted …``; the CLI exits 1 so the summary is not hidden behind 130).
-7. judge: decode what was collected, ``harness.summary.summarize`` → DIR/summary.json.
+   reason ``interrupted …``; the CLI exits 1 so the summary is not hidden behind 130). A signal
+   that arrives after the run window — while stopping, waiting for the theory thread (joined in
+   short slices that check the flag) or judging — counts the same: any signal received before
+   summary.json is written makes the run ``interrupted``.
+7. judge: decode what was collected, ``harness.summary.summarize`` → DIR/summary.json; then the
+   orchestrator's liveliness token is gone with its session.
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import math
 import os
@@ -64,13 +74,14 @@ from harness.messages import (
     key,
 )
 from harness.scenario import Scenario, load_scenario
-from harness.summary import Collected, ProcessInfo, RunFacts, RunSummary, summarize, topic_of
+from harness.summary import Collected, ProcessInfo, RunFacts, RunSummary, event_t0_ns, summarize, topic_of
 
 NODE_ROLES = ("plant", "controller", "bridge", "link", "recorder")
 AVAILABLE_ROLES = ("plant", "controller")
 RUN_NODES = ("plant", "controller")  # the nodes of a --can none run
 CAN_CHOICES_NOW = ("none",)
 SUPERVISION_PERIOD_S = 0.02
+ORCHESTRATOR_NODE = "orchestrator"  # its liveliness token: hil/<rig>/alive/orchestrator
 DEFAULT_GRACE_S = 3.0
 
 # ============================================================================ process management
@@ -258,6 +269,31 @@ def open_router_session(listen: Sequence[str], connect: Sequence[str] = ()) -> A
                           f"the orchestrator's Zenoh session must open ({exc})") from None
 
 
+PORT_ATTEMPTS = 8
+
+
+def open_router_on_free_port(connect: Sequence[str] = (), host: str = "127.0.0.1",
+                             attempts: int = PORT_ATTEMPTS) -> tuple[Any, str]:
+    """(session, endpoint): the router session listening on ``tcp/<host>:<free port>``.
+
+    zenoh-python 1.x cannot report the port it bound for ``tcp/<host>:0`` (``Session.info`` has
+    zid / peers / routers / links / transports, no listen locators; the config is not readable
+    after ``open``), so the port comes from ``free_tcp_endpoint`` (bind, read, release). Another
+    process may take it in between: the open then fails with "Address already in use" and is
+    retried on a fresh port, up to ``attempts`` times; any other error is a ConfigError at once."""
+    last: ConfigError | None = None
+    for _ in range(attempts):
+        endpoint = free_tcp_endpoint(host)
+        try:
+            return open_router_session([endpoint], connect), endpoint
+        except ConfigError as exc:
+            if "in use" not in str(exc).lower():
+                raise
+            last = exc
+    assert last is not None
+    raise last
+
+
 # ============================================================================ scenario file
 def _toml_value(v: Any) -> str:
     if isinstance(v, bool):
@@ -436,7 +472,7 @@ class LiveMetrics:
         from plant_emulator.reference import make_reference
 
         self.reference = make_reference(scenario.plant, scenario.plant_config, scenario.reference_config)
-        self.t0_ns: int | None = None
+        self.t0_ns: int | None = None  # the orchestrator's start event until the controller reports its t0
         self.last_truth: PlantTruth | None = None
         self.latencies: deque[tuple[int, float]] = deque()
         self.rejected_by_node: dict[str, int] = {}
@@ -451,11 +487,10 @@ class LiveMetrics:
                 self.latencies.append((m.t_sample_ns, (m.t_sample_ns - m.meas_t_sample_ns) / 1e9))
             elif isinstance(m, NodeStats):
                 self.rejected_by_node[m.node] = sum(sum(r.values()) for r in m.rejected.values())
-            elif isinstance(m, Event) and m.node == "plant" and "t0_ns" in m.detail:
-                with contextlib.suppress(ValueError, AttributeError):
-                    t0 = json.loads(m.detail).get("t0_ns")
-                    if isinstance(t0, int):
-                        self.t0_ns = t0
+            elif isinstance(m, Event):
+                t0 = event_t0_ns(m, "controller")  # the origin of the reference the controller tracks
+                if t0 is not None:
+                    self.t0_ns = t0
         if self.latencies:
             horizon = self.latencies[-1][0] - 1_000_000_000
             while self.latencies and self.latencies[0][0] < horizon:
@@ -614,15 +649,20 @@ class Orchestrator:
         theory_thread, theory_box = _theory_in_background(scenario)
         col = Collector(self.rig)
         live = LiveMetrics(scenario)
-        listen = list(self.opts.listen) or [free_tcp_endpoint()]
-        endpoint = listen[0]
+        listen = list(self.opts.listen)
         t_start_ns: int | None = None
         t_stop_ns: int | None = None
         alive: dict[str, bool] = {}
         ready_ns: dict[str, int] = {}
         interrupted = False
         with _Signals(self.stop_flag, self.handle_signals) as sigs:
-            session = open_router_session(listen, self.opts.connect)
+            if listen:
+                session = open_router_session(listen, self.opts.connect)
+            else:
+                session, ep = open_router_on_free_port(self.opts.connect)
+                listen = [ep]
+            endpoint = listen[0]
+            token: Any = None
             try:
                 sub = session.declare_subscriber(key(self.rig, "**"), col.on_sample)
                 live_sub = session.liveliness().declare_subscriber(key(self.rig, "alive/*"), col.on_liveliness,
@@ -631,6 +671,9 @@ class Orchestrator:
 
                 ev_pub = session.declare_publisher(key(self.rig, "events"), congestion_control=zenoh.CongestionControl.BLOCK,
                                                    priority=zenoh.Priority.REAL_TIME, express=True)
+                # Declared before `start`, kept until the nodes stopped and their final stats are in:
+                # a node that sees it vanish after start stops (the plant with zero torque).
+                token = session.liveliness().declare_token(key(self.rig, f"alive/{ORCHESTRATOR_NODE}"))
                 self.printer.message(f"tarc-hil run {self.run_id}: orchestrator listening on {', '.join(listen)}; "
                                      f"out {self.out_dir}")
                 if self.external:
@@ -662,7 +705,8 @@ class Orchestrator:
                 if not self.failures and not self.stop_flag.is_set():
                     t_start_ns = self._event(ev_pub, "start", json.dumps({"run_id": self.run_id,
                                                                          "duration_s": scenario.duration_s}))
-                    live.t0_ns = t_start_ns
+                    if live.t0_ns is None:
+                        live.t0_ns = t_start_ns
                     self.printer.message(f"all nodes ready ({', '.join(self.nodes)}); start: run for {scenario.duration_s:g} s")
                     end_ns = t_start_ns + int(round(scenario.duration_s * 1e9))
                     while True:
@@ -688,6 +732,9 @@ class Orchestrator:
                 self._stop_all(col)
                 live.feed(col.drain())
                 with contextlib.suppress(Exception):
+                    token.undeclare()
+                    token = None
+                with contextlib.suppress(Exception):
                     sub.undeclare()
                     live_sub.undeclare()
                     ev_pub.undeclare()
@@ -698,7 +745,15 @@ class Orchestrator:
                     with contextlib.suppress(Exception):
                         session.close()
             col.drain()
-            theory_thread.join(timeout=0.0 if interrupted else self.opts.theory_wait_s)
+            # A SIGINT/SIGTERM (or the caller's stop event) during stop or this wait still interrupts
+            # the run: wait for the theory in short slices, checking the flag.
+            theory_deadline = time.monotonic() + self.opts.theory_wait_s
+            while theory_thread.is_alive() and not self.stop_flag.is_set():
+                left = theory_deadline - time.monotonic()
+                if left <= 0:
+                    break
+                theory_thread.join(timeout=min(left, SUPERVISION_PERIOD_S))
+            interrupted = interrupted or self.stop_flag.is_set()
             if theory_thread.is_alive() and interrupted:
                 theory_box["reason"] = "the run was interrupted before the theory computation finished"
             elif theory_thread.is_alive():
@@ -721,6 +776,9 @@ class Orchestrator:
                 wall_time_s=time.monotonic() - wall0,
             )
             summary = summarize(scenario, col.collected(), facts, reference=live.reference)
+            if self.stop_flag.is_set() and not interrupted:  # a signal while judging: still before the write
+                facts = dataclasses.replace(facts, interrupted=True, interrupt_signal=sigs.received)
+                summary = summarize(scenario, col.collected(), facts, reference=live.reference)
             (self.out_dir / "summary.json").write_text(json.dumps(summary.to_json(), indent=2), encoding="utf-8")
             return summary
 

@@ -113,6 +113,13 @@ class TransportSection(BaseModel):
     heartbeat_s: float = Field(0.2, gt=0.0, description="NodeStats heartbeat period of every node, s")
     start_timeout_s: float | None = Field(600.0, gt=0.0, description="a node waits this long for `start`, s; None = forever")
     max_catch_up_s: float = Field(0.05, gt=0.0, description="plant integrates at most this much late wall time per wake-up, s (the rest is dropped and counted)")
+    max_measurement_age_s: float | None = Field(
+        None, gt=0.0, description="the controller sends zero torque once its freshest measurement is older than this, s; "
+        "None = max(0.05 s, 5·h)")
+    clock_offset_ns: int = Field(
+        0, description="controller clock minus plant clock, ns (0 on one machine or network namespaces sharing "
+        "CLOCK_MONOTONIC; measure it for real multi-host runs): the controller adds it to plant timestamps, "
+        "the plant subtracts it from controller timestamps")
 
     def phase_for(self, h_s: float) -> float:
         """The effective controller phase, s: controller_phase_s or min(1 ms, h/4)."""
@@ -122,14 +129,27 @@ class TransportSection(BaseModel):
         """The effective watchdog timeout, s: watchdog_s or max(0.1 s, 5·h)."""
         return self.watchdog_s if self.watchdog_s is not None else max(0.1, 5.0 * h_s)
 
+    def measurement_age_for(self, h_s: float) -> float:
+        """The effective controller measurement-age limit, s: max_measurement_age_s or max(0.05 s, 5·h)."""
+        return self.max_measurement_age_s if self.max_measurement_age_s is not None else max(0.05, 5.0 * h_s)
+
 
 class VerdictSection(BaseModel):
     """Pass/fail thresholds of a distributed run (``tarc-hil run``, issue 4; see harness/summary.py).
 
     A run fails if a node died, hung (no heartbeat for ``heartbeat_timeout_s``) or was not ready
-    within ``readiness_timeout_s``; if it was interrupted; if max ‖e1‖ > sim.divergence_error_rad;
-    if the max cross-track distance (t >= sim.transient_s) exceeds ``max_cross_track_m``; or if
-    the plant applied no command. Default 0.05 m: the in-process sim of the default scenario stays
+    within ``readiness_timeout_s``; if it was interrupted (a SIGINT/SIGTERM or the caller's stop
+    event at any time before summary.json is written); if max ‖e1‖ > sim.divergence_error_rad;
+    if the max cross-track distance (t >= sim.transient_s) exceeds ``max_cross_track_m``; if the
+    plant applied no command; and, on the actuator safety path: if the plant's command watchdog
+    tripped inside the run window (zero torque for want of a fresh command; the count is the
+    largest of the plant's ``watchdog`` events, its NodeStats ``watchdog_trips`` counter increase
+    and the PlantTruth ``watchdog_tripped`` rising edges; only when ``fail_on_watchdog_trip``); or
+    if the max effective delay (PlantTruth: age of the measurement behind the torque acting)
+    exceeds ``effective_delay_limit_for(h)`` = ``max_effective_delay_s``, default max(0.1 s, 10·h)
+    — a healthy loop holds each command about h plus a few ms of latency, so ten samples old
+    means the torque acts on stale data (beyond that the watchdog, max(0.1 s, 5·h), would
+    normally trip). Default 0.05 m: the in-process sim of the default scenario stays
     within ~1 mm of the path (TARC 0.6 mm, TDC 1.3 mm at h = 10 ms) and the Pioneer-3 DX is ~0.38 m
     wide, so 5 cm off the path is a loop clearly degraded by the transport, while a healthy
     distributed run (a few ms of extra delay) stays one to two orders of magnitude inside it.
@@ -139,6 +159,14 @@ class VerdictSection(BaseModel):
     max_cross_track_m: float = Field(0.05, gt=0.0, description="max distance of the robot to the path, m (WMR only)")
     heartbeat_timeout_s: float = Field(0.75, gt=0.0, description="no NodeStats heartbeat for this long = node hung, s")
     readiness_timeout_s: float = Field(30.0, gt=0.0, description="every node must declare its liveliness token within this, s")
+    fail_on_watchdog_trip: bool = Field(True, description="fail the run if the plant's command watchdog tripped during it")
+    max_effective_delay_s: float | None = Field(
+        None, gt=0.0, description="max effective delay (age of the data behind the applied torque), s; "
+        "None = max(0.1 s, 10·h)")
+
+    def effective_delay_limit_for(self, h_s: float) -> float:
+        """The effective-delay limit, s: max_effective_delay_s or max(0.1 s, 10·h)."""
+        return self.max_effective_delay_s if self.max_effective_delay_s is not None else max(0.1, 10.0 * h_s)
 
 
 class Scenario(BaseModel):

@@ -22,8 +22,8 @@ window [t_start_ns, t_stop_ns] — the orchestrator's ``start`` event and the en
 Tracking metrics use the same definitions as ``harness.sim.SimResult``: e1 = q_true − q^d(t) with
 q_true from PlantTruth and the reference evaluated at the truth's run time t = (t_sample_ns −
 t0_ns)/1e9. t0_ns is the *controller's* origin (its monotonic time on receipt of ``start``; the
-reference it tracks is q^d((t − t0)/1e9)), taken from ``time_origin``: reported by a node in an
-Event detail ``{"t0_ns": …}``, else recovered exactly from the controller's telemetry
+reference it tracks is q^d((t − t0)/1e9)), taken from ``time_origin``: reported by the controller
+in Event(kind="t0", detail ``{"t0_ns": …}``), else recovered exactly from the controller's telemetry
 (``controller_t0_ns``), else the orchestrator's start event (then biased by that event's one-way
 latency, 0.2–1.2 ms measured). ``rms_tracking_error_rad`` is the RMS over samples
 with t >= sim.transient_s of ‖e1‖₂ (Euclidean norm over axes). Cross-track: distance of the true
@@ -97,7 +97,9 @@ class RunSummary(BaseModel):
     sampling_interval_s); t0_ns/t0_source: the origin of run time for the tracking metrics
     (``time_origin``). processes: spawned nodes' pid and exit code (−N: killed by signal N);
     external nodes' pid from their NodeStats, exit code None. node_counters: each node's last
-    NodeStats.counters (overruns, stale_measurement, watchdog_trips, …).
+    NodeStats.counters (overruns, stale_measurement, watchdog_trips, …; cumulative since the node
+    started). messages: per-topic accounting over the run window (``message_accounting``).
+    watchdog_trips: plant watchdog trips inside the run window (``watchdog_trips_in_window``).
     """
 
     model_config = ConfigDict(frozen=True)
@@ -226,40 +228,116 @@ PUBLISHERS: dict[str, str] = {
 """Data topic -> its publishing node (events and stats/<node> name their publisher in the message)."""
 
 
-def message_accounting(collected: Collected, rig: str) -> dict[str, MessageCounts]:
-    """topic -> {sent, received, rejected, lost, consumer}.
+def baseline_stats(collected: Collected, t_start_ns: int | None) -> dict[str, NodeStats]:
+    """Per node, its last non-final NodeStats heartbeat sampled at or before ``t_start_ns`` (by
+    ``t_sample_ns``): the cumulative counters at the start of the run window. Nodes without such a
+    heartbeat are absent (their counters at the start are taken as zero). Empty when t_start_ns is None."""
+    out: dict[str, NodeStats] = {}
+    if t_start_ns is None:
+        return out
+    for m in of_type(collected, NodeStats):
+        if m.final or m.t_sample_ns > t_start_ns:
+            continue
+        cur = out.get(m.node)
+        if cur is None or (m.t_sample_ns, m.seq) >= (cur.t_sample_ns, cur.seq):
+            out[m.node] = m
+    return out
 
-    sent: summed over the topic's publishers; per publisher ``NodeStats.sent[topic]`` of its last
-      (final, when it arrived) NodeStats, or — when that publisher does not count the topic (the
-      orchestrator's own events, a node's own stats/<node>) — max(seq) + 1 of what it published,
-      i.e. the number of sequence numbers it used.
+
+def _topic_sum(d: Mapping[str, int], topic: str, rig: str) -> int:
+    return sum(int(v) for k, v in d.items() if topic_of(k, rig) == topic)
+
+
+def _rejected_sum(st: NodeStats | None, topic: str, rig: str) -> int:
+    if st is None:
+        return 0
+    return sum(int(c) for k, reasons in st.rejected.items() if topic_of(k, rig) == topic for c in reasons.values())
+
+
+def message_accounting(collected: Collected, rig: str, t_start_ns: int | None = None) -> dict[str, MessageCounts]:
+    """topic -> {sent, received, rejected, lost, consumer}, counted over the run window.
+
+    The window opens at ``t_start_ns`` (the orchestrator's ``start`` event; None = count everything
+    since each node started) and closes when the nodes stopped: the end counts are each node's last
+    NodeStats (its ``final`` one when it arrived, published at shutdown). NodeStats counters are
+    cumulative since the node started, so traffic before ``start`` (the plant publishes sensors
+    while the nodes wait for it, and the start-up routing delay drops some of them) is removed by
+    subtracting each node's *baseline*: its last heartbeat with ``t_sample_ns <= t_start_ns``
+    (``baseline_stats``; none = zero counters).
+
+    sent: summed over the topic's publishers; per publisher ``NodeStats.sent[topic]`` (last −
+      baseline), or — when the publisher does not count the topic (the orchestrator's own events, a
+      node's own stats/<node>) — the number of sequence numbers it used in the window: max(seq) of
+      what it published minus max(seq) of what it published before ``t_start_ns`` (by ``t_pub_ns``).
     received / rejected: for sensors/wheels (controller) and cmd/wheel_torque (plant) from the
-      consumer's last NodeStats: rejected = the sum over reasons of ``rejected[topic]``; received =
-      ``received[topic]`` − rejected, i.e. the messages the node *accepted* (the nodes count every
-      arrival in ``received``, rejected ones included). For every other topic the consumer is the
-      orchestrator's collector: received = messages it decoded, rejected = payloads it could not.
+      consumer's NodeStats (last − baseline): rejected = the sum over reasons of ``rejected[topic]``;
+      received = ``received[topic]`` − rejected, i.e. the messages the node *accepted* (nodes count
+      every arrival in ``received``, rejected ones included). The publisher's and the consumer's
+      baselines are sampled at different instants (heartbeats are not synchronised, up to one
+      heartbeat period apart); the publisher's sent count is moved to the consumer's baseline
+      instant with the collector's copy of the stream: + (max seq published by t_consumer_baseline)
+      − (max seq published by t_publisher_baseline), both by ``t_pub_ns`` (seq counts the messages a
+      publisher sent, from 0). For every other topic the consumer is the orchestrator's collector:
+      received = messages it decoded that were published (``t_pub_ns``) after the publisher's
+      baseline (after ``t_start_ns`` for uncounted topics), rejected = payloads it could not decode
+      (over the whole run: an undecodable payload has no timestamp).
     lost = max(0, sent − received − rejected): never arrived — dropped in transit
-      (CongestionControl.DROP), still in flight, or published after the consumer had already stopped
-      (at shutdown the plant outlives the controller by some ms: its last sensors count as lost).
+      (CongestionControl.DROP), or published while the consumer was stopping: at shutdown a
+      publisher may outlive its consumer by some ms, and messages still in flight when the consumer
+      published its final NodeStats (or when the collector stopped) count as lost. At the window's
+      start a message in flight at the consumer's baseline instant can shift one count between
+      lost and received. Counts are never negative.
     Keys in NodeStats may be relative ('sensors/wheels') or full ('hil/<rig>/sensors/wheels').
     """
     stats = last_stats(collected)
-    counted: dict[tuple[str, str], int] = {}  # (publisher, topic) -> sent per its NodeStats
+    base = baseline_stats(collected, t_start_ns)
+    counted: dict[tuple[str, str], int] = {}  # (publisher, topic) -> sent in the window per its NodeStats
     for node, st in stats.items():
-        for k, v in st.sent.items():
-            counted[(node, topic_of(k, rig))] = counted.get((node, topic_of(k, rig)), 0) + int(v)
-    seen_seq: dict[tuple[str, str], int] = {}
+        b = base.get(node)
+        for k in st.sent:
+            t = topic_of(k, rig)
+            if (node, t) not in counted:
+                counted[(node, t)] = _topic_sum(st.sent, t, rig) - (_topic_sum(b.sent, t, rig) if b else 0)
+
+    def pub_of(t: str, m: Header) -> str:
+        return m.node if isinstance(m, (Event, NodeStats)) else PUBLISHERS.get(t, "?")
+
+    def base_t(node: str) -> int | None:
+        b = base.get(node)
+        return b.t_sample_ns if b is not None else None
+
+    # per (publisher, topic): the (t_pub_ns, seq) of every collected message, to place counts in time
+    pubs_seen: dict[tuple[str, str], list[tuple[int, int]]] = {}
+    for t, m in collected.messages:
+        pubs_seen.setdefault((pub_of(t, m), t), []).append((m.t_pub_ns, m.seq))
+
+    def max_seq_by(pub: str, t: str, until_ns: int | None) -> int:
+        """max seq the publisher had used by until_ns (None = before anything: -1)."""
+        if until_ns is None:
+            return -1
+        return max((sq for tp, sq in pubs_seen.get((pub, t), ()) if tp <= until_ns), default=-1)
+
     got: dict[str, int] = {}
     for t, m in collected.messages:
-        got[t] = got.get(t, 0) + 1
-        pub = m.node if isinstance(m, (Event, NodeStats)) else PUBLISHERS.get(t, "?")
-        seen_seq[(pub, t)] = max(seen_seq.get((pub, t), -1), m.seq)
-    topics = {t for _, t in counted} | set(got) | set(collected.collector_rejected) | set(CONSUMERS)
+        pub = pub_of(t, m)
+        since = base_t(pub) if (pub, t) in counted else (t_start_ns - 1 if t_start_ns is not None else None)
+        if since is None or m.t_pub_ns > since:
+            got[t] = got.get(t, 0) + 1
+    topics = {t for _, t in counted} | {t for _, t in pubs_seen} \
+        | set(collected.collector_rejected) | set(CONSUMERS)
     out: dict[str, MessageCounts] = {}
     for t in sorted(topics):
-        pubs = {p for p, tt in counted if tt == t} | {p for p, tt in seen_seq if tt == t}
-        s = sum(counted[(p, t)] if (p, t) in counted else seen_seq[(p, t)] + 1 for p in pubs)
+        pubs = {p for p, tt in counted if tt == t} | {p for p, tt in pubs_seen if tt == t}
         consumer = CONSUMERS.get(t, COLLECTOR)
+        s = 0
+        for p in pubs:
+            if (p, t) in counted:
+                s += counted[(p, t)]
+                if consumer != COLLECTOR:  # move the publisher's baseline to the consumer's instant
+                    s -= max_seq_by(p, t, base_t(consumer)) - max_seq_by(p, t, base_t(p))
+            else:
+                s += max_seq_by(p, t, 2**63 - 1) - max_seq_by(p, t, t_start_ns - 1 if t_start_ns is not None else None)
+        s = max(0, s)
         if consumer == COLLECTOR:
             rec = got.get(t, 0)
             rej = int(collected.collector_rejected.get(t, 0))
@@ -267,9 +345,9 @@ def message_accounting(collected: Collected, rig: str) -> dict[str, MessageCount
             st = stats.get(consumer)
             rec = rej = 0
             if st is not None:
-                arrived = sum(int(v) for k, v in st.received.items() if topic_of(k, rig) == t)
-                rej = sum(int(c) for k, reasons in st.rejected.items() if topic_of(k, rig) == t
-                          for c in reasons.values())
+                b = base.get(consumer)
+                arrived = _topic_sum(st.received, t, rig) - (_topic_sum(b.received, t, rig) if b else 0)
+                rej = max(0, _rejected_sum(st, t, rig) - _rejected_sum(b, t, rig))
                 rec = max(0, arrived - rej)
         out[t] = MessageCounts(sent=s, received=rec, rejected=rej, lost=max(0, s - rec - rej), consumer=consumer)
     return out
@@ -378,36 +456,93 @@ def tracking_metrics(scenario: Scenario, truths: Sequence[PlantTruth], t0_ns: in
 
 
 # ---------------------------------------------------------------------------------------- verdict
-def verdict_reasons(scenario: Scenario, facts: RunFacts, tracking: Tracking, commands_applied: int) -> list[str]:
-    """Every reason the run fails (empty list = pass). Supervision reasons come first, as given."""
+def watchdog_trips_in_window(collected: Collected, t_start_ns: int | None, t_stop_ns: int | None) -> int:
+    """How often the plant's command watchdog tripped inside the run window [t_start_ns, t_stop_ns].
+
+    The largest of three records of the same thing (each can miss a trip the others saw): the
+    plant's ``watchdog`` Events with t_sample_ns in the window; the increase of its NodeStats
+    ``counters["watchdog_trips"]`` from its baseline heartbeat (``baseline_stats``) to its last
+    heartbeat sampled at or before t_stop_ns (the final one if it was sampled in the window); and
+    the rising edges of PlantTruth.watchdog_tripped in the window. Trips after t_stop_ns (the
+    controller stopping before the plant at shutdown) do not count. 0 when the run never started."""
+    if t_start_ns is None:
+        return 0
+    events = sum(1 for m in of_type(collected, Event)
+                 if m.node == "plant" and m.kind == "watchdog" and _in_window(m.t_sample_ns, t_start_ns, t_stop_ns))
+    base = baseline_stats(collected, t_start_ns).get("plant")
+    end: NodeStats | None = None
+    for m in of_type(collected, NodeStats):
+        if m.node == "plant" and _in_window(m.t_sample_ns, None, t_stop_ns) and \
+                (end is None or (m.t_sample_ns, m.seq) >= (end.t_sample_ns, end.seq)):
+            end = m
+    counter = 0
+    if end is not None:
+        counter = int(end.counters.get("watchdog_trips", 0)) - (int(base.counters.get("watchdog_trips", 0)) if base else 0)
+    edges = 0
+    prev = False
+    by_seq = {m.seq: m for m in of_type(collected, PlantTruth) if _in_window(m.t_sample_ns, t_start_ns, t_stop_ns)}
+    for m in sorted(by_seq.values(), key=lambda m: m.t_sample_ns):
+        if m.watchdog_tripped and not prev:
+            edges += 1
+        prev = m.watchdog_tripped
+    return max(events, counter, edges, 0)
+
+
+def verdict_reasons(scenario: Scenario, facts: RunFacts, tracking: Tracking, commands_applied: int,
+                    watchdog_trips: int = 0, effective_delay: Percentiles | None = None) -> list[str]:
+    """Every reason the run fails (empty list = pass); the rules are listed in VerdictSection's
+    docstring. Supervision reasons come first, as given."""
+    v = scenario.verdict
     reasons = list(facts.failures)
     if facts.interrupted:
         reasons.append("interrupted" + (f" by {facts.interrupt_signal}" if facts.interrupt_signal else ""))
     if tracking.diverged:
         reasons.append(f"tracking error diverged: max ‖e1‖ = {tracking.max_error_all_rad:.4g} rad > "
                        f"sim.divergence_error_rad = {scenario.sim.divergence_error_rad:g} rad")
-    limit = scenario.verdict.max_cross_track_m
+    limit = v.max_cross_track_m
     if tracking.max_cross_track_m is not None and tracking.max_cross_track_m > limit:
         reasons.append(f"max cross-track {tracking.max_cross_track_m:.4g} m > verdict.max_cross_track_m = {limit:g} m")
     if commands_applied == 0:
         reasons.append("no commands were applied by the plant (plant/applied empty)")
+    if v.fail_on_watchdog_trip and watchdog_trips > 0:
+        reasons.append(f"plant watchdog tripped {watchdog_trips} time(s) during the run (no fresh command for "
+                       f"{scenario.transport.watchdog_for(scenario.h_s):g} s: zero torque applied; "
+                       "verdict.fail_on_watchdog_trip = true)")
+    delay_limit = v.effective_delay_limit_for(scenario.h_s)
+    if effective_delay is not None and effective_delay.max > delay_limit:
+        reasons.append(f"max effective delay {effective_delay.max * 1e3:.4g} ms > verdict.max_effective_delay_s = "
+                       f"{delay_limit:g} s" + ("" if v.max_effective_delay_s is not None else
+                                               f" (default max(0.1 s, 10·h), h = {scenario.h_s:g} s)"))
     return reasons
 
 
-def node_t0_ns(collected: Collected, node: str = "plant") -> int | None:
-    """The run-time origin a node reports for itself: an Event from ``node`` whose detail is JSON
-    with an integer ``t0_ns`` (the node's monotonic time on receipt of ``start``). None if absent."""
+T0_EVENT_KIND = "t0"
+
+
+def event_t0_ns(m: Header, node: str = "controller") -> int | None:
+    """The time origin in an Event(node=node, kind="t0", detail='{"t0_ns": N}') — what the controller
+    publishes right after it received ``start`` (N: its monotonic ns origin of the reference).
+    None for any other message, or when the detail is not JSON with an integer t0_ns > 0."""
     import json
 
+    if not isinstance(m, Event) or m.node != node or m.kind != T0_EVENT_KIND:
+        return None
+    try:
+        v = json.loads(m.detail).get("t0_ns")
+    except (ValueError, AttributeError):
+        return None
+    if isinstance(v, int) and not isinstance(v, bool) and v > 0:
+        return v
+    return None
+
+
+def node_t0_ns(collected: Collected, node: str = "controller") -> int | None:
+    """The run-time origin ``node`` reports for itself (the first ``event_t0_ns`` Event from it);
+    None if absent."""
     for m in of_type(collected, Event):
-        if m.node != node or "t0_ns" not in m.detail:
-            continue
-        try:
-            v = json.loads(m.detail).get("t0_ns")
-        except (ValueError, AttributeError):
-            continue
-        if isinstance(v, int) and v > 0:
-            return v
+        t0 = event_t0_ns(m, node)
+        if t0 is not None:
+            return t0
     return None
 
 
@@ -453,13 +588,12 @@ def controller_t0_ns(collected: Collected, reference: Any, guess_t0_ns: int, sam
 def time_origin(collected: Collected, reference: Any, t_start_ns: int) -> tuple[int, str]:
     """(t0_ns, source) for the tracking metrics: what the controller tracked against.
 
-    1. a node-reported origin (Event detail {"t0_ns": …} from the controller, then the plant);
+    1. the controller's reported origin: Event(node="controller", kind="t0", detail='{"t0_ns": N}');
     2. the controller's origin recovered from its telemetry (``controller_t0_ns``);
     3. the orchestrator's start event (biased by that event's one-way latency, ~1 ms measured)."""
-    for node in ("controller", "plant"):
-        t0 = node_t0_ns(collected, node)
-        if t0 is not None:
-            return t0, f"reported by the {node}"
+    t0 = node_t0_ns(collected, "controller")
+    if t0 is not None:
+        return t0, "reported by the controller"
     t0 = controller_t0_ns(collected, reference, t_start_ns)
     if t0 is not None:
         return t0, f"controller t0 from its telemetry (start event + {(t0 - t_start_ns) / 1e6:.3f} ms)"
@@ -498,8 +632,8 @@ def summarize(scenario: Scenario, collected: Collected, facts: RunFacts, referen
     else:
         t0, t0_source = None, "never started"
         tracking = Tracking(False, None, None, None, None, None, 0)
-    watchdog = sum(1 for m in of_type(collected, Event) if m.kind == "watchdog")
-    reasons = verdict_reasons(scenario, facts, tracking, commands_applied)
+    watchdog = watchdog_trips_in_window(collected, facts.t_start_ns, facts.t_stop_ns)
+    reasons = verdict_reasons(scenario, facts, tracking, commands_applied, watchdog, timing["effective_delay_s"])
     duration = None
     if facts.t_start_ns is not None and facts.t_stop_ns is not None:
         duration = (facts.t_stop_ns - facts.t_start_ns) / 1e9
@@ -524,7 +658,7 @@ def summarize(scenario: Scenario, collected: Collected, facts: RunFacts, referen
         effective_delay_s=timing["effective_delay_s"],
         measurement_age_s=timing["measurement_age_s"],
         command_path_s=timing["command_path_s"],
-        messages=message_accounting(collected, rig),
+        messages=message_accounting(collected, rig, facts.t_start_ns),
         deadline_misses=deadline_misses(collected),
         node_counters={n: dict(st.counters) for n, st in last_stats(collected).items()},
         commands_applied=commands_applied,

@@ -31,6 +31,7 @@ from harness.summary import RunSummary
 REPO = Path(__file__).resolve().parents[2]
 ADDR_A, ADDR_B = "10.77.0.1", "10.77.0.2"
 PORT = 17447  # inside namespace B nothing else listens
+PLANT_EXIT_TIMEOUT_S = 30.0  # generous: the plant reacts to `stop` within ~a heartbeat
 
 
 def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
@@ -132,7 +133,16 @@ def test_plant_and_controller_in_separate_namespaces(netns_pair, tmp_path):
         assert s.processes["plant"].external and s.processes["controller"].pid is not None
         assert s.commands_applied > 0 and s.loop_latency_s is not None
         assert endpoint in s.topology
-    finally:
+        # The external plant must stop by itself on the orchestrator's `stop` event (or when its
+        # liveliness token hil/<rig>/alive/orchestrator vanished), with exit code 0 — nobody signals it.
+        try:
+            plant_code = plant.wait(timeout=PLANT_EXIT_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            raise AssertionError(f"the external plant did not exit by itself within {PLANT_EXIT_TIMEOUT_S:g} s "
+                                 f"of the run's end:\n{(tmp_path / 'plant.log').read_text()}") from None
+        assert plant_code == 0, (tmp_path / "plant.log").read_text()
+        assert pids_alive([plant.pid]) == []
+    finally:  # clean-up only (after a failure): never part of what is checked
         for p in (orch, plant):
             if p is not None and p.poll() is None:
                 p.send_signal(signal.SIGTERM)
@@ -141,4 +151,3 @@ def test_plant_and_controller_in_separate_namespaces(netns_pair, tmp_path):
                 except subprocess.TimeoutExpired:
                     p.kill()
                     p.wait(timeout=10)
-    assert plant is not None and pids_alive([plant.pid]) == []

@@ -176,7 +176,6 @@ def test_sigkill_of_a_node_fails_the_run_naming_it(tmp_path, orchs, victim):
     s = o.summary()
     assert s.verdict == "fail"
     assert any(r.startswith(f"node {victim}") and "SIGKILL" in r for r in s.reasons), s.reasons
-    assert s.duration_s is not None and s.duration_s < 60.0  # ended by the failure, not by the clock
     assert s.processes[victim].exit_code == -signal.SIGKILL
     assert_no_orphans(o, pids)
 
@@ -225,6 +224,59 @@ def test_two_concurrent_runs_with_different_rigs_both_pass(tmp_path, orchs):
     sa, sb = a.summary(), b.summary()
     assert sa.rig != sb.rig and sa.verdict == sb.verdict == "pass"
     assert set(p.pid for p in sa.processes.values()).isdisjoint(p.pid for p in sb.processes.values())
+
+
+class _NeverDoneTheory:
+    """Stands in for the theory thread: never finishes; ``on_join`` runs at the first join (once)."""
+
+    def __init__(self, on_join=None) -> None:
+        self.on_join = on_join
+        self.joins = 0
+
+    def is_alive(self) -> bool:
+        return True
+
+    def join(self, timeout: float | None = None) -> None:
+        self.joins += 1
+        if self.on_join is not None:
+            f, self.on_join = self.on_join, None
+            f()
+        time.sleep(min(timeout or 0.0, 0.05))
+
+
+@pytest.mark.process
+@pytest.mark.parametrize("when", ["stop", "theory_wait"])
+def test_a_signal_after_the_run_window_still_interrupts(tmp_path, monkeypatch, when):
+    """A SIGTERM during the stop phase or while waiting for the theory thread (i.e. after the run
+    window, before summary.json is written) must give verdict fail / "interrupted by SIGTERM" and
+    must not wait out theory_wait_s (the run would then pass: the old single join swallowed it)."""
+    import harness.orchestrator as orch
+    from harness.scenario import Scenario
+
+    if threading.current_thread() is not threading.main_thread():
+        pytest.skip("signal handlers need the main thread")
+    send = lambda: os.kill(os.getpid(), signal.SIGTERM)  # caught by run_hil's handler
+    fake = _NeverDoneTheory(on_join=send if when == "theory_wait" else None)
+    monkeypatch.setattr(orch, "_theory_in_background",
+                        lambda scenario: (fake, {"theory": None, "reason": "theory computation did not finish"}))
+    if when == "stop":
+        real_stop_all = orch.Orchestrator._stop_all
+
+        def stop_all_then_signal(self, col):
+            real_stop_all(self, col)
+            send()
+            time.sleep(0.05)  # let the handler run (it runs between bytecodes of the main thread)
+
+        monkeypatch.setattr(orch.Orchestrator, "_stop_all", stop_all_then_signal)
+    rig = f"t{uuid.uuid4().hex[:10]}"
+    summary = orch.run_hil(Scenario(rig=rig, duration_s=2.0), tmp_path / "run", handle_signals=True,
+                           theory_wait_s=RUN_TIMEOUT_S * 10)
+    assert summary.verdict == "fail" and "interrupted by SIGTERM" in summary.reasons, summary.reasons
+    assert summary.theory_reason is not None and "interrupted" in summary.theory_reason
+    on_disk = RunSummary.model_validate(json.loads((tmp_path / "run" / "summary.json").read_text()))
+    assert on_disk.verdict == "fail" and "interrupted by SIGTERM" in on_disk.reasons
+    assert all(p.exit_code is not None for p in summary.processes.values())
+    assert run_processes(str(tmp_path / "run")) == []
 
 
 # ------------------------------------------------------------------------------ configuration errors

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
 import pytest
 
-from harness.messages import CommandApplied, ControllerTelemetry, Event, NodeStats, PlantTruth
+from harness.messages import CommandApplied, ControllerTelemetry, Event, NodeStats, PlantTruth, WheelSensors
 from harness.scenario import Scenario
 from harness.summary import (
     Collected,
@@ -48,12 +49,12 @@ def applied(seq: int, t_ns: int, meas_ns: int) -> CommandApplied:
                           meas_t_sample_ns=meas_ns, cmd_t_pub_ns=t_ns)
 
 
-def stats(node: str, seq: int, final: bool = False, **kw) -> NodeStats:
-    return NodeStats(seq=seq, t_sample_ns=T0, t_pub_ns=T0, node=node, final=final, **kw)
+def stats(node: str, seq: int, final: bool = False, t_ns: int = T0, **kw) -> NodeStats:
+    return NodeStats(seq=seq, t_sample_ns=t_ns, t_pub_ns=t_ns, node=node, final=final, **kw)
 
 
 def trajectory(reference, *, dq=(0.0, 0.0), normal_offset_m: float = 0.0, dt_ms: int = 10, t_end_s: float = 6.0,
-               latency_ms: float = 2.0):
+               latency_ms: float = 2.0, eff_delay_ms: float = 7.0):
     """Truth samples on (or offset from) the reference, and one applied command per sample."""
     msgs = []
     k = 0
@@ -63,7 +64,7 @@ def trajectory(reference, *, dq=(0.0, 0.0), normal_offset_m: float = 0.0, dt_ms:
         x -= normal_offset_m * math.sin(phi)
         y += normal_offset_m * math.cos(phi)
         q = reference.sample(t).q + np.asarray(dq)
-        msgs.append(("plant/truth", truth(i, t_ns, q, (x, y, phi), held_seq=i, held_meas_ns=t_ns - 7 * MS)))
+        msgs.append(("plant/truth", truth(i, t_ns, q, (x, y, phi), held_seq=i, held_meas_ns=t_ns - int(eff_delay_ms * MS))))
         msgs.append(("plant/applied", applied(k, t_ns, t_ns - int(latency_ms * MS))))
         k += 1
     return msgs
@@ -224,14 +225,44 @@ def test_never_started_run_fails_without_metrics(scenario):
     assert s.commands_applied == 0
 
 
-def test_reference_time_uses_the_plants_own_t0_when_reported(scenario, reference):
-    late = 3 * MS  # the plant took t0 3 ms after the orchestrator's start event
+def t0_event(node: str, t0_ns: int, kind: str = "t0", seq: int = 1) -> Event:
+    return Event(seq=seq, t_sample_ns=t0_ns, t_pub_ns=t0_ns, node=node, kind=kind, detail=json.dumps({"t0_ns": t0_ns}))
+
+
+def test_reference_time_uses_the_controllers_reported_t0(scenario, reference):
+    from harness.summary import time_origin
+
+    late = 3 * MS  # the controller took t0 3 ms after the orchestrator's start event
     msgs = [(t, m.model_copy(update={"t_sample_ns": m.t_sample_ns + late})) for t, m in trajectory(reference)]
     biased = summarize(scenario, Collected(msgs), facts(), reference=reference)
     assert biased.rms_tracking_error_rad > 1e-3
-    ev = Event(seq=0, t_sample_ns=T0, t_pub_ns=T0, node="plant", kind="started", detail=f'{{"t0_ns": {T0 + late}}}')
-    exact = summarize(scenario, Collected([("events", ev), *msgs]), facts(), reference=reference)
+    # exactly the controller's contract: Event(node="controller", kind="t0", detail='{"t0_ns": N}')
+    exact = summarize(scenario, Collected([("events", t0_event("controller", T0 + late)), *msgs]), facts(),
+                      reference=reference)
     assert exact.rms_tracking_error_rad == pytest.approx(0.0, abs=1e-9)
+    assert exact.t0_ns == T0 + late and exact.t0_source == "reported by the controller"
+    # not the origin of the reference the controller tracks: ignored
+    for ev in (t0_event("plant", T0 + late), t0_event("controller", T0 + late, kind="ready"),
+               Event(seq=1, t_sample_ns=T0, t_pub_ns=T0, node="controller", kind="t0", detail="not json"),
+               Event(seq=1, t_sample_ns=T0, t_pub_ns=T0, node="controller", kind="t0", detail='{"t0_ns": 1.5}')):
+        t0, source = time_origin(Collected([("events", ev)]), reference, T0)
+        assert (t0, source) == (T0, "orchestrator start event"), ev
+
+
+def test_live_progress_line_uses_the_controllers_t0(scenario, reference):
+    from harness.orchestrator import LiveMetrics
+
+    late = 3 * MS
+    live = LiveMetrics(scenario)
+    live.t0_ns = T0  # what the orchestrator sets at `start`
+    live.feed([("events", t0_event("plant", T0 + 50 * MS))])  # a plant event is not the reference's origin
+    assert live.t0_ns == T0
+    live.feed([("events", t0_event("controller", T0 + late))])
+    assert live.t0_ns == T0 + late
+    t = 4.0
+    q = reference.sample(t).q
+    live.feed([("plant/truth", truth(0, T0 + late + int(t * S), q))])
+    assert "‖e1‖=0.0000 rad" in live.line(t, 6.0, 0, "run")
 
 
 def test_controller_t0_recovered_from_its_telemetry(scenario, reference):
@@ -287,3 +318,107 @@ def test_cli_and_orchestrator_agree_on_node_roles():
 
     assert cli_run.NODE_ROLES == orchestrator.NODE_ROLES
     assert cli_run.AVAILABLE_ROLES == orchestrator.AVAILABLE_ROLES
+
+
+# ------------------------------------------------------------------------------ actuator safety path
+def test_watchdog_trip_in_the_window_fails_naming_the_count(reference):
+    sc = Scenario(duration_s=6.0, rig="unit")
+    msgs = trajectory(reference)
+    wd = [Event(seq=i, t_sample_ns=T0 + (2 + i) * S, t_pub_ns=T0 + (2 + i) * S, node="plant", kind="watchdog")
+          for i in range(2)]
+    late = Event(seq=5, t_sample_ns=T0 + 7 * S, t_pub_ns=T0 + 7 * S, node="plant", kind="watchdog")  # after stop
+    msgs += [("events", e) for e in (*wd, late)]
+    s = summarize(sc, Collected(msgs), facts(), reference=reference)
+    assert s.watchdog_trips == 2 and s.verdict == "fail"
+    assert any("watchdog tripped 2 time(s)" in r and "0.1 s" in r for r in s.reasons), s.reasons
+    off = sc.with_overrides({"verdict.fail_on_watchdog_trip": False}) if hasattr(sc, "with_overrides") else \
+        Scenario(duration_s=6.0, rig="unit", verdict={"fail_on_watchdog_trip": False})
+    s2 = summarize(off, Collected(msgs), facts(), reference=reference)
+    assert s2.watchdog_trips == 2 and s2.verdict == "pass", s2.reasons
+
+
+def test_watchdog_counter_counts_only_trips_inside_the_window(scenario, reference):
+    from harness.summary import watchdog_trips_in_window
+
+    msgs = trajectory(reference)
+    msgs += [("stats/plant", stats("plant", 1, t_ns=T0 - 100 * MS, counters={"watchdog_trips": 1})),  # before start
+             ("stats/plant", stats("plant", 2, t_ns=T0 + 3 * S, counters={"watchdog_trips": 3})),
+             ("stats/plant", stats("plant", 3, t_ns=T0 + 6 * S + 50 * MS, final=True, counters={"watchdog_trips": 9}))]
+    assert watchdog_trips_in_window(Collected(msgs), T0, T0 + 6 * S) == 2  # 3 − 1; the final one is after stop
+    s = summarize(scenario, Collected(msgs), facts(), reference=reference)
+    assert s.watchdog_trips == 2 and any("watchdog tripped 2 time(s)" in r for r in s.reasons), s.reasons
+    # rising edges of PlantTruth.watchdog_tripped count too
+    edges = [("plant/truth", truth(i, T0 + i * 10 * MS, [0.0, 0.0]).model_copy(update={"watchdog_tripped": i in (3, 4, 8)}))
+             for i in range(10)]
+    assert watchdog_trips_in_window(Collected(edges), T0, T0 + 6 * S) == 2
+    assert watchdog_trips_in_window(Collected(edges), None, None) == 0  # never started
+
+
+def test_effective_delay_beyond_limit_fails_naming_value_and_limit(reference):
+    sc = Scenario(duration_s=6.0, rig="unit")
+    msgs = trajectory(reference, eff_delay_ms=150.0)
+    s = summarize(sc, Collected(msgs), facts(), reference=reference)
+    assert s.effective_delay_s is not None and s.effective_delay_s.max == pytest.approx(0.15)
+    assert s.verdict == "fail"
+    assert any("max effective delay 150 ms" in r and "verdict.max_effective_delay_s = 0.1 s" in r
+               for r in s.reasons), s.reasons
+    # default limit max(0.1 s, 10·h): h = 20 ms -> 0.2 s, so 150 ms passes
+    s_h = summarize(Scenario(duration_s=6.0, rig="unit", h_s=0.02), Collected(msgs), facts(), reference=reference)
+    assert not any("effective delay" in r for r in s_h.reasons), s_h.reasons
+    # an explicit limit
+    strict = Scenario(duration_s=6.0, rig="unit", verdict={"max_effective_delay_s": 0.005})
+    s_strict = summarize(strict, Collected(trajectory(reference)), facts(), reference=reference)
+    assert any("max effective delay 7 ms > verdict.max_effective_delay_s = 0.005 s" in r for r in s_strict.reasons)
+    assert sc.verdict.effective_delay_limit_for(0.001) == 0.1 and sc.verdict.effective_delay_limit_for(0.05) == 0.5
+
+
+def test_verdict_section_rejects_a_non_positive_delay_limit():
+    with pytest.raises(Exception, match="max_effective_delay_s"):
+        Scenario(verdict={"max_effective_delay_s": 0.0})
+
+
+# ------------------------------------------------------------------------------ accounting over the run window
+def test_message_accounting_counts_only_the_run_window():
+    """The plant publishes sensors (and truth) every 5 ms from 1 s before `start` on; the controller
+    lost 10 sensors before start (start-up routing) and 3 inside the window. Heartbeats are not
+    synchronised: the plant's baseline is 150 ms before start, the controller's 20 ms."""
+    first = T0 - 1 * S
+    t_of = [first + i * 5 * MS for i in range(800)]  # seq i published at t_of[i]; up to T0 + 3 s
+    tp, tc = T0 - 150 * MS, T0 - 20 * MS
+    n_by = lambda t: sum(1 for x in t_of if x <= t)  # messages published by t
+    assert (n_by(tp), n_by(tc), n_by(T0)) == (171, 197, 201)
+    msgs = []
+    for i, t in enumerate(t_of):
+        msgs.append(("sensors/wheels", WheelSensors(seq=i, t_sample_ns=t, t_pub_ns=t, q_rad=[0, 0], ticks=[0, 0])))
+        if i not in (400, 401):  # two truths never reached the collector
+            msgs.append(("plant/truth", truth(i, t, [0.0, 0.0])))
+    pre_lost, win_lost, pre_rej, win_rej = 10, 3, 1, 2
+    msgs += [
+        ("stats/plant", stats("plant", 0, t_ns=T0 - 350 * MS, sent={"sensors/wheels": 131, "plant/truth": 131})),
+        ("stats/plant", stats("plant", 1, t_ns=tp, sent={"sensors/wheels": 171, "plant/truth": 171})),
+        ("stats/plant", stats("plant", 2, t_ns=T0 + 50 * MS, sent={"sensors/wheels": 211, "plant/truth": 211})),
+        ("stats/plant", stats("plant", 9, t_ns=T0 + 3 * S + 10 * MS, final=True,
+                              sent={"sensors/wheels": 800, "plant/truth": 800})),
+        ("stats/controller", stats("controller", 0, t_ns=tc, received={"sensors/wheels": 197 - pre_lost},
+                                   rejected={"sensors/wheels": {"schema": pre_rej}})),
+        ("stats/controller", stats("controller", 5, t_ns=T0 + 3 * S + 5 * MS, final=True,
+                                   received={"sensors/wheels": 800 - pre_lost - win_lost},
+                                   rejected={"sensors/wheels": {"schema": pre_rej + win_rej}})),
+        ("events", Event(seq=0, t_sample_ns=T0 - 2 * S, t_pub_ns=T0 - 2 * S, node="plant", kind="ready")),
+        ("events", Event(seq=0, t_sample_ns=T0, t_pub_ns=T0, node="orchestrator", kind="start")),
+        ("events", Event(seq=1, t_sample_ns=T0 + 3 * S, t_pub_ns=T0 + 3 * S, node="plant", kind="stopping")),
+    ]
+    col = Collected(msgs)
+    acc = message_accounting(col, "unit", t_start_ns=T0)
+    wh = acc["sensors/wheels"]  # counted from the controller's baseline instant tc: 800 − 197 = 603 sent
+    assert (wh.sent, wh.received, wh.rejected, wh.lost) == (603, 603 - win_lost - win_rej, win_rej, win_lost)
+    tr = acc["plant/truth"]  # collector: sent after the plant's baseline tp = 800 − 171, 2 missing
+    assert (tr.sent, tr.received, tr.rejected, tr.lost) == (629, 627, 0, 2)
+    ev = acc["events"]  # the pre-start `ready` is outside; start and stopping inside
+    assert (ev.sent, ev.received, ev.lost) == (2, 2, 0)
+    # the old, whole-run accounting blames the pre-start losses on the run
+    whole = message_accounting(col, "unit")["sensors/wheels"]
+    assert whole.lost == pre_lost + win_lost and whole.sent == 800
+    # summarize uses the window
+    s = summarize(Scenario(duration_s=3.0, rig="unit"), col, facts(t_stop_ns=T0 + 3 * S))
+    assert s.messages["sensors/wheels"].lost == win_lost
