@@ -30,9 +30,8 @@ import pytest
 import zenoh
 
 from harness.messages import (
-    CommandApplied,
-    ControllerTelemetry,
     Event,
+    TOPIC_MODELS,
     NodeStats,
     PlantTruth,
     TorqueCommand,
@@ -46,16 +45,7 @@ from harness.transport import ZenohArgs, close_session, free_tcp_endpoint, open_
 pytestmark = pytest.mark.process
 
 ROOT = Path(__file__).resolve().parents[2]
-MODELS: dict[str, type] = {
-    "sensors/wheels": WheelSensors,
-    "cmd/wheel_torque": TorqueCommand,
-    "plant/truth": PlantTruth,
-    "plant/applied": CommandApplied,
-    "controller/telemetry": ControllerTelemetry,
-    "events": Event,
-    "stats/plant": NodeStats,
-    "stats/controller": NodeStats,
-}
+MODELS: dict[str, type] = {**TOPIC_MODELS, "stats/plant": NodeStats, "stats/controller": NodeStats}
 
 
 class Hub:
