@@ -158,10 +158,32 @@ class _ControllerNode:
             self.latest = m
 
     # ------------------------------------------------------------------ loop
+    def _sensing_anchor(self, t_start: int) -> int:
+        """A sensing instant of the plant after ``start``, on this node's clock.
+
+        The plant samples at its t0 + j/sensing_rate, its t0 being its own receipt of ``start``,
+        which may differ from ours by the event's delivery skew (ms under load); its first
+        post-start sample may also come late (it is taken when the plant loop next wakes). The
+        second post-start sample is on the plant's grid, so the sampling grid is anchored on its
+        time stamp (waiting at most 4·h), keeping the phase φ after each sensing instant whatever
+        the skew. Without two post-start samples by then: t_start.
+        """
+        deadline = t_start + 4 * self.h_ns
+        post: list[int] = []
+        while not self.stop.is_set() and time.monotonic_ns() < deadline:
+            self._take_sensors()
+            m = self.latest
+            if m is not None and m.t_sample_ns + self.clock_offset_ns >= t_start and m.seq not in post:
+                post.append(m.seq)
+                if len(post) >= 2:
+                    return m.t_sample_ns + self.clock_offset_ns
+            self.inbox.arrived.wait(0.001)  # drain() clears it
+        return t_start
+
     def _loop(self, t_start: int) -> None:
         rt, h = self.rt, self.h_ns
-        # sample a little after each sensing instant, so the sample taken then has arrived
-        t0 = t_start + int(round(self.sc.transport.phase_for(self.sc.h_s) * 1e9))
+        # sample φ after each sensing instant, so the sample taken then has arrived
+        t0 = self._sensing_anchor(t_start) + int(round(self.sc.transport.phase_for(self.sc.h_s) * 1e9))
         k = 0
         used_seq: int | None = None
         held: tuple[list[float], WheelSensors] | None = None
