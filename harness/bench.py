@@ -89,9 +89,14 @@ def bench_controller(steps: int = 10_000, h_s: float = 0.001) -> dict[str, Any]:
     }
 
 
+TEXT_COLUMNS = ("n", "p50_us", "p99_us", "mean_us", "p50_vs_pd", "lost", "deadline_misses", "verdict")
+"""Columns of the text table (when a row has them); every other figure is in the --json output."""
+
+
 def format_bench(res: dict[str, Any]) -> str:
     """Text table of a benchmark result with a 'rows' list."""
     rows = res.get("rows", [])
-    keys = [k for k in rows[0].keys() if k != "name"] if rows else []
-    head = ", ".join(f"{k}={v}" for k, v in res.items() if k != "rows" and not isinstance(v, (list, dict)))
+    present = {k for r in rows for k in r}
+    keys = [k for k in TEXT_COLUMNS if k in present]  # the rest is in --json
+    head = ", ".join(f"{k}={v}" for k, v in res.items() if k not in ("rows", "notes") and not isinstance(v, (list, dict)))
     return head + "\n" + table(["name", *keys], [[r["name"], *(r.get(k) for k in keys)] for r in rows])

@@ -125,6 +125,7 @@ class RunSummary(BaseModel):
     command_path_s: Percentiles | None = None
     messages: dict[str, MessageCounts]
     deadline_misses: int | None
+    final_c_hat: float | None = None
     node_counters: dict[str, dict[str, int]] = {}
     commands_applied: int
     watchdog_trips: int
@@ -395,6 +396,15 @@ def deadline_misses(collected: Collected) -> int | None:
     return max(vals, default=None)
 
 
+def final_c_hat(collected: Collected) -> float | None:
+    """ĉ of the controller's last telemetry sample (TARC, ASMC), None for laws without one."""
+    last = None
+    for m in of_type(collected, ControllerTelemetry):
+        if last is None or m.seq > last.seq:
+            last = m
+    return None if last is None else last.c_hat
+
+
 # ---------------------------------------------------------------------------------------- tracking
 @dataclass(frozen=True)
 class Tracking:
@@ -660,6 +670,7 @@ def summarize(scenario: Scenario, collected: Collected, facts: RunFacts, referen
         command_path_s=timing["command_path_s"],
         messages=message_accounting(collected, rig, facts.t_start_ns),
         deadline_misses=deadline_misses(collected),
+        final_c_hat=final_c_hat(collected),
         node_counters={n: dict(st.counters) for n, st in last_stats(collected).items()},
         commands_applied=commands_applied,
         watchdog_trips=watchdog,
@@ -694,6 +705,7 @@ def summary_table(s: RunSummary) -> str:
         ["max cross-track (m)", s.max_cross_track_m],
         ["commands applied", s.commands_applied],
         ["deadline misses", s.deadline_misses],
+        ["final c_hat", s.final_c_hat],
         ["watchdog trips", s.watchdog_trips],
         ["theorem 1 h_max (s)", (s.theory or {}).get("theorem1_h_max_s")],
         ["theorem 2 h_max (s)", (s.theory or {}).get("theorem2_h_max_s")],

@@ -422,3 +422,18 @@ def test_message_accounting_counts_only_the_run_window():
     # summarize uses the window
     s = summarize(Scenario(duration_s=3.0, rig="unit"), col, facts(t_stop_ns=T0 + 3 * S))
     assert s.messages["sensors/wheels"].lost == win_lost
+
+
+def test_final_c_hat_is_the_last_telemetry_value() -> None:
+    from harness.messages import ControllerTelemetry
+    from harness.summary import Collected, final_c_hat
+
+    def tel(seq: int, c: float | None) -> ControllerTelemetry:
+        z = [0.0, 0.0]
+        return ControllerTelemetry(seq=seq, t_sample_ns=seq, t_pub_ns=seq, meas_seq=seq, q_ref_rad=z, e_rad=z,
+                                   edot_hat_rad_s=z, qdot_hat_rad_s=z, qddot_hat_rad_s2=z, tau_nm=z, c_hat=c,
+                                   compute_time_ns=0, deadline_misses=0)
+
+    msgs = [("controller/telemetry", tel(0, 0.01)), ("controller/telemetry", tel(2, 0.5)), ("controller/telemetry", tel(1, 0.2))]
+    assert final_c_hat(Collected(messages=msgs)) == 0.5
+    assert final_c_hat(Collected(messages=[])) is None
