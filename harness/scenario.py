@@ -149,10 +149,11 @@ class VerdictSection(BaseModel):
     exceeds ``effective_delay_limit_for(h)`` = ``max_effective_delay_s``, default max(0.1 s, 10·h)
     — a healthy loop holds each command about h plus a few ms of latency, so ten samples old
     means the torque acts on stale data (beyond that the watchdog, max(0.1 s, 5·h), would
-    normally trip). Default 0.05 m: the in-process sim of the default scenario stays
-    within ~1 mm of the path (TARC 0.6 mm, TDC 1.3 mm at h = 10 ms) and the Pioneer-3 DX is ~0.38 m
-    wide, so 5 cm off the path is a loop clearly degraded by the transport, while a healthy
-    distributed run (a few ms of extra delay) stays one to two orders of magnitude inside it.
+    normally trip). Default 0.05 m: the in-process sim of the default scenario stays within
+    ~1 mm of the path (max 0.4–1.3 mm over the four laws at h = 10 ms, `tarc-hil sim --compare`)
+    and the Pioneer-3 DX is ~0.38 m wide, so 5 cm off the path is a loop clearly degraded by the
+    transport, while a healthy distributed run (a few ms of extra delay) stays one to two orders
+    of magnitude inside it.
     """
 
     model_config = _FROZEN
