@@ -131,6 +131,7 @@ def theory_report(
             "lambda_min": float(t1.lambda_min),
             "certificate": {"Q": _mat(c1.Q), "D": _mat(c1.D), "beta": float(c1.beta), "xi": float(c1.xi),
                             "P": _mat(c1.P)},
+            "search": {"starts": int(t1.starts), "agreeing_starts": int(t1.agreeing_starts)},
         },
         "theorem2": {
             "h_max_s": float(t2.h_max_s),
@@ -154,7 +155,8 @@ def format_theory_report(report: dict[str, Any]) -> str:
     """A readable table plus the plain sentence on the admissible sampling interval."""
     t1, t2 = report["theorem1"], report["theorem2"]
     rows = [
-        ("Theorem 1 (TDC), h_max", f"{_g(t1['h_max_s'])} s", f"λ_min(Ψ) = {t1['lambda_min']:.3g}, β = {t1['certificate']['beta']:.4g}, ξ = {t1['certificate']['xi']:.7g}"),
+        ("Theorem 1 (TDC), h_max", f"{_g(t1['h_max_s'])} s", f"λ_min(Ψ) = {t1['lambda_min']:.3g}, β = {t1['certificate']['beta']:.4g}, ξ = {t1['certificate']['xi']:.7g}"
+         + (f"; {t1['search']['agreeing_starts']}/{t1['search']['starts']} search starts agree within 1 %" if "search" in t1 else "")),
         (
             "Theorem 2 (F-TDC/TARC), h_max",
             f"{_g(t2['h_max_s'])} s",

@@ -18,6 +18,7 @@ def test_theory_json_shape_n1(capsys: pytest.CaptureFixture[str]) -> None:
     assert out["empirical_margin_s"] is None
     t1 = out["theorem1"]
     assert set(t1["certificate"]) >= {"Q", "D", "beta", "xi"}
+    assert 1 <= t1["search"]["agreeing_starts"] <= t1["search"]["starts"]
     assert 0.0 < t1["h_max_s"] < out["exact_delay_margin_s"]
     assert set(out["theorem2"]) >= {"h_max_s", "lambda_min", "certificate"}
 

@@ -273,7 +273,7 @@ def test_theory_report_shape_and_format():
     rep = theory_report(25.0, 10.0, n=2, lam=2, varsigma=0.03, empirical=True, empirical_fn=fake_empirical, starts=1)
     assert set(rep) == {"gains", "theorem1", "theorem2", "exact_delay_margin_s", "empirical_margin_s"}
     assert rep["gains"]["k1"] == [[25.0, 0.0], [0.0, 25.0]]
-    assert set(rep["theorem1"]) == {"h_max_s", "lambda_min", "certificate"}
+    assert set(rep["theorem1"]) == {"h_max_s", "lambda_min", "certificate", "search"}
     assert set(rep["theorem1"]["certificate"]) == {"Q", "D", "beta", "xi", "P"}
     assert np.asarray(rep["theorem1"]["certificate"]["Q"]).shape == (4, 4)
     assert {"h_max_s", "lambda_min", "certificate"} <= set(rep["theorem2"])
