@@ -147,6 +147,9 @@ class _ControllerNode:
             try:
                 m = decode(WheelSensors, payload, self.n)
                 check_not_future(m, now, offset_ns=self.clock_offset_ns)
+                if self.latest is not None and m.t_sample_ns <= self.latest.t_sample_ns:
+                    raise MessageRejected("stale_time", f"t_sample_ns {m.t_sample_ns} <= that of the latest "
+                                          f"accepted sample {self.latest.t_sample_ns}")
                 gap = self.guard.check(m.seq)
             except MessageRejected as exc:
                 counters.rejected(SENSORS, exc.reason)
@@ -159,25 +162,23 @@ class _ControllerNode:
 
     # ------------------------------------------------------------------ loop
     def _sensing_anchor(self, t_start: int) -> int:
-        """A sensing instant of the plant after ``start``, on this node's clock.
+        """The plant's time origin (its first sensing instant), on this node's clock.
 
         The plant samples at its t0 + j/sensing_rate, its t0 being its own receipt of ``start``,
-        which may differ from ours by the event's delivery skew (ms under load); its first
-        post-start sample may also come late (it is taken when the plant loop next wakes). The
-        second post-start sample is on the plant's grid, so the sampling grid is anchored on its
-        time stamp (waiting at most 4·h), keeping the phase φ after each sensing instant whatever
-        the skew. Without two post-start samples by then: t_start.
+        which differs from ours by the event's delivery skew (ms under load). The plant publishes
+        its t0 in a ``t0`` event; anchoring the sampling grid on it keeps the phase φ after each
+        sensing instant whatever the skew. Waits at most max(4·h, 4 sensing periods, 50 ms);
+        without it, t_start (counted as ``anchor_fallback``).
         """
-        deadline = t_start + 4 * self.h_ns
-        post: list[int] = []
+        period_ns = int(round(1e9 / self.sc.transport.sensing_rate_hz))
+        deadline = t_start + max(4 * self.h_ns, 4 * period_ns, 50_000_000)
         while not self.stop.is_set() and time.monotonic_ns() < deadline:
+            t0_plant = self.rt.peer_t0_ns.get("plant")
+            if t0_plant is not None:
+                return t0_plant + self.clock_offset_ns
             self._take_sensors()
-            m = self.latest
-            if m is not None and m.t_sample_ns + self.clock_offset_ns >= t_start and m.seq not in post:
-                post.append(m.seq)
-                if len(post) >= 2:
-                    return m.t_sample_ns + self.clock_offset_ns
             self.inbox.arrived.wait(0.001)  # drain() clears it
+        self.rt.counters.count("anchor_fallback")
         return t_start
 
     def _loop(self, t_start: int) -> None:

@@ -196,40 +196,52 @@ def check_not_future(msg: Header, now_ns: int, offset_ns: int = 0,
 
 
 class SeqGuard:
-    """Rejects stale or out-of-order messages per topic: seq must strictly increase — with resync.
+    """Per-topic sequence check: seq must increase by 1..``max_gap`` — with a guarded resync.
 
-    ``check(seq)`` returns the number of messages skipped (lost) since the last accepted one,
-    or raises MessageRejected('stale_seq') when seq <= the last accepted seq. After
-    ``resync_after`` consecutive stale rejections the next stale seq is accepted as the new
-    sequence (``resynced`` is True after that call, ``resyncs`` counts them; the node counts
-    ``seq_resync``): one poisoned seq = 10**15 or a restarted publisher (seq from 0 again) locks
-    the consumer out for at most ``resync_after`` messages, not forever.
+    ``check(seq)`` returns the number of messages skipped (lost) since the last accepted one, or
+    raises MessageRejected: ``stale_seq`` when seq <= the last accepted seq, ``seq_jump`` when
+    seq > last + ``max_gap`` (a single huge seq is never accepted, so it cannot lock later
+    traffic out). Rejected seqs are collected as a candidate sequence; once ``resync_after``
+    consecutive rejected seqs form a strictly increasing run with steps <= ``max_gap`` (a
+    restarted publisher counting from 0 again), the guard adopts that run: the call that
+    completes it is accepted, ``resynced`` is True and ``resyncs`` counts it (the node counts
+    ``seq_resync``). Replays of one old seq never form such a run, and an accepted message
+    clears the candidate, so poison interleaved with honest traffic never wins.
     """
 
-    def __init__(self, resync_after: int = 10) -> None:
+    def __init__(self, resync_after: int = 10, max_gap: int = 10_000) -> None:
         if resync_after < 1:
             raise ValueError(f"resync_after must be >= 1, got {resync_after}")
+        if max_gap < 1:
+            raise ValueError(f"max_gap must be >= 1, got {max_gap}")
         self.resync_after = resync_after
+        self.max_gap = max_gap
         self.last_seq: int | None = None
-        self.stale_run = 0
         self.resyncs = 0
         self.resynced = False
+        self._candidate: list[int] = []
 
     def check(self, seq: int) -> int:
         self.resynced = False
-        if self.last_seq is not None and seq <= self.last_seq:
-            if self.stale_run < self.resync_after:
-                self.stale_run += 1
-                raise MessageRejected("stale_seq", f"seq {seq} <= last accepted {self.last_seq}")
+        last = self.last_seq
+        if last is None or last < seq <= last + self.max_gap:
+            self._candidate.clear()
+            self.last_seq = seq
+            return 0 if last is None else seq - last - 1
+        cand = self._candidate
+        if cand and cand[-1] < seq <= cand[-1] + self.max_gap:
+            cand.append(seq)
+        else:
+            cand[:] = [seq]
+        if len(cand) >= self.resync_after:
+            cand.clear()
+            self.last_seq = seq
             self.resynced = True
             self.resyncs += 1
-            self.stale_run = 0
-            self.last_seq = seq
             return 0
-        lost = 0 if self.last_seq is None else seq - self.last_seq - 1
-        self.stale_run = 0
-        self.last_seq = seq
-        return lost
+        if seq <= last:
+            raise MessageRejected("stale_seq", f"seq {seq} <= last accepted {last}")
+        raise MessageRejected("seq_jump", f"seq {seq} > last accepted {last} + max_gap {self.max_gap}")
 
 
 def key(rig: str, stream: str) -> str:

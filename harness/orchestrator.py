@@ -790,8 +790,14 @@ class Orchestrator:
                 ready_ns[node] = t_ns
 
     def _stop_all(self, col: Collector) -> None:
-        """SIGTERM the spawned nodes (they publish a final NodeStats), SIGKILL after the grace period;
-        wait (up to the grace period) for the final NodeStats of external nodes."""
+        """After the ``stop`` event: let the spawned nodes exit by themselves (they zero the torque
+        and publish a final NodeStats) for up to the grace period, then SIGTERM the rest and
+        SIGKILL after another grace period; wait (up to the grace period) for the final NodeStats
+        of external nodes. Signalling at once would hit nodes already tearing down (exit -15)."""
+        deadline = time.monotonic() + self.opts.grace_s
+        while time.monotonic() < deadline and any(p.exit_code() is None for p in self.procs.values()):
+            col.drain()
+            time.sleep(SUPERVISION_PERIOD_S)
         stop_processes(self.procs.values(), self.opts.grace_s)
         deadline = time.monotonic() + self.opts.grace_s
         while self.external and time.monotonic() < deadline:

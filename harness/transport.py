@@ -470,6 +470,7 @@ class NodeRuntime:
         self.counters = TopicCounters()
         self.start = threading.Event()
         self.t0_ns: int | None = None
+        self.peer_t0_ns: dict[str, int] = {}  # other nodes' reported time origins ("t0" events)
         self.orchestrator_lost = threading.Event()
         self._closed = False
         self._token: Any = None
@@ -505,6 +506,15 @@ class NodeRuntime:
                 self.start.set()
         elif ev.kind == "stop" and ev.node != self.node:
             self.stop.set()
+        elif ev.kind == "t0" and ev.node != self.node:
+            try:
+                t0 = json.loads(ev.detail).get("t0_ns")
+            except (ValueError, AttributeError):
+                t0 = None
+            if isinstance(t0, int) and not isinstance(t0, bool) and t0 > 0:
+                self.peer_t0_ns[ev.node] = t0
+            else:
+                self.counters.rejected(EVENTS_STREAM, "bad_t0")
 
     def _on_orchestrator_token(self, sample: zenoh.Sample) -> None:
         """Tiny: after ``start``, the orchestrator's token going away stops the node."""

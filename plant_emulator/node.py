@@ -46,7 +46,9 @@ applies zero torque and publishes a last PlantTruth showing it, then exits 0.
 
 from __future__ import annotations
 
+import json
 import threading
+from collections import OrderedDict
 import time
 from contextlib import nullcontext
 
@@ -70,6 +72,8 @@ from harness.transport import Inbox, NodeRuntime, ZenohArgs, control_publisher, 
 from plant_emulator import make_plant, make_reference
 
 NODE = "plant"
+PUBLISHED_MEMORY = 1024
+"""Sensor samples remembered for checking commands (5 s at 200 Hz, far beyond any watchdog)."""
 CMD = "cmd/wheel_torque"
 SENSORS = "sensors/wheels"
 TRUTH = "plant/truth"
@@ -102,6 +106,8 @@ class _PlantNode:
         # state of the actuator path
         self.guard = SeqGuard()
         self.held: TorqueCommand | None = None
+        # (seq -> t_sample_ns) of the sensor samples published recently: a command must answer one
+        self.published: OrderedDict[int, int] = OrderedDict()
         self.tau_held = np.zeros(self.n)
         self.last_fresh_ns = 0
         self.tripped = False
@@ -166,6 +172,8 @@ class _PlantNode:
             if self.held is None:  # a command held from before start keeps its data's (older) age
                 self.last_fresh_ns = t0
             self.next_sense_ns = t0  # first post-start sample at once
+            # the controller anchors its sampling grid on this (our sensing instants: t0 + j/rate)
+            self.rt.publish_event("t0", json.dumps({"t0_ns": t0}))
 
     # ------------------------------------------------------------------ dynamics
     def _advance(self, dt_ns: int) -> None:
@@ -218,8 +226,11 @@ class _PlantNode:
 
         Order of the checks: decode (schema, n), ``future_timestamp`` (t_sample_ns mapped by the
         clock offset, meas_t_sample_ns on our clock), ``stale_measurement`` (older data than the
-        held command's), ``expired_measurement`` (now − meas_t_sample_ns > watchdog: the data is
-        too old to justify torque), then the SeqGuard (``stale_seq``; a resync is counted)."""
+        held command's), ``unknown_measurement`` ((meas_seq, meas_t_sample_ns) is not a sample this
+        plant published in the last PUBLISHED_MEMORY samples: it is the plant's own time stamp
+        echoed back, so a forged or future one cannot re-arm the watchdog), ``expired_measurement``
+        (now − meas_t_sample_ns > watchdog: the data is too old to justify torque), then the
+        SeqGuard (``stale_seq``/``seq_jump``; a resync is counted)."""
         counters = self.rt.counters
         items, lost = drained
         if lost:
@@ -235,6 +246,10 @@ class _PlantNode:
                 if cmd.meas_t_sample_ns < ref_meas_ns:
                     raise MessageRejected("stale_measurement",
                                           f"meas_t_sample_ns {cmd.meas_t_sample_ns} older than held {ref_meas_ns}")
+                if self.published.get(cmd.meas_seq) != cmd.meas_t_sample_ns:
+                    raise MessageRejected("unknown_measurement",
+                                          f"(meas_seq {cmd.meas_seq}, meas_t_sample_ns {cmd.meas_t_sample_ns}) "
+                                          "is not a sensor sample this plant published recently")
                 if now - cmd.meas_t_sample_ns > self.watchdog_ns:
                     raise MessageRejected("expired_measurement",
                                           f"answers data {now - cmd.meas_t_sample_ns} ns old > watchdog {self.watchdog_ns} ns")
@@ -275,10 +290,12 @@ class _PlantNode:
 
     def _publish_sample(self, now: int) -> None:
         p = self.plant
-        st = p.state
         t_pub = time.monotonic_ns()
         sensors = WheelSensors(seq=self.seq[SENSORS], t_sample_ns=now, t_pub_ns=t_pub,
                                q_rad=p.measure().tolist(), ticks=[int(x) for x in p.measure_ticks()])
+        self.published[sensors.seq] = now
+        if len(self.published) > PUBLISHED_MEMORY:
+            self.published.popitem(last=False)
         self._put(SENSORS, encode(sensors))
         self._publish_truth(now)
 

@@ -439,10 +439,13 @@ def test_fuzz_sensors_are_rejected_counted_and_never_used(hub: Hub, nodes: Nodes
         ("schema", raw({**base, "q_rad": [1000.0, 1000.0], "ticks": [1.5, 2.5]})),
         ("non_finite", json.dumps({**base, "q_rad": [float("nan"), 0.0], "ticks": [0, 0]}).encode()),
         ("dimension", raw({**base, "q_rad": [1000.0, 1000.0, 1000.0], "ticks": [0, 0, 0]})),
-        ("stale_seq", raw({**base, "seq": 0, "q_rad": [1000.0, 1000.0], "ticks": [0, 0]})),
+        # an old sample time: rejected before the SeqGuard sees its (jumping) seq
+        ("stale_time", raw({**base, "q_rad": [1000.0, 1000.0], "ticks": [0, 0]})),
     ]
     for _ in range(5):
-        for reason, payload in cases:
+        now = time.monotonic_ns()  # a current time stamp with a replayed seq: the SeqGuard's case
+        cases_now = [("stale_seq", raw({"seq": 0, "t_sample_ns": now, "t_pub_ns": now, "q_rad": [1000.0, 1000.0], "ticks": [0, 0]}))]
+        for reason, payload in cases + cases_now:
             hub.put("sensors/wheels", payload)
             expected[reason] = expected.get(reason, 0) + 1
         time.sleep(0.02)  # spread the garbage over several control samples (pacing)
@@ -674,8 +677,9 @@ def test_orchestrator_death_stops_both_nodes_safely(hub: Hub, nodes: Nodes) -> N
 
 
 def test_plant_resyncs_after_a_poisoned_command_seq(hub: Hub, nodes: Nodes) -> None:
-    """One valid command with seq = 10**15, then a (restarted) sender from seq 0: the plant
-    rejects resync_after = 10 of them as stale_seq, then follows the new sequence."""
+    """One valid command with seq = 10**15 (the plant's first: nothing to compare it with), then a
+    (restarted) sender from seq 0: the plant rejects 9 of them as stale_seq; the 10th completes an
+    increasing run of resync_after = 10 and the plant follows the new sequence."""
     nodes.spawn("plant", nodes.scenario(watchdog_s=1.0))
     nodes.wait_alive("plant")
     hub.publish_event("start")
@@ -688,7 +692,34 @@ def test_plant_resyncs_after_a_poisoned_command_seq(hub: Hub, nodes: Nodes) -> N
     hub.wait_until(lambda: any(b'"cmd_seq":14,' in b for s, b, _ in hub._raw if s == "plant/applied"),
                    5.0, "the new sequence applied")
     seqs = [a.cmd_seq for a in hub.messages("plant/applied")]
-    assert seqs[0] == 10**15 and min(seqs[1:]) >= 10 and seqs[-1] == 14
+    assert seqs[0] == 10**15 and min(seqs[1:]) >= 9 and seqs[-1] == 14
     final = _stop_and_check(nodes, "plant", signal.SIGTERM)
-    assert final.rejected["cmd/wheel_torque"] == {"stale_seq": 10}
+    assert final.rejected["cmd/wheel_torque"] == {"stale_seq": 9}
     assert final.counters["seq_resync"] == 1
+
+
+def test_forged_measurement_stamps_never_arm_the_plant(hub: Hub, nodes: Nodes) -> None:
+    """A command must answer a sensor sample the plant really published: a sample time slightly in
+    the future (inside the 1 s clock tolerance) or a seq/time pair that does not match is rejected
+    as unknown_measurement and never applied; a genuine one afterwards is applied."""
+    nodes.spawn("plant", nodes.scenario(watchdog_s=0.25))
+    nodes.wait_alive("plant")
+    hub.publish_event("start")
+    hub.wait_until(lambda: hub.count("sensors/wheels") >= 3, 5.0, "sensors")
+    m = hub.messages("sensors/wheels")[-1]
+    now = time.monotonic_ns()
+    forged = [
+        TorqueCommand(seq=1, t_sample_ns=now, t_pub_ns=now, tau_nm=[5.0, 5.0], meas_seq=m.seq,
+                      meas_t_sample_ns=now + 500_000_000),  # "measured" 0.5 s from now
+        TorqueCommand(seq=2, t_sample_ns=now, t_pub_ns=now, tau_nm=[5.0, 5.0], meas_seq=m.seq + 7,
+                      meas_t_sample_ns=m.t_sample_ns),  # right time, wrong sample
+    ]
+    for c in forged:
+        hub.put("cmd/wheel_torque", encode(c))
+    hub.put("cmd/wheel_torque", _cmd(3, hub.messages("sensors/wheels")[-1], [0.5, 0.5]))
+    hub.wait_until(lambda: hub.count("plant/applied") >= 1, 5.0, "the genuine command applied")
+    applied = hub.messages("plant/applied")
+    assert [a.cmd_seq for a in applied] == [3]
+    assert all(t.tau_applied_nm != [5.0, 5.0] for t in hub.messages("plant/truth"))
+    final = _stop_and_check(nodes, "plant", signal.SIGTERM)
+    assert final.rejected["cmd/wheel_torque"] == {"unknown_measurement": 2}

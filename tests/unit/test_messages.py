@@ -68,27 +68,54 @@ def test_seq_guard_counts_losses_and_rejects_stale() -> None:
             g.check(stale)
         assert info.value.reason == "stale_seq"
     assert g.check(5) == 0
-    assert g.stale_run == 0 and g.resyncs == 0
+    assert g.resyncs == 0
 
 
-def test_seq_guard_recovers_from_a_poisoned_seq_within_resync_after() -> None:
-    """One schema-valid seq = 10**15 must not lock the consumer out forever."""
-    g = SeqGuard(resync_after=10)
+def test_seq_guard_never_accepts_a_poisoned_jump() -> None:
+    """One schema-valid seq = 10**15 is rejected and honest traffic goes on."""
+    g = SeqGuard(resync_after=10, max_gap=1000)
     for s in range(5):
         g.check(s)
-    g.check(10**15)  # the poison is accepted (it is the newest seq seen)
-    rejected = 0
-    for s in range(5, 30):
+    with pytest.raises(MessageRejected) as info:
+        g.check(10**15)
+    assert info.value.reason == "seq_jump"
+    assert g.check(5) == 0 and g.last_seq == 5
+
+
+def test_seq_guard_poison_every_eleventh_message_never_locks_out() -> None:
+    g = SeqGuard(resync_after=10, max_gap=1000)
+    accepted = 0
+    for s in range(1000):
+        if s % 11 == 10:
+            with pytest.raises(MessageRejected):
+                g.check(10**15 + s)
+        else:
+            g.check(s)
+            accepted += 1
+    assert accepted == 1000 - 1000 // 11 and g.resyncs == 0
+
+
+def test_seq_guard_replays_of_an_old_seq_never_resync() -> None:
+    g = SeqGuard(resync_after=3)
+    for s in range(100):
+        g.check(s)
+    for _ in range(20):
+        with pytest.raises(MessageRejected):
+            g.check(5)
+    assert g.resyncs == 0 and g.last_seq == 99
+
+
+def test_seq_guard_first_message_poisoned_then_honest_sequence_resyncs() -> None:
+    g = SeqGuard(resync_after=10)
+    g.check(10**15)  # nothing to compare the very first message with
+    outcomes = []
+    for s in range(12):
         try:
             g.check(s)
-        except MessageRejected as exc:
-            assert exc.reason == "stale_seq"
-            rejected += 1
-            continue
-        break
-    assert rejected == 10 and g.resynced and g.resyncs == 1 and g.last_seq == 15
-    assert g.check(16) == 0 and not g.resynced
-    assert g.check(18) == 1
+            outcomes.append("ok")
+        except MessageRejected:
+            outcomes.append("rejected")
+    assert outcomes == ["rejected"] * 9 + ["ok"] * 3 and g.resyncs == 1 and g.last_seq == 11
 
 
 def test_seq_guard_recovers_from_a_restarted_publisher() -> None:
@@ -102,16 +129,16 @@ def test_seq_guard_recovers_from_a_restarted_publisher() -> None:
             outcomes.append(("ok", g.resynced))
         except MessageRejected:
             outcomes.append(("stale", False))
-    assert outcomes == [("stale", False)] * 3 + [("ok", True), ("ok", False), ("ok", False)]
+    assert outcomes == [("stale", False)] * 2 + [("ok", True), ("ok", False), ("ok", False), ("ok", False)]
     assert g.last_seq == 5
 
 
 def test_seq_guard_run_of_stale_is_reset_by_a_valid_message() -> None:
     g = SeqGuard(resync_after=2)
     g.check(10)
-    for _ in range(3):  # interleaved stale/valid: never resyncs, every stale one rejected
+    for k in range(3):  # interleaved increasing stale/valid: never resyncs, every stale one rejected
         with pytest.raises(MessageRejected):
-            g.check(0)
+            g.check(k)
         g.check(g.last_seq + 1)  # type: ignore[operator]
     assert g.resyncs == 0
     with pytest.raises(ValueError):
