@@ -405,9 +405,14 @@ class Heartbeat:
         self._next_ns = 0
 
     def publish(self, now_ns: int | None = None, final: bool = False) -> NodeStats:
-        """Publish NodeStats now (DROP; BLOCK when ``final``)."""
+        """Publish NodeStats now (DROP; BLOCK when ``final``).
+
+        The message is stamped when the counters are read (not with the loop's earlier ``now_ns``,
+        which only schedules the next heartbeat), so a message counted as sent is never stamped
+        before it was published (the run-window accounting compares these stamps with t_pub_ns).
+        """
         now = time.monotonic_ns() if now_ns is None else now_ns
-        msg = self.counters.stats(self.node, self._seq, now, final=final)
+        msg = self.counters.stats(self.node, self._seq, time.monotonic_ns(), final=final)
         self._seq += 1
         if final:
             put_blocking(self._session, self._key, encode(msg))
