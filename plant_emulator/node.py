@@ -53,6 +53,7 @@ import time
 from contextlib import nullcontext
 
 import numpy as np
+import zenoh
 
 from controller.errors import SupervisionError, TarcHilError
 from harness.messages import (
@@ -127,8 +128,10 @@ class _PlantNode:
                 self._sub = s.declare_subscriber(rt.key(CMD), self.inbox.callback)
                 rt.ready(f"sensing_rate_hz={self.sc.transport.sensing_rate_hz} watchdog_ns={self.watchdog_ns} "
                          + node_args_summary(self.zargs))
-                self._loop()
-                self._safe_stop()
+                try:
+                    self._loop()
+                finally:  # on every way out (stop, start timeout, an error): zero torque first
+                    self._safe_stop()
             except TarcHilError as exc:
                 rt.publish_event("error", str(exc)[:500], block=True)
                 raise
@@ -218,7 +221,11 @@ class _PlantNode:
         self.tau_held = np.zeros(self.n)
         self.plant.advance(self.tau_held, 0.0)  # latch zero torque
         self.held = None
-        self._publish_truth(now)
+        if not self.rt.session.is_closed():
+            try:
+                self._publish_truth(now)
+            except zenoh.ZError:  # the link is gone: the torque is zero all the same
+                pass
 
     # ------------------------------------------------------------------ commands
     def _take_commands(self, drained: tuple[list[tuple[bytes, int]], int], now: int) -> None:
