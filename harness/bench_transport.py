@@ -42,7 +42,8 @@ from typing import Any
 import numpy as np
 
 from controller.errors import ConfigError, TransportError
-from harness.orchestrator import ManagedProcess, free_tcp_endpoint, launcher_argv, stop_processes
+from harness.orchestrator import ManagedProcess, launcher_argv, stop_processes
+from harness.transport import ZenohArgs, control_publisher, free_tcp_endpoint, zenoh_config
 
 WARMUP = 200
 PAYLOAD = json.dumps({"seq": 0, "t_sample_ns": 0, "t_pub_ns": 0, "q_rad": [1.234567, 2.345678],
@@ -55,14 +56,8 @@ def _row(name: str, rtt_ns: np.ndarray, **extra: Any) -> dict[str, Any]:
 
 
 def _peer_config(listen: list[str], connect: list[str]) -> Any:
-    import zenoh
-
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("listen/endpoints", json.dumps(listen))
-    conf.insert_json5("connect/endpoints", json.dumps(connect))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    return conf
+    """Peer mode, multicast scouting off, explicit endpoints: the nodes' config."""
+    return zenoh_config(ZenohArgs(connect=connect, listen=listen, mode="peer"))
 
 
 # ------------------------------------------------------------------------------ echo processes
@@ -74,8 +69,7 @@ def _echo_zenoh(endpoint: str, prefix: str) -> int:
     import zenoh
 
     with zenoh.open(_peer_config([], [endpoint])) as session:
-        pub = session.declare_publisher(f"{prefix}/pong", congestion_control=zenoh.CongestionControl.DROP,
-                                        priority=zenoh.Priority.REAL_TIME, express=True)
+        pub = control_publisher(session, f"{prefix}/pong")
         sub = session.declare_subscriber(f"{prefix}/ping")
         bench = session.liveliness().declare_subscriber(f"{prefix}/bench", history=True)
         token = session.liveliness().declare_token(f"{prefix}/alive")
@@ -178,8 +172,7 @@ def zenoh_round_trip(samples: int, tmp: Path) -> dict[str, Any]:
         sub = session.declare_subscriber(f"{prefix}/pong")
         alive = session.liveliness().declare_subscriber(f"{prefix}/alive", history=True)
         me = session.liveliness().declare_token(f"{prefix}/bench")
-        pub = session.declare_publisher(f"{prefix}/ping", congestion_control=zenoh.CongestionControl.DROP,
-                                        priority=zenoh.Priority.REAL_TIME, express=True)
+        pub = control_publisher(session, f"{prefix}/ping")
         proc = ManagedProcess("zenoh-echo", launcher_argv("harness.bench_transport", ["--echo-zenoh", endpoint, prefix]),
                               tmp / "zenoh-echo.log").start()
         try:

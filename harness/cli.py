@@ -219,11 +219,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_distributed_commands(sub: Any) -> None:
-    """`run` and `node` (issue 4) register themselves here when their module is present."""
-    try:
-        from harness import cli_run
-    except ImportError:
-        return
+    """`run` and `node` (harness/cli_run.py) take the same scenario flags."""
+    from harness import cli_run
+
     cli_run.register(sub, _scenario_args)
 
 

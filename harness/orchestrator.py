@@ -49,7 +49,6 @@ import json
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -240,28 +239,14 @@ def pids_alive(pids: Iterable[int]) -> list[int]:
 
 
 # ============================================================================ zenoh
-def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
-    """``tcp/<host>:<free port>`` (asks the kernel for an unused port)."""
-    try:  # prefer the node engineer's helper so both sides agree
-        from harness.transport import free_tcp_endpoint as _free
-
-        return str(_free(host))
-    except ImportError:
-        pass
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind((host, 0))
-        return f"tcp/{host}:{s.getsockname()[1]}"
-
-
 def open_router_session(listen: Sequence[str], connect: Sequence[str] = ()) -> Any:
-    """The orchestrator's Zenoh session: router mode, multicast scouting off, explicit endpoints."""
+    """The orchestrator's Zenoh session: router mode, multicast scouting off, explicit endpoints
+    (the nodes' ``harness.transport.zenoh_config``, with mode router)."""
     import zenoh
 
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"router"')
-    conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    conf.insert_json5("scouting/multicast/enabled", "false")
+    from harness.transport import ZenohArgs, zenoh_config
+
+    conf = zenoh_config(ZenohArgs(connect=list(connect), listen=list(listen), mode="router"))
     try:
         return zenoh.open(conf)
     except Exception as exc:  # zenoh.ZError: bad/unusable endpoint
@@ -281,6 +266,8 @@ def open_router_on_free_port(connect: Sequence[str] = (), host: str = "127.0.0.1
     after ``open``), so the port comes from ``free_tcp_endpoint`` (bind, read, release). Another
     process may take it in between: the open then fails with "Address already in use" and is
     retried on a fresh port, up to ``attempts`` times; any other error is a ConfigError at once."""
+    from harness.transport import free_tcp_endpoint
+
     last: ConfigError | None = None
     for _ in range(attempts):
         endpoint = free_tcp_endpoint(host)
