@@ -83,6 +83,12 @@ class AlgebraicDerivativeEstimator:
         return w
 
     def _compute_weights(self, psi_s: FloatArray) -> FloatArray:
+        if self.lam == 2 and psi_s.shape[0] == 3:
+            return _three_point_weights(float(psi_s[0]), float(psi_s[1]))
+        return self._projected_weights(psi_s)
+
+    def _projected_weights(self, psi_s: FloatArray) -> FloatArray:
+        """Trapezoid weights of Ω_j plus the least-norm correction to the moment conditions (any N >= Λ+1)."""
         varsigma = -float(psi_s[0])
         x = psi_s / varsigma  # normalised offsets in [-1, 0]
         # trapezoid weights on the (non-uniform) nodes, in normalised time
@@ -171,6 +177,26 @@ class AlgebraicDerivativeEstimator:
         q_in = q[start:]
         d = w.T @ (q_in - q_in[-1])
         return d[0], d[1]
+
+
+def _three_point_weights(psi0: float, psi1: float) -> FloatArray:
+    """The weights for Λ = 2 on exactly Λ+1 = 3 samples at offsets (ψ₀, ψ₁, 0), ψ₀ < ψ₁ < 0.
+
+    With N = Λ+1 nodes the moment conditions Σ_i w_ij ψ_i^m = j! δ_mj (m = 0..2) are a square
+    Vandermonde system: the affine set the general path projects onto is a single point, whatever
+    the trapezoid start. That point is the derivative of the Lagrange basis at ψ = 0:
+
+        q̇ weights:  −ψ₁/(ψ₀(ψ₀−ψ₁)),  −ψ₀/(ψ₁(ψ₁−ψ₀)),  −(ψ₀+ψ₁)/(ψ₀ψ₁)
+        q̈ weights:   2/(ψ₀(ψ₀−ψ₁)),    2/(ψ₁(ψ₁−ψ₀)),    2/(ψ₀ψ₁)
+
+    (the non-uniform 3-point finite differences). The default window ς = (Λ+½)h holds exactly these
+    three samples, so jittered real-time sampling, which misses the cache at every step, pays a few
+    float operations here instead of the projection's small dense solve.
+    """
+    d0 = psi0 * (psi0 - psi1)
+    d1 = psi1 * (psi1 - psi0)
+    d2 = psi0 * psi1
+    return np.array([[-psi1 / d0, 2.0 / d0], [-psi0 / d1, 2.0 / d1], [-(psi0 + psi1) / d2, 2.0 / d2]])
 
 
 class SampleWindow:

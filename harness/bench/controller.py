@@ -74,6 +74,11 @@ def bench_controller(steps: int = 10_000, h_s: float = 0.001) -> dict[str, Any]:
     for kind in ("tdc", "ftdc", "tarc", "asmc"):
         law = build_law(base.with_overrides({"controller.kind": kind}))
         rows.append({"name": kind, "n": steps, **_percentiles_us(_time_steps(law.step, ts, qs, refs))})
+    # real-time sampling is jittered: every step's offsets miss the estimator's weight cache
+    ts_jit = ts + np.random.default_rng(0).uniform(-0.05, 0.05, steps) * h_s
+    law = build_law(base.with_overrides({"controller.kind": "tarc"}))
+    rows.append({"name": "tarc_jittered", "n": steps, "jitter": "uniform ±5 % of h",
+                 **_percentiles_us(_time_steps(law.step, ts_jit, qs, refs))})
     pd_p50 = rows[0]["p50_us"]
     for r in rows:
         r["p50_vs_pd"] = r["p50_us"] / pd_p50 if pd_p50 > 0 else None

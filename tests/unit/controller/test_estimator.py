@@ -156,3 +156,22 @@ def test_error_non_finite() -> None:
 def test_constructor_config_errors(kwargs: dict[str, float], pattern: str) -> None:
     with pytest.raises(ConfigError, match=pattern):
         AlgebraicDerivativeEstimator(**kwargs)  # type: ignore[arg-type]
+
+
+def test_three_sample_weights_are_the_projection_and_exact_on_quadratics() -> None:
+    """Λ = 2 on exactly 3 samples takes the closed form (the moment system is square): it equals the
+    general trapezoid-plus-projection weights to rounding, and differentiates quadratics exactly."""
+    rng = np.random.default_rng(7)
+    for _ in range(500):
+        h_s = 10 ** rng.uniform(-4, -1)
+        est = AlgebraicDerivativeEstimator(lam=2, window_s=2.5 * h_s)  # the default ς = (Λ+½)h
+        psi = np.array([-2 * h_s + rng.uniform(-0.45, 0.45) * h_s, -h_s + rng.uniform(-0.45, 0.45) * h_s, 0.0])
+        fast = est._compute_weights(psi)
+        general = est._projected_weights(psi)
+        np.testing.assert_allclose(fast, general, rtol=1e-9, atol=1e-9 * np.max(np.abs(general)))
+        c0, c1, c2 = rng.normal(size=3)
+        t = 50.0 + psi
+        q = (c0 + c1 * psi + c2 * psi**2)[:, None] + 1e3
+        qd, qdd = est.derivatives(t, q)
+        assert qd[0] == pytest.approx(c1, rel=1e-6, abs=1e-6)
+        assert qdd[0] == pytest.approx(2 * c2, rel=1e-6, abs=1e-3)

@@ -41,7 +41,7 @@ def test_bench_controller_json(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["bench", "controller", "--json"]) == 0
     res = json.loads(capsys.readouterr().out)
     names = [r["name"] for r in res["rows"]]
-    assert names == ["numpy-pd", "tdc", "ftdc", "tarc", "asmc"]
+    assert names == ["numpy-pd", "tdc", "ftdc", "tarc", "asmc", "tarc_jittered"]
     for r in res["rows"]:
         assert r["n"] >= 10_000 and 0.0 < r["p50_us"] <= r["p99_us"]
     assert main(["bench", "controller", "--steps", "100"]) == 2
