@@ -11,7 +11,6 @@ from typing import Union
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg import solve_continuous_lyapunov
 
 from controller.errors import ConfigError
 
@@ -73,5 +72,7 @@ def require_hurwitz(a: FloatArray, name: str) -> FloatArray:
 
 def lyapunov_p(a: FloatArray, q: FloatArray) -> FloatArray:
     """P > 0 solving A^T P + P A = -Q (Theorem 1, eq. delay value)."""
+    from scipy.linalg import solve_continuous_lyapunov  # here: scipy.linalg costs every node ~0.3 s to import
+
     p = solve_continuous_lyapunov(a.T, -q)
     return 0.5 * (p + p.T)

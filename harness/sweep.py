@@ -11,7 +11,8 @@ with the cell's delay and jitter (``jitter_dist``). Modes:
   (``executor="dask://HOST:PORT"``, dask.distributed; its workers need this package importable).
 - ``realtime``: ``harness.run.orchestrator`` — the real processes over Zenoh, the link as its own
   process; cells run one at a time unless the machine has cores to spare (at most cpus // 4 at
-  once: a run keeps about three processes busy), each in DIR/runs/<cell>/.
+  once: a run keeps about three processes busy), each in DIR/runs/<cell>/ (run.mcap and summary.json;
+  no plots: `tarc-hil report DIR/runs/<cell>/run.mcap` draws them).
 
 A row per cell and seed (``ROW_KEYS`` first, then the extra figures): verdict and reasons of the
 run's summary; ``uub`` — from the summary's ``theory_check`` when it has one, else computed here
@@ -270,7 +271,8 @@ def run_cell(spec: SweepSpec, cell: Cell, out_dir: str | None = None) -> dict[st
 
     assert out_dir is not None
     orch = Orchestrator(sc, Path(out_dir) / "runs" / cell.name,
-                        RunOptions(theory=False, handle_signals=False, run_id=f"sweep-{cell.name}"))
+                        RunOptions(theory=False, handle_signals=False, run_id=f"sweep-{cell.name}",
+                                   report=False))
     summary = orch.run()
     assert orch.collector is not None
     return _row(cell, sc, summary, orch.collector.items)

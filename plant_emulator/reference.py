@@ -26,15 +26,17 @@ from __future__ import annotations
 
 import math
 from types import ModuleType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial import cKDTree
 
 from controller.errors import ConfigError
 from controller.types import RefSample, Reference
 from plant_emulator.config import Arm2Config, ArmTrajectoryConfig, PathConfig, Pioneer3DXConfig
+
+if TYPE_CHECKING:
+    from scipy.spatial import cKDTree
 
 FloatArray = NDArray[np.float64]
 
@@ -298,6 +300,8 @@ class CrossTrack:
             u = np.linspace(0.0, u_max, segments + 1)
             x, y, *_ = path_derivatives(path, u, np)
             self.vertices = np.column_stack((np.asarray(x, float), np.asarray(y, float)))
+            from scipy.spatial import cKDTree  # here: only evaluation needs it (~0.2 s to import)
+
             self._tree = cKDTree(self.vertices)
 
     def distance_m(self, x_m: Any, y_m: Any, k: int = 3) -> FloatArray:

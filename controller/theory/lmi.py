@@ -15,7 +15,6 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
-from scipy.optimize import minimize
 
 from controller.errors import ConfigError
 from controller.matrices import FloatArray, error_system_matrix, require_hurwitz, require_positive_definite
@@ -140,6 +139,8 @@ class CholParam:
 
 def nelder_mead(fun: Callable[[FloatArray], float], x0: FloatArray, max_evals: int) -> tuple[FloatArray, float]:
     """Nelder–Mead with one restart from its own result (escapes collapsed simplices)."""
+    from scipy.optimize import minimize  # here: validate_gains (every run checks its gains) needs no scipy
+
     x, f = np.asarray(x0, float), float(fun(np.asarray(x0, float)))
     for _ in range(2):
         r = minimize(

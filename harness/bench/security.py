@@ -127,7 +127,7 @@ def loop(mode: str, duration_s: float, tmp: Path) -> dict[str, Any]:
 
     sc = load_scenario(None, {"rig": f"bl{mode}{int(time.monotonic_ns()) % 10**8}", "duration_s": duration_s,
                               "transport.security": mode})
-    s = run_hil(sc, tmp / f"run-{mode}", RunOptions(theory=False, handle_signals=False))
+    s = run_hil(sc, tmp / f"run-{mode}", RunOptions(theory=False, handle_signals=False, report=False))
     ev = {e.kind: e.t_ns for e in s.events if e.node == "orchestrator"}
     cp = s.command_path_s
     return {"verdict": s.verdict, "command_path_p50_us": None if cp is None else cp.p50 * 1e6,

@@ -251,17 +251,18 @@ def udp_round_trip(samples: int, tmp: Path) -> dict[str, Any]:
 
 
 def loop_latency(h_s: float, duration_s: float, tmp: Path, sensing_rate_hz: float, record: bool = False,
-                 can: str = "none") -> dict[str, Any]:
+                 can: str = "none", sampling: str = "timer") -> dict[str, Any]:
     from harness.run.orchestrator import RunOptions, run_hil
     from harness.scenario import Scenario
 
     rate = round(1.0 / h_s)
-    suffix = ("_recorder" if record else "") + ("" if can == "none" else "_can")
+    suffix = ("_recorder" if record else "") + ("" if can == "none" else "_can") + (
+        "" if sampling == "timer" else f"_{sampling}")
     rig = f"bench{rate}hz{suffix.replace('_', '')}{os.getpid()}"
     scenario = Scenario(rig=rig, h_s=h_s, duration_s=duration_s, sim={"transient_s": min(2.0, duration_s / 2)},
-                        transport={"sensing_rate_hz": float(sensing_rate_hz)})
+                        transport={"sensing_rate_hz": float(sensing_rate_hz), "sampling": sampling})
     summary = run_hil(scenario, tmp / rig, RunOptions(progress=None, handle_signals=False, theory=False, record=record,
-                                                      can=can))
+                                                      report=False, can=can))
     lat = summary.loop_latency_s
     name = (f"loop_latency_{rate}hz" if rate < 1000 else f"loop_latency_{rate // 1000}khz") + suffix
     row: dict[str, Any] = {"name": name, "p50_us": None if lat is None else lat.p50 * 1e6,
@@ -269,7 +270,7 @@ def loop_latency(h_s: float, duration_s: float, tmp: Path, sensing_rate_hz: floa
                            "max_us": None if lat is None else lat.max * 1e6,
                            "deadline_misses": summary.deadline_misses, "commands_applied": summary.commands_applied,
                            "verdict": summary.verdict, "reasons": summary.reasons, "h_s": h_s, "duration_s": duration_s,
-                           "sensing_rate_hz": sensing_rate_hz, "recorder": record,
+                           "sensing_rate_hz": sensing_rate_hz, "recorder": record, "sampling": sampling,
                            "bus": summary.can.bus if summary.can is not None else None}
     for name_, p in (("sampling_interval", summary.sampling_interval_s), ("measurement_age", summary.measurement_age_s),
                      ("command_path", summary.command_path_s)):
@@ -282,6 +283,44 @@ def loop_latency(h_s: float, duration_s: float, tmp: Path, sensing_rate_hz: floa
     return row
 
 
+def _target(name: str, value: float | None, limit: float | None, unit: str, rule: str) -> dict[str, Any]:
+    met = None if value is None or limit is None else bool(value <= limit)
+    return {"name": name, "value": value, "limit": limit, "unit": unit, "rule": rule, "met": met}
+
+
+def transport_targets(rows: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+    """Issue 12's targets, each judged on figures of this run (its baseline: the Zenoh round trip measured
+    beside them). ``met`` is None where a figure is missing (a row that measured nothing)."""
+    rtt = rows["zenoh_rtt"]["p50_us"]
+    direct, on_sensor, khz = rows["loop_latency_100hz"], rows["loop_latency_100hz_on_sensor"], rows["loop_latency_1khz"]
+    expected = round(khz["duration_s"] / khz["h_s"])
+    misses = khz["deadline_misses"]
+    applied = khz["commands_applied"]
+    return [
+        _target("100 Hz command path p50", direct.get("command_path_p50_us"), 1.5 * rtt, "us",
+                "<= 1.5 x the Zenoh round trip p50"),
+        _target("100 Hz command path p99", direct.get("command_path_p99_us"), 1000.0, "us", "<= 1 ms"),
+        _target("100 Hz on_sensor measurement age p50", on_sensor.get("measurement_age_p50_us"), rtt, "us",
+                "<= the Zenoh round trip p50"),
+        _target("1 kHz deadline misses", None if misses is None else 100.0 * misses / expected, 0.1, "%",
+                f"< 0.1 % of the {expected} samples"),
+        _target("1 kHz commands not applied", None if applied is None else 100.0 * (1 - applied / expected), 0.1, "%",
+                f">= 99.9 % of the {expected} samples applied"),
+        _target("1 kHz sampling interval p99", khz.get("sampling_interval_p99_us"), 1200.0, "us", "<= 1.2 ms"),
+    ]
+
+
+def format_targets(targets: list[dict[str, Any]]) -> str:
+    """A line per target: the figure, the rule, met / not met."""
+    lines = []
+    for t in targets:
+        value = "n/a" if t["value"] is None else f"{t['value']:.4g} {t['unit']}"
+        verdict = {True: "met", False: "NOT MET", None: "not measured"}[t["met"]]
+        lines.append(f"target: {t['name']} = {value} ({t['rule']}"
+                     + ("" if t["limit"] is None else f": {t['limit']:.4g} {t['unit']}") + f"): {verdict}")
+    return "\n".join(lines)
+
+
 def bench_transport(samples: int = 10_000, loop_duration_s: float = 3.0) -> dict[str, Any]:
     """Zenoh vs UDP round trip (``samples`` each) and the HIL loop latency at 100 Hz and 1 kHz."""
     if samples < 1000:
@@ -291,6 +330,7 @@ def bench_transport(samples: int = 10_000, loop_duration_s: float = 3.0) -> dict
         tmp = Path(d)
         rows = [zenoh_round_trip(samples, tmp), udp_round_trip(samples, tmp),
                 loop_latency(0.01, loop_duration_s, tmp, 200.0),
+                loop_latency(0.01, loop_duration_s, tmp, 200.0, sampling="on_sensor"),
                 loop_latency(0.01, loop_duration_s, tmp, 200.0, record=True),
                 loop_latency(0.01, loop_duration_s, tmp, 200.0, can="auto"),
                 loop_latency(0.001, loop_duration_s, tmp, 1000.0)]
@@ -298,6 +338,7 @@ def bench_transport(samples: int = 10_000, loop_duration_s: float = 3.0) -> dict
     return {
         "benchmark": "transport",
         "rows": rows,
+        "targets": transport_targets({r["name"]: r for r in rows}),
         "zenoh_over_udp_p50": zr["p50_us"] / ur["p50_us"] if ur["p50_us"] else None,
         "payload_bytes": len(PAYLOAD),
         "machine": {"python": platform.python_version(), "platform": platform.platform(), "cpus": os.cpu_count(),

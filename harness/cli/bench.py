@@ -29,6 +29,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
         print_json(res)
     else:
         print(format_bench(res))
+        if "targets" in res:
+            from harness.bench.transport import format_targets
+
+            print(format_targets(res["targets"]))
     return EXIT_OK
 
 

@@ -1,7 +1,8 @@
 """A distributed HIL run: spawn and supervise the nodes over Zenoh, judge, write DIR/summary.json.
 
 The recorder writes DIR/run.mcap; summary.json and DIR/report/ (report.html, PNG plots) are built
-from it, as `tarc-hil report` does (--no-record: no recording, the summary from the live collector).
+from it, as `tarc-hil report` does (--no-record: no recording, the summary from the live collector;
+--no-report: the recording and its summary, no plots or HTML).
 --foxglove serves the live topics to the Foxglove app.
 
 Exit codes: 0 verdict pass; 1 verdict fail (a node died / hung / was not ready, the tracking
@@ -72,7 +73,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                       grace_s=args.grace, progress=sys.stderr,
                       progress_line=not args.quiet, theory=not args.no_theory,
                       cpu_burn=tuple(CpuBurn(d) for d in args.cpu_burn), record=not args.no_record,
-                      foxglove_port=args.foxglove)
+                      report=not args.no_report, foxglove_port=args.foxglove)
     summary = run_hil(scenario, out, opts)
     if args.json:
         print(json.dumps(summary.to_json(), indent=2))
@@ -124,6 +125,9 @@ def register(sub: Any) -> None:
                         "(repeatable)")
     p.add_argument("--no-record", action="store_true",
                    help="no recorder: no DIR/run.mcap and no report (summary.json from the orchestrator's collector)")
+    p.add_argument("--no-report", action="store_true",
+                   help="record, but build no DIR/report/ (plots, HTML): summary.json still comes from DIR/run.mcap; "
+                        "`tarc-hil report DIR/run.mcap` builds the report later")
     p.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",
                    help="serve the live topics to the Foxglove app on ws://127.0.0.1:PORT (default port 8765; 0: free)")
     p.add_argument("--plan", action="store_true", help="print the run's plan (nodes, keys, publishers, consumers) and exit")

@@ -91,6 +91,7 @@ class RunOptions:
     does: verdict fail, "interrupted"); handle_signals: install SIGINT/SIGTERM handlers (main
     thread only); theory: compute the theory for the run's gains (off the critical path); record:
     spawn the recorder (DIR/run.mcap; summary.json and the report are then built from the recording);
+    report: build DIR/report/ (plots, HTML) from the recording (False: summary.json only, from the file);
     foxglove_port: serve the live topics to the Foxglove app on ws://127.0.0.1:PORT (0: a free port);
     cpu_burn: CPU-burning processes for the run's duration (``harness.run.contention``).
     can: the CAN path (``harness.run.can_plan``: ``none`` — the API's default — ``auto``, or a bus
@@ -116,6 +117,7 @@ class RunOptions:
     theory: bool = True
     theory_wait_s: float = 20.0
     record: bool = True
+    report: bool = True
     foxglove_port: int | None = None
     progress: TextIO | None = None
     progress_line: bool = True
@@ -472,7 +474,7 @@ class Orchestrator:
             facts = self._publish_end(wall0)
         if Role.RECORDER in self.procs:
             self.recording = finish_recording(self.procs[Role.RECORDER], self.out_dir, self.opts.grace_s,
-                                              self.printer.message)
+                                              self.printer.message, report=self.opts.report)
         if self.recording is not None and self.recording.summary is not None:
             summary = self.recording.summary  # from the file, as `tarc-hil report` builds it
         else:

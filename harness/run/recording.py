@@ -42,8 +42,12 @@ def desired_path_of(scenario: Any) -> list[tuple[float, float, float]] | None:
 
 
 def finish_recording(proc: ManagedProcess, out_dir: Path, grace_s: float,
-                     say: Callable[[str], None] = lambda _m: None, theory: bool = True) -> RecordingOutcome:
-    """Wait for the recorder to finish the file, check it, build summary and report (module docstring)."""
+                     say: Callable[[str], None] = lambda _m: None, theory: bool = True,
+                     report: bool = True) -> RecordingOutcome:
+    """Wait for the recorder to finish the file, check it, build summary and report (module docstring).
+
+    report False: the summary only, from the file all the same (no plots, no HTML; ``tarc-hil report
+    DIR/run.mcap`` builds them later, with the same summary)."""
     path = out_dir / RECORDING_FILE
     deadline = time.monotonic() + grace_s + 1.0
     while proc.exit_code() is None and time.monotonic() < deadline:
@@ -58,11 +62,16 @@ def finish_recording(proc: ManagedProcess, out_dir: Path, grace_s: float,
         return RecordingOutcome(mcap, None, f"recorder (pid {proc.pid}) failed ({how}): the recording {path} is "
                                             f"incomplete{log_tail(proc)}"
                                             + (f"; `tarc-hil recover {path}` salvages what it holds" if mcap else ""))
-    from harness.report.build import build_report
+    from harness.record import open_recording
+    from harness.report.build import build_report, summary_from_recording
 
     try:
-        report = build_report(path, out_dir / "report", theory=theory)
+        if not report:
+            summary = summary_from_recording(open_recording(path), {"mcap": mcap, "report": None})
+            say(f"recording {path}; no report (--no-report: `tarc-hil report {path}` builds it)")
+            return RecordingOutcome(mcap, summary, None)
+        built = build_report(path, out_dir / "report", theory=theory)
     except TarcHilError as exc:
         return RecordingOutcome(mcap, None, f"the recording {path} does not give a report: {exc}")
-    say(f"recording {path}; report {report.html_path}")
-    return RecordingOutcome(mcap, report.summary, None, str(report.html_path))
+    say(f"recording {path}; report {built.html_path}")
+    return RecordingOutcome(mcap, built.summary, None, str(built.html_path))

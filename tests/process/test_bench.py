@@ -27,3 +27,10 @@ def test_bench_transport_measures_every_row() -> None:
         assert all(v["n"] > 0 and v["p50"] <= v["p99"] for v in stages.values())
     assert rows["loop_latency_100hz_can"]["stages_us"] == {}
     assert res["zenoh_over_udp_p50"] > 0
+    # the controller sampling on each arriving measurement (transport.sampling = "on_sensor")
+    assert rows["loop_latency_100hz_on_sensor"]["sampling"] == "on_sensor"
+    assert rows["loop_latency_100hz_on_sensor"]["measurement_age_p50_us"] > 0
+    # issue 12's targets judged on this run's figures (met or not: behaviour, not speed)
+    targets = {t["name"]: t for t in res["targets"]}
+    assert len(targets) == 6 and all(isinstance(t["met"], bool) for t in targets.values()), targets
+    assert targets["100 Hz command path p50"]["limit"] == pytest.approx(1.5 * rows["zenoh_rtt"]["p50_us"])

@@ -22,7 +22,7 @@ SHIFT_NS = 7_000_000_000
 
 def test_the_exchange_recovers_a_shifted_plant_clock_within_half_the_round_trip(tmp_path: Path) -> None:
     scenario = load_scenario(None, {"rig": unique_rig("clk"), "duration_s": 3.0, "transport.clock_offset_ns": "auto"})
-    opts = RunOptions(theory=False, handle_signals=False, node_module="tests.process.shifted_node",
+    opts = RunOptions(theory=False, handle_signals=False, report=False, node_module="tests.process.shifted_node",
                       extra_node_args={"plant": ("--test-clock-shift-ns", str(SHIFT_NS))})
     s = run_hil(scenario, tmp_path / "run", opts)
     sync = s.clock_sync

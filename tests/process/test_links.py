@@ -39,7 +39,7 @@ def started():
 
 def in_process(sc: Scenario, out: Path) -> tuple[Orchestrator, threading.Thread, dict]:
     """An orchestrator run in a thread (no signal handlers), to reach its collector and endpoint."""
-    orch = Orchestrator(sc, out, RunOptions(theory=False, handle_signals=False))
+    orch = Orchestrator(sc, out, RunOptions(theory=False, handle_signals=False, report=False))
     box: dict = {}
 
     def go() -> None:

@@ -46,11 +46,13 @@ def run_processes(marker: str) -> list[int]:
 class Orch:
     """``python -m harness.cli run …`` as a subprocess, its stderr lines in a queue."""
 
-    def __init__(self, tmp: Path, *args: str, rig: str | None = None, duration_s: float = 6.0) -> None:
+    def __init__(self, tmp: Path, *args: str, rig: str | None = None, duration_s: float = 6.0,
+                 report: bool = False) -> None:
         self.rig = rig or f"t{uuid.uuid4().hex[:10]}"
         self.out = tmp / f"run-{self.rig}"
+        # the plots and HTML only where a test reads them (the summary comes from the recording all the same)
         argv = [sys.executable, "-m", "harness.cli", "run", "--duration", str(duration_s), "--rig", self.rig,
-                "--out", str(self.out), *args]
+                "--out", str(self.out), *args, *(() if report else ("--no-report",))]
         self.proc = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                      env={**os.environ, "PYTHONUNBUFFERED": "1"})
         self.lines: queue.Queue[str] = queue.Queue()
@@ -132,7 +134,7 @@ def assert_no_orphans(o: Orch, pids: dict[str, int]) -> None:
 # ------------------------------------------------------------------------------ full runs
 @pytest.mark.process
 def test_default_run_passes_with_separate_processes(tmp_path, orchs):
-    o = Orch(tmp_path, duration_s=6.0)
+    o = Orch(tmp_path, duration_s=6.0, report=True)
     orchs.append(o)
     code = o.finish()
     assert code == 0, "".join(o.stderr) + o.stdout
@@ -148,6 +150,9 @@ def test_default_run_passes_with_separate_processes(tmp_path, orchs):
     assert s.rms_tracking_error_rad is not None and s.max_cross_track_m is not None
     assert s.scenario["rig"] == o.rig and s.scenario["duration_s"] == 6.0
     assert "verdict: PASS" in o.stdout
+    # the recording and the report built from it (issue 11)
+    assert s.artifacts["mcap"] == str((o.out / "run.mcap").resolve())
+    assert s.artifacts["report"] == str((o.out / "report" / "report.html").resolve()) and Path(s.artifacts["report"]).is_file()
     # summary.json gains events, rejections and host (issue 7)
     kinds = {(e.node, e.kind) for e in s.events}
     assert {("orchestrator", "start"), ("plant", "ready"), ("controller", "t0"), ("plant", "stopping")} <= kinds

@@ -65,7 +65,7 @@ def attacked_run(tmp_path: Path, security: str, identity: str, zmode: str) -> At
     scenario = load_scenario(None, {"rig": rig, "duration_s": RUN_S, "transport.security": security})
     rogue = subprocess.Popen([sys.executable, "-m", "tests.process.rogue", str(out), security, router, rig, identity,
                               zmode], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-    orch = Orchestrator(scenario, out, RunOptions(listen=(router,), theory=False, handle_signals=False))
+    orch = Orchestrator(scenario, out, RunOptions(listen=(router,), theory=False, handle_signals=False, report=False))
     try:
         summary = orch.run()
     finally:
@@ -105,7 +105,7 @@ def test_without_security_the_same_rogue_reaches_the_plant(tmp_path: Path) -> No
 def test_the_example_scenario_runs(tmp_path: Path) -> None:
     """scenarios/secure.toml (tls + measured clock offset), as docs/security.md shows it."""
     sc = load_scenario(REPO / "scenarios" / "secure.toml", {"rig": unique_rig("ex"), "duration_s": RUN_S})
-    s = run_hil(sc, tmp_path / "run", RunOptions(theory=False, handle_signals=False))
+    s = run_hil(sc, tmp_path / "run", RunOptions(theory=False, handle_signals=False, report=False))
     assert s.verdict == "pass", s.reasons
     assert s.clock_sync is not None and s.clock_sync.used and s.clock_sync.rounds == 8
     assert "transport security tls" in s.topology
@@ -130,7 +130,7 @@ def test_a_bundle_serves_an_external_node_started_by_hand(tmp_path: Path, securi
     def orchestrate() -> None:
         try:
             result["summary"] = run_hil(scenario, tmp_path / "run", RunOptions(
-                external=("plant",), listen=(router,), theory=False, handle_signals=False))
+                external=("plant",), listen=(router,), theory=False, handle_signals=False, report=False))
         except BaseException as exc:  # noqa: BLE001 - reported below
             result["error"] = exc
 

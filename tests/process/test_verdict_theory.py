@@ -54,6 +54,9 @@ def test_the_default_run_reports_every_theory_field_and_passes(tmp_path, orchs) 
     eff = raw["timing"]["effective_delay_s"]
     assert eff["p50"] <= eff["p99"] <= eff["max"] and eff["holds"] > 0
     assert raw["tracking"]["saturated_fraction"] == 0.0
+    # --no-report (the Orch default): recorded, summary from the file, no plots or HTML
+    assert s.artifacts == {"mcap": str((o.out / "run.mcap").resolve()), "report": None}
+    assert not (o.out / "report").exists() and "no report (--no-report" in "".join(o.stderr)
 
 
 def test_a_stalled_plant_fails_naming_the_stall(tmp_path, orchs) -> None:  # noqa: F811
