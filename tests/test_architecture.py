@@ -202,3 +202,15 @@ def test_the_checker_sees_imports() -> None:
     assert any(n == "zenoh" for n, _ in IMPORTS["harness.transport.zenoh_backend"])
     assert any(_project(n) == "harness.run.plan" for n, _ in IMPORTS["harness.cli.run"])  # a lazy import
     assert len(MODULES) > 50
+
+
+def test_pytest_collects_every_test_directory() -> None:
+    """``testpaths`` orders the suite (unit tests first); a test directory missing from it would
+    silently never run."""
+    import tomllib
+
+    paths = tomllib.loads((REPO / "pyproject.toml").read_text(encoding="utf-8"))["tool"]["pytest"]["ini_options"]["testpaths"]
+    listed = {REPO / p for p in paths}
+    tests = REPO / "tests"
+    wanted = {d for d in tests.iterdir() if d.is_dir() and any(d.rglob("test_*.py"))} | set(tests.glob("test_*.py"))
+    assert wanted <= listed, sorted(str(p.relative_to(REPO)) for p in wanted - listed)

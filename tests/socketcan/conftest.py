@@ -15,7 +15,9 @@ import os
 import shlex
 import subprocess
 import sys
+import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -39,12 +41,24 @@ def _parse(stdout: str, stderr: str, where: str, prefix: str = "VCAN-CHECKS") ->
                 f"stderr:\n{stderr[-3000:]}")
 
 
-@pytest.fixture(scope="session")
-def vcan_outputs() -> tuple[str, str, str]:
-    """(where, stdout, stderr) of both SocketCAN programs, run one after the other (one guest boot)."""
+@dataclass
+class _Outcome:
+    """What running both programs gave: (where, rc, stdout, stderr, wall) or a skip / failure reason."""
+
+    where: str = ""
+    rc: int = 0
+    out: str = ""
+    err: str = ""
+    wall_s: float = 0.0
+    skip: str | None = None
+    fail: str | None = None
+
+
+def _run_programs() -> _Outcome:
+    """Both SocketCAN programs, one after the other (one guest boot): natively or in the qemu guest."""
     mode = os.environ.get("TARC_VCAN", "auto")
     if mode not in ("auto", "native", "guest"):
-        pytest.fail(f"TARC_VCAN={mode!r}: must be auto, native or guest")
+        return _Outcome(fail=f"TARC_VCAN={mode!r}: must be auto, native or guest")
     native, reason = socketcan_support("vcan0")
     env = {"PYTHONPATH": str(ROOT)}
     t0 = time.monotonic()
@@ -55,23 +69,61 @@ def vcan_outputs() -> tuple[str, str, str]:
             done = subprocess.run(cmd, cwd=ROOT, env={**os.environ, **env}, capture_output=True, text=True,
                                   timeout=GUEST_TIMEOUT_S, check=False)
             out, err, rc = out + done.stdout, err + done.stderr, rc or done.returncode
-        where = "natively"
-    elif mode == "native":
-        pytest.skip(f"TARC_VCAN=native but no SocketCAN here: {reason}")
-    else:
+        return _Outcome("natively", rc, out, err, time.monotonic() - t0)
+    if mode == "native":
+        return _Outcome(skip=f"TARC_VCAN=native but no SocketCAN here: {reason}")
+    try:
+        result = run_in_guest(f"{shlex.join(CHECKS)}; rc=$?; {shlex.join(NODES)} || exit $?; exit $rc", cwd=ROOT,
+                              env=env, timeout_s=GUEST_TIMEOUT_S)
+    except GuestUnavailable as exc:
+        return _Outcome(skip=f"no vcan0 on this kernel ({reason}) and no qemu guest: {exc}")
+    except GuestError as exc:
+        return _Outcome(fail=f"the qemu guest gave no result: {exc}")
+    return _Outcome("in the qemu guest", result.returncode, result.stdout, result.stderr, time.monotonic() - t0)
+
+
+class _Background:
+    """The programs started in a thread as soon as the session knows it needs them: the guest (one core
+    for about two minutes under TCG) then runs beside the unit tests, which pytest runs first
+    (``testpaths``), rather than alone; the process tests, which are sensitive to load, come after."""
+
+    def __init__(self) -> None:
+        self.outcome: _Outcome | None = None
+        self.thread = threading.Thread(target=self._run, name="vcan-programs", daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
         try:
-            result = run_in_guest(f"{shlex.join(CHECKS)}; rc=$?; {shlex.join(NODES)} || exit $?; exit $rc", cwd=ROOT,
-                                  env=env, timeout_s=GUEST_TIMEOUT_S)
-        except GuestUnavailable as exc:
-            pytest.skip(f"no vcan0 on this kernel ({reason}) and no qemu guest: {exc}")
-        except GuestError as exc:
-            pytest.fail(f"the qemu guest gave no result: {exc}")
-        where, rc, out, err = "in the qemu guest", result.returncode, result.stdout, result.stderr
-    wall = time.monotonic() - t0
-    if rc != 0:
-        pytest.fail(f"the SocketCAN programs ({where}) exited {rc}\nstdout:\n{out[-2000:]}\nstderr:\n{err[-3000:]}")
-    _RUNS.append(f"socketcan checks and node run ran {where}: {wall:.1f} s wall (boot + both)")
-    return where, out, err
+            self.outcome = _run_programs()
+        except Exception as exc:  # noqa: BLE001 - reported by the fixture as a failure
+            self.outcome = _Outcome(fail=f"running the SocketCAN programs raised {exc!r}")
+
+    def result(self) -> _Outcome:
+        self.thread.join(GUEST_TIMEOUT_S + 60.0)
+        return self.outcome or _Outcome(fail=f"the SocketCAN programs gave no result within {GUEST_TIMEOUT_S} s")
+
+
+_BACKGROUND: list[_Background] = []
+
+
+def pytest_collection_modifyitems(session, config, items) -> None:  # type: ignore[no-untyped-def]
+    if not _BACKGROUND and any("vcan_outputs" in getattr(item, "fixturenames", ()) for item in items):
+        _BACKGROUND.append(_Background())
+
+
+@pytest.fixture(scope="session")
+def vcan_outputs() -> tuple[str, str, str]:
+    """(where, stdout, stderr) of both SocketCAN programs (started in the background at collection)."""
+    res = (_BACKGROUND[0] if _BACKGROUND else _Background()).result()
+    if res.skip is not None:
+        pytest.skip(res.skip)
+    if res.fail is not None:
+        pytest.fail(res.fail)
+    if res.rc != 0:
+        pytest.fail(f"the SocketCAN programs ({res.where}) exited {res.rc}\nstdout:\n{res.out[-2000:]}\n"
+                    f"stderr:\n{res.err[-3000:]}")
+    _RUNS.append(f"socketcan checks and node run ran {res.where}: {res.wall_s:.1f} s wall (boot + both)")
+    return res.where, res.out, res.err
 
 
 @pytest.fixture(scope="session")
