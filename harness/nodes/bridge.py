@@ -59,12 +59,13 @@ from controller.errors import BusError, ConfigError, TarcHilError
 from harness.nodes.base import NodeBase
 from harness.nodes.can_io import NodeCanBus, RxFrame
 from harness.nodes.clock_sync import ClockSyncServer, offset_at_start
+from harness.nodes.commands import newest_valid_command
 from harness.transport.base import Sample
 from harness.transport.lifecycle import LifecycleState
 from harness.wire.codec import MessageRejected, decode, encode
 from harness.wire.enums import Counter, EventKind, Role
-from harness.wire.guards import SeqGuard, check_not_future
-from harness.wire.messages import CanFrameMessage, CanSignal, CanStatus, Event, TorqueCommand, WheelSensors
+from harness.wire.guards import SeqGuard
+from harness.wire.messages import CanFrameMessage, CanSignal, CanStatus, Event, WheelSensors
 from harness.wire.topics import CAN_FRAMES, CAN_STATUS, CMD, SENSORS, Qos, alive_key
 
 ORDERLY_STOP = "stop event from"
@@ -243,26 +244,11 @@ class BridgeNode(NodeBase):
     def _on_commands(self, samples: list[Sample]) -> None:
         now = self.now()
         counters = self.counters
-        newest: TorqueCommand | None = None
-        for sample in samples:
-            counters.received(self.s_cmd)
-            try:
-                cmd = decode(TorqueCommand, sample.payload, self.n)
-                counters.decoded(self.s_cmd, cmd.seq)
-                check_not_future(cmd, now, offset_ns=-self.clock_offset_ns)
-                lost = self.guard.check(cmd.seq)
-            except MessageRejected as exc:
-                counters.rejected(self.s_cmd, exc.reason)
-                continue
-            if self.guard.resynced:
-                counters.count(Counter.SEQ_RESYNC)
-            if lost:
-                counters.count(Counter.CMD_SEQ_GAPS, lost)
-            if newest is not None:
-                counters.count(Counter.CMD_SUPERSEDED)
-            newest = cmd
-        if newest is None:
+        accepted = newest_valid_command(samples, stream=self.s_cmd, n=self.n, now_ns=now,
+                                        offset_ns=-self.clock_offset_ns, guard=self.guard, counters=counters)
+        if accepted is None:
             return
+        newest = accepted.cmd
         self.last_cmd_ns = now
         if self.estopped or self._token_gone is not None:  # e-stopped, or the controller's token is gone
             counters.count(Counter.CMD_DROPPED_ESTOP)

@@ -40,13 +40,14 @@ import numpy as np
 from controller.errors import TarcHilError
 from harness.nodes.base import NodeBase
 from harness.nodes.clock_sync import ClockSyncServer, offset_at_start
+from harness.nodes.commands import newest_valid_command
 from harness.nodes.plant_can import PlantCanFront
 from harness.scenario.build import build_plant
 from harness.transport.base import Sample
 from harness.transport.executor import Timer
-from harness.wire.codec import MessageRejected, decode
+from harness.wire.codec import MessageRejected
 from harness.wire.enums import Counter, EventKind, RejectReason, Role
-from harness.wire.guards import SeqGuard, check_not_future
+from harness.wire.guards import SeqGuard
 from harness.wire.messages import CommandApplied, PlantTruth, TorqueCommand, WheelSensors
 from harness.wire.topics import APPLIED, CMD, SENSORS, TRUTH
 from plant_emulator.actuator import Actuator
@@ -200,34 +201,17 @@ class PlantNode(NodeBase):
         if self.started:
             self._integrate(now)
         t_integrated = self.now()
-        counters = self.counters
-        newest: TorqueCommand | None = None
-        t_recv = 0
-        ref_meas_ns: int | None = None
-        for sample in samples:
-            counters.received(self.s_cmd)
-            try:
-                cmd = decode(TorqueCommand, sample.payload, self.n)
-                counters.decoded(self.s_cmd, cmd.seq)
-                check_not_future(cmd, now, offset_ns=-self.clock_offset_ns)
-                rejection = self.actuator.check(cmd.meas_seq, cmd.meas_t_sample_ns, now, ref_meas_ns)
-                if rejection is not None:
-                    raise MessageRejected(RejectReason(rejection.reason), rejection.detail)
-                lost = self.guard.check(cmd.seq)
-            except MessageRejected as exc:
-                counters.rejected(self.s_cmd, exc.reason)
-                continue
-            if self.guard.resynced:
-                counters.count(Counter.SEQ_RESYNC)
-            if lost:
-                counters.count(Counter.CMD_SEQ_GAPS, lost)
-            if newest is not None:
-                counters.count(Counter.CMD_SUPERSEDED)
-            newest = cmd
-            t_recv = sample.t_recv_ns
-            ref_meas_ns = cmd.meas_t_sample_ns
+
+        def actuator_rules(cmd: TorqueCommand, newer_than: TorqueCommand | None) -> None:
+            ref_meas_ns = None if newer_than is None else newer_than.meas_t_sample_ns
+            rejection = self.actuator.check(cmd.meas_seq, cmd.meas_t_sample_ns, now, ref_meas_ns)
+            if rejection is not None:
+                raise MessageRejected(RejectReason(rejection.reason), rejection.detail)
+
+        newest = newest_valid_command(samples, stream=self.s_cmd, n=self.n, now_ns=now, offset_ns=-self.clock_offset_ns,
+                                      guard=self.guard, counters=self.counters, check=actuator_rules)
         if newest is not None:
-            self._apply(newest, now, t_recv, t_integrated)
+            self._apply(newest.cmd, now, newest.t_recv_ns, t_integrated)
         if self.started:
             self._check_watchdog(now)
 
