@@ -42,6 +42,14 @@ def loopback_endpoint() -> str:
     return free_tcp_endpoint()
 
 
+def pytest_runtest_setup(item: pytest.Item) -> None:
+    """The first unit test starts the SocketCAN programs (a qemu guest here) in the background."""
+    if "unit" in Path(str(item.path)).relative_to(REPO).parts[:2]:
+        from tests.socketcan.conftest import start_soon
+
+        start_soon()
+
+
 @pytest.fixture
 def rig() -> str:
     return unique_rig()

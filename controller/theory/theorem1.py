@@ -25,7 +25,6 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
-from scipy.optimize import minimize_scalar
 
 from controller.errors import ConfigError
 from controller.matrices import FloatArray, lyapunov_p
@@ -43,6 +42,7 @@ from controller.theory.lmi import (
     sys_matrices,
     validate_gains,
 )
+from controller.theory.scalar import fminbound
 
 XI_THEOREM1 = 1.0 + 1e-6
 """ξ used for Theorem 1: any ξ > 1 makes Ψ22 > 0; ξ → 1⁺ is best for Ψ11."""
@@ -121,8 +121,8 @@ def _t1_inner(s: SysMatrices, q: FloatArray, d: FloatArray, xi: float) -> tuple[
             b = beta0 * math.exp(u)
             return -b * float(np.linalg.eigvalsh(qd - b * gd)[0])
 
-    r = minimize_scalar(neg, bounds=(math.log(0.25) - 1e-3, 0.0), method="bounded", options={"xatol": 1e-9})
-    return max(0.0, -float(r.fun)) / (1.0 + xi), beta0 * math.exp(float(r.x))
+    u_best, f_best = fminbound(neg, math.log(0.25) - 1e-3, 0.0, xatol=1e-9)
+    return max(0.0, -float(f_best)) / (1.0 + xi), beta0 * math.exp(float(u_best))
 
 
 def _t1_objective(s: SysMatrices, cq: CholParam, cd: CholParam, xi: float) -> Callable[[FloatArray], float]:

@@ -20,7 +20,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import minimize_scalar
 
 from controller.errors import ConfigError
 from controller.matrices import FloatArray, lyapunov_p
@@ -39,6 +38,7 @@ from controller.theory.lmi import (
     sys_matrices,
     validate_gains,
 )
+from controller.theory.scalar import fminbound
 
 _BETA_BACKOFF = 1e-6
 """Theorem 2 certificate: β = (1 − this)·β_max(τ*) so the point is strictly inside the feasible set."""
@@ -154,14 +154,14 @@ def _t2_inner(s: SysMatrices, q: FloatArray, w: FloatArray, mm: FloatArray, gam:
         li = inv_chol(r)
         return -t / float(np.linalg.eigvalsh(sym(li @ gq @ li.T))[-1])
 
-    res = minimize_scalar(ext, bounds=(a, b), method="bounded", options={"xatol": 1e-10})
-    tau = math.exp(float(res.x))
-    if float(res.fun) < 0.0:
+    res_x, res_fun = fminbound(ext, a, b, xatol=1e-10)
+    tau = math.exp(float(res_x))
+    if float(res_fun) < 0.0:
         r = eye - tau * xq - yq / tau
         li = inv_chol(r)
         beta = 1.0 / float(np.linalg.eigvalsh(sym(li @ gq @ li.T))[-1])
-        return -float(res.fun), beta, tau, float(np.linalg.eigvalsh(r)[0])
-    return 0.0, math.nan, tau, -float(res.fun)
+        return -float(res_fun), beta, tau, float(np.linalg.eigvalsh(r)[0])
+    return 0.0, math.nan, tau, -float(res_fun)
 
 
 class _T2Problem:

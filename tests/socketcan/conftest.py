@@ -83,9 +83,9 @@ def _run_programs() -> _Outcome:
 
 
 class _Background:
-    """The programs started in a thread as soon as the session knows it needs them: the guest (one core
-    for about two minutes under TCG) then runs beside the unit tests, which pytest runs first
-    (``testpaths``), rather than alone; the process tests, which are sensitive to load, come after."""
+    """The programs started in a thread while the unit tests run (``start_soon``), so the guest (one
+    core for about two minutes under TCG) boots beside them rather than alone; the process tests,
+    which are sensitive to load, run before (``testpaths``)."""
 
     def __init__(self) -> None:
         self.outcome: _Outcome | None = None
@@ -104,16 +104,23 @@ class _Background:
 
 
 _BACKGROUND: list[_Background] = []
+_WANTED: list[bool] = []
 
 
 def pytest_collection_modifyitems(session, config, items) -> None:  # type: ignore[no-untyped-def]
-    if not _BACKGROUND and any("vcan_outputs" in getattr(item, "fixturenames", ()) for item in items):
+    if any("vcan_outputs" in getattr(item, "fixturenames", ()) for item in items):
+        _WANTED.append(True)
+
+
+def start_soon() -> None:
+    """Start the programs now if the session runs a test that needs them (idempotent)."""
+    if _WANTED and not _BACKGROUND:
         _BACKGROUND.append(_Background())
 
 
 @pytest.fixture(scope="session")
 def vcan_outputs() -> tuple[str, str, str]:
-    """(where, stdout, stderr) of both SocketCAN programs (started in the background at collection)."""
+    """(where, stdout, stderr) of both SocketCAN programs (started beside the unit tests, or now)."""
     res = (_BACKGROUND[0] if _BACKGROUND else _Background()).result()
     if res.skip is not None:
         pytest.skip(res.skip)
