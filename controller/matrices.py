@@ -77,14 +77,16 @@ def lyapunov_p(a: FloatArray, q: FloatArray) -> FloatArray:
     2x2 (the per-axis problems of the theorem searches, thousands of solves per search): the three
     unknowns of the symmetric P = [[x, y], [y, z]] from the 3x3 linear system
     [[2a11, 2a21, 0], [a12, a11+a22, a21], [0, 2a12, 2a22]] (x, y, z) = −(q11, q12, q22) by Cramer's
-    rule; it is singular exactly when A has eigenvalues λ, μ with λ + μ = 0 (no unique solution), and
-    then, as larger sizes, goes to scipy (Bartels–Stewart)."""
-    if a.shape == (2, 2) and q.shape == (2, 2):
+    rule; it is singular exactly when A has eigenvalues λ, μ with λ + μ = 0 (no unique solution). Nearly
+    singular systems (|det| <= 1e-12·max|a_ij|³), non-finite input and larger sizes go to scipy
+    (Bartels–Stewart), which warns or raises for them."""
+    if a.shape == (2, 2) and q.shape == (2, 2) and np.all(np.isfinite(a)) and np.all(np.isfinite(q)):
         a11, a12, a21, a22 = float(a[0, 0]), float(a[0, 1]), float(a[1, 0]), float(a[1, 1])
         q1, q2, q3 = -float(q[0, 0]), -0.5 * float(q[0, 1] + q[1, 0]), -float(q[1, 1])
         t = a11 + a22
         det = 4.0 * t * (a11 * a22 - a12 * a21)  # det of the 3x3 system
-        if det != 0.0 and math.isfinite(det):
+        scale = max(abs(a11), abs(a12), abs(a21), abs(a22))
+        if math.isfinite(det) and abs(det) > 1e-12 * scale**3:  # else nearly singular: scipy says so
             # Cramer's rule on M = [[2a11, 2a21, 0], [a12, t, a21], [0, 2a12, 2a22]]
             x = (q1 * (t * 2.0 * a22 - a21 * 2.0 * a12) - 2.0 * a21 * (q2 * 2.0 * a22 - a21 * q3)) / det
             y = (2.0 * a11 * (q2 * 2.0 * a22 - a21 * q3) - q1 * (a12 * 2.0 * a22)) / det

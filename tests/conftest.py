@@ -44,7 +44,7 @@ def loopback_endpoint() -> str:
 
 def pytest_runtest_setup(item: pytest.Item) -> None:
     """The first unit test starts the SocketCAN programs (a qemu guest here) in the background."""
-    if "unit" in Path(str(item.path)).relative_to(REPO).parts[:2]:
+    if item.nodeid.startswith("tests/unit/"):
         from tests.socketcan.conftest import start_soon
 
         start_soon()

@@ -283,8 +283,9 @@ def loop_latency(h_s: float, duration_s: float, tmp: Path, sensing_rate_hz: floa
     return row
 
 
-def _target(name: str, value: float | None, limit: float | None, unit: str, rule: str) -> dict[str, Any]:
-    met = None if value is None or limit is None else bool(value <= limit)
+def _target(name: str, value: float | None, limit: float | None, unit: str, rule: str,
+            strict: bool = False) -> dict[str, Any]:
+    met = None if value is None or limit is None else bool(value < limit if strict else value <= limit)
     return {"name": name, "value": value, "limit": limit, "unit": unit, "rule": rule, "met": met}
 
 
@@ -303,7 +304,7 @@ def transport_targets(rows: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
         _target("100 Hz on_sensor measurement age p50", on_sensor.get("measurement_age_p50_us"), rtt, "us",
                 "<= the Zenoh round trip p50"),
         _target("1 kHz deadline misses", None if misses is None else 100.0 * misses / expected, 0.1, "%",
-                f"< 0.1 % of the {expected} samples"),
+                f"< 0.1 % of the {expected} samples", strict=True),
         _target("1 kHz commands not applied", None if applied is None else 100.0 * (1 - applied / expected), 0.1, "%",
                 f">= 99.9 % of the {expected} samples applied"),
         _target("1 kHz sampling interval p99", khz.get("sampling_interval_p99_us"), 1200.0, "us", "<= 1.2 ms"),

@@ -24,12 +24,15 @@ from typing import Any
 import pytest
 
 from can_bridge.bus import socketcan_support
-from tests.socketcan.vcan_guest import GuestError, GuestUnavailable, run_in_guest
+from tests.socketcan.vcan_guest import GuestError, GuestUnavailable, run_in_guest, stop_running_guests
 
 ROOT = Path(__file__).resolve().parents[2]
 CHECKS = [sys.executable, "-m", "tests.socketcan.vcan_checks", "socketcan:vcan0"]
 NODES = [sys.executable, "-m", "tests.socketcan.vcan_nodes", "socketcan:vcan0"]
-GUEST_TIMEOUT_S = 900.0
+GUEST_TIMEOUT_S = 840.0
+RESULT_WAIT_S = 870.0
+"""The fixture waits this long for the background programs: under the 900 s timeout of the first test
+that asks (test_vcan.py), so a guest that never answers fails with this fixture's message."""
 _RUNS: list[str] = []
 
 
@@ -99,17 +102,23 @@ class _Background:
             self.outcome = _Outcome(fail=f"running the SocketCAN programs raised {exc!r}")
 
     def result(self) -> _Outcome:
-        self.thread.join(GUEST_TIMEOUT_S + 60.0)
-        return self.outcome or _Outcome(fail=f"the SocketCAN programs gave no result within {GUEST_TIMEOUT_S} s")
+        self.thread.join(RESULT_WAIT_S)
+        return self.outcome or _Outcome(fail=f"the SocketCAN programs gave no result within {RESULT_WAIT_S} s")
 
 
 _BACKGROUND: list[_Background] = []
 _WANTED: list[bool] = []
 
 
-def pytest_collection_modifyitems(session, config, items) -> None:  # type: ignore[no-untyped-def]
-    if any("vcan_outputs" in getattr(item, "fixturenames", ()) for item in items):
+def pytest_collection_finish(session) -> None:  # type: ignore[no-untyped-def]
+    """After deselection (-k, -m): start the programs only if a selected test needs them."""
+    if any("vcan_outputs" in getattr(item, "fixturenames", ()) for item in session.items):
         _WANTED.append(True)
+
+
+def pytest_sessionfinish(session, exitstatus) -> None:  # type: ignore[no-untyped-def]
+    """A session that ends before the fixture read the result (-x, Ctrl-C) leaves no guest running."""
+    stop_running_guests()
 
 
 def start_soon() -> None:

@@ -356,6 +356,7 @@ def run_in_guest(command: list[str] | str, *, cwd: str | Path | None = None, env
         t0 = time.monotonic()
         proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                 start_new_session=True)
+        _RUNNING.add(proc)
         try:
             console_b, _ = proc.communicate(timeout=timeout_s)
         except subprocess.TimeoutExpired:
@@ -363,6 +364,8 @@ def run_in_guest(command: list[str] | str, *, cwd: str | Path | None = None, env
             console_b = proc.stdout.read() if proc.stdout else b""
             raise GuestError(f"guest gave no result within {timeout_s} s (qemu stopped)",
                              console_b.decode(errors="replace")) from None
+        finally:
+            _RUNNING.discard(proc)
         wall = time.monotonic() - t0
         console = console_b.decode(errors="replace")
         rc_file = xdir / "rc"
@@ -372,6 +375,17 @@ def run_in_guest(command: list[str] | str, *, cwd: str | Path | None = None, env
                            stdout=(xdir / "stdout").read_text(errors="replace"),
                            stderr=(xdir / "stderr").read_text(errors="replace"),
                            console=console, wall_s=wall)
+
+
+_RUNNING: set[subprocess.Popen[bytes]] = set()
+"""The guests booted by ``run_in_guest`` that have not ended yet (qemu runs in its own session, so a
+signal to the caller's process group does not reach it)."""
+
+
+def stop_running_guests() -> None:
+    """Stop every guest still running (a caller that gives up early: a test session ending)."""
+    for proc in list(_RUNNING):
+        _stop(proc)
 
 
 def _stop(proc: subprocess.Popen[bytes]) -> None:

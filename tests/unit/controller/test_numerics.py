@@ -58,3 +58,9 @@ def test_lyapunov_2x2_closed_form_solves_the_equation_and_agrees_with_scipy() ->
     # solver says so
     with pytest.warns(RuntimeWarning, match="sum is very close to or exactly zero"):
         lyapunov_p(np.array([[0.0, 1.0], [-25.0, 0.0]]), np.eye(2))
+    # non-finite input is scipy's to refuse, not a silent NaN from the closed form
+    with pytest.raises(ValueError):
+        lyapunov_p(np.array([[0.0, 1.0], [-25.0, -10.0]]), np.array([[np.nan, 0.0], [0.0, 1.0]]))
+    # nearly singular (trace ~ 1e-14 of the entries): scipy's solver and its warning
+    with pytest.warns(RuntimeWarning):
+        lyapunov_p(np.array([[1e-14, 1.0], [-25.0, 0.0]]), np.eye(2))
