@@ -262,10 +262,15 @@ class NodeBase:
                 self.peer_t0_ns[ev.node] = ev.t0_ns
                 self.on_peer_t0(ev.node, ev.t0_ns)
 
+    @property
+    def running(self) -> bool:
+        """Active and not asked to stop: the state in which a lost peer is a fault to act on."""
+        return self.state == LifecycleState.ACTIVE and self.stop_cause is None
+
     def _on_orchestrator(self, samples: list[Sample]) -> None:
         """The orchestrator's token went away (payload b"-") after start: stop safely."""
         for s in samples:
-            if s.payload == b"-" and self.state == LifecycleState.ACTIVE and self.stop_cause is None:
+            if s.payload == b"-" and self.running:
                 self.counters.count(Counter.ORCHESTRATOR_LOST)
                 self.request_stop("orchestrator_lost")
 

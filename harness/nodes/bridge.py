@@ -201,22 +201,20 @@ class BridgeNode(NodeBase):
             elif ev.kind == EventKind.STOPPING and ev.node == self.controller:
                 if ev.detail.startswith(ORDERLY_STOP):
                     self._controller_leaving = True
-                elif self.state == LifecycleState.ACTIVE and self.stop_cause is None:
+                elif self.running:
                     self._controller_lost(f"controller stopping: {ev.detail}")
 
     # ------------------------------------------------------------------ controller
     def _on_controller_token(self, samples: list[Sample]) -> None:
         for s in samples:
-            if (s.payload == b"-" and self.state == LifecycleState.ACTIVE and self.stop_cause is None
-                    and not self._controller_leaving and self._token_gone is None):
+            if s.payload == b"-" and self.running and not self._controller_leaving and self._token_gone is None:
                 now = self.now()
                 self._zero_torque(now)  # safe at once; the e-stop waits for a stop that may be in flight
                 self._token_gone = (now, s.key)
                 self.executor.call_at(now + TOKEN_GRACE_NS, self._token_grace_over)
 
     def _token_grace_over(self, now: int) -> None:
-        if (self._token_gone is not None and self.state == LifecycleState.ACTIVE and self.stop_cause is None
-                and not self._controller_leaving):
+        if self._token_gone is not None and self.running and not self._controller_leaving:
             self._controller_lost(f"its liveliness token {self._token_gone[1]} vanished")
 
     def _controller_lost(self, why: str) -> None:
@@ -226,7 +224,7 @@ class BridgeNode(NodeBase):
         self.estop(f"controller {self.controller} lost: {why}")
 
     def _check_timeouts(self, now: int) -> None:
-        if self.state != LifecycleState.ACTIVE or self.stop_cause is not None:
+        if not self.running:
             return
         since = self.last_cmd_ns if self.last_cmd_ns is not None else self.t0_ns
         if not self.estopped and since is not None and now - since > self.timeout_ns:

@@ -342,7 +342,7 @@ def test_without_an_emulator_the_robots_watchdog_and_motors_decide() -> None:
 def test_the_bridge_refuses_a_plan_without_can() -> None:
     from controller.errors import ConfigError
     from harness.nodes.base import NodeContext
-    from harness.nodes.bridge import TOKEN_GRACE_NS, BridgeNode
+    from harness.nodes.bridge import BridgeNode
     from harness.transport.executor import SimScheduler
     from harness.transport.memory import MemoryBus
     from harness.wire.plan import standard_plan
