@@ -35,9 +35,14 @@ from harness.wire.codec import MessageRejected, decode, encode
 from harness.wire.enums import Counter, EventKind, RejectReason, Role
 from harness.wire.messages import ClockSyncResult, Event, Header, Scheduling
 from harness.wire.plan import RunPlan
-from harness.wire.topics import EVENTS, STATS, Qos, Topic, alive_key, topic_of_stream
+from harness.wire.topics import EVENTS, STATS, Qos, Topic, alive_key, hears_key, topic_of_stream
 
 SampleHandler = Callable[[list[Sample]], None]
+
+HEARD_POLL_S = 0.002
+"""How often a node that is ready checks that it is heard (``NodeBase._announce_when_heard``), s."""
+HEARD_WAIT_S = 2.0
+"""How long it waits to be heard before announcing readiness anyway, s (seen here: 0-20 ms on loopback)."""
 
 
 def scheduling_text(s: Scheduling | None) -> str:
@@ -116,7 +121,7 @@ class NodeBase:
         if stream is None:
             stream = self.plan.published_by(self.name, topic.name)
         q = qos if qos is not None else topic.qos
-        self._pubs[f"{stream}|{q}"] = self.transport.publisher(self.plan.key(stream), q)
+        self._publisher(stream, q)
         self._seq.setdefault(stream, 0)
         return stream
 
@@ -146,9 +151,7 @@ class NodeBase:
         """Publish ``msg`` (built with ``next_seq(stream)``) and count it; ``last_put_ns`` = (encoded,
         put returned), the stage times of this put."""
         q = qos if qos is not None else (topic_of_stream(stream) or EVENTS).qos
-        pub = self._pubs.get(f"{stream}|{q}")
-        if pub is None:
-            pub = self._pubs[f"{stream}|{q}"] = self.transport.publisher(self.plan.key(stream), q)
+        pub = self._publisher(stream, q)
         data = encode(msg)
         t_encoded = self.now()
         pub.put(data)
@@ -156,6 +159,12 @@ class NodeBase:
         self._seq[stream] = msg.seq + 1
         if stream != self._stats_stream:  # a NodeStats cannot count itself: its seqs do
             self.counters.sent(stream, msg.seq)
+
+    def _publisher(self, stream: str, qos: Qos) -> Publisher:
+        pub = self._pubs.get(f"{stream}|{qos}")
+        if pub is None:
+            pub = self._pubs[f"{stream}|{qos}"] = self.transport.publisher(self.plan.key(stream), qos)
+        return pub
 
     def event(self, kind: EventKind, detail: str = "", t0_ns: int | None = None, reliable: bool = False,
               clock_sync: ClockSyncResult | None = None) -> None:
@@ -211,13 +220,41 @@ class NodeBase:
         if self.defer_ready():
             self._ready_pending = True
             return
-        self._announce_ready()
+        self._announce_when_heard(self.now())
 
     def ready_now(self) -> None:
         """Announce a deferred readiness (no-op if not deferred, already announced, or stopping)."""
         if self._ready_pending and self.stop_cause is None and not self._deactivated:
             self._ready_pending = False
-            self._announce_ready()
+            self._announce_when_heard(self.now())
+
+    def _announce_when_heard(self, first_ns: int) -> None:
+        """Announce once this session is heard: it knows a subscriber of the node's stats (the
+        orchestrator's collector) and the recorder's own key (``hears_key``: the recorder's
+        declaration reached us, so our puts reach it). A fresh Zenoh session learns remote
+        subscriptions some ms after it opens, and the router forwards nothing between peers until
+        their direct link is up: the ``ready`` event and first NodeStats put before that went
+        unrecorded (seen here: run summaries without the bridge's or the plant's ``ready``). Polled
+        every ``HEARD_POLL_S``; after ``HEARD_WAIT_S`` the node announces anyway (warning logged,
+        ``unheard_ready`` counted)."""
+        probes = [self._publisher(self._stats_stream, Qos.LIFECYCLE)] + [self.transport.publisher(hears_key(self.rig, n.name), Qos.LIFECYCLE)
+                            for n in self.plan.nodes if n.role == Role.RECORDER and n.name != self.name]
+
+        def attempt(now: int) -> None:
+            if self.stop_cause is not None or self._deactivated:
+                return
+            unheard = [p.key for p in probes if not p.matched()]
+            if not unheard:
+                self._announce_ready()
+            elif now - first_ns >= int(HEARD_WAIT_S * 1e9):
+                self.counters.count(Counter.UNHEARD_READY)
+                self.log.warning("%s: no subscriber of %s known after %g s; announcing readiness anyway", self.name,
+                                 ", ".join(unheard), HEARD_WAIT_S)
+                self._announce_ready()
+            else:
+                self.at(now + int(HEARD_POLL_S * 1e9), attempt)
+
+        attempt(first_ns)
 
     def _heartbeat(self, now: int) -> None:
         """NodeStats; a real-time node over its CPU budget first gives real-time scheduling up."""

@@ -46,7 +46,7 @@ from harness.transport.base import Sample
 from harness.wire.codec import MessageRejected, decode
 from harness.wire.enums import Counter, EventKind, RejectReason, Role
 from harness.wire.messages import Event, Header
-from harness.wire.topics import ALL_TOPICS, EVENTS, Qos, key, stream_of
+from harness.wire.topics import ALL_TOPICS, EVENTS, Qos, hears_key, key, stream_of
 
 RECORDING_FILE = "run.mcap"
 POLL_PERIOD_NS = 200_000_000
@@ -147,6 +147,7 @@ class RecorderNode(NodeBase):
         handler = self._handler
         self._handles.append(self.transport.subscribe(key(self.rig, ALL_STREAMS),
                                                       lambda s: executor.deliver(handler, s)))
+        self._handles.append(self.transport.subscribe(hears_key(self.rig, self.name), lambda s: None))  # see ready
         self.every(POLL_PERIOD_NS, self._poll)
 
     def _attach(self, run_dir: Path, now: int) -> None:

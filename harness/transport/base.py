@@ -33,6 +33,12 @@ class Publisher(Protocol):
 
     def put(self, payload: bytes) -> None: ...
 
+    def matched(self) -> bool:
+        """True when the session knows a subscriber of this key (its own or another's). A fresh Zenoh
+        session learns the others' subscriptions a few ms after it opens: a put before that reaches
+        nobody, so a node announces readiness only once its stats publisher is matched."""
+        ...
+
 
 class Handle(Protocol):
     """A declared subscription or token; ``close()`` undeclares it (idempotent)."""

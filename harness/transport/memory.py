@@ -141,6 +141,10 @@ class _Publisher:
             raise TransportError(f"put on {self.key}: the transport {self.transport.name} is closed")
         self.transport.bus._put(self.transport, self.key, bytes(payload))
 
+    def matched(self) -> bool:
+        """Any open subscriber matching the key (the bus knows every subscription at once)."""
+        return any(sub.open and not sub.owner.closed and key_matches(sub.expr, self.key) for sub in self.transport.bus._subs)
+
 
 class MemoryTransport:
     """One endpoint of a MemoryBus (implements ``harness.transport.base.Transport``)."""

@@ -45,7 +45,7 @@ from controller.errors import ConfigError
 from harness.wire.clock_sync import clock_pair, echo_stream, probe_stream
 from harness.wire.enums import Role
 from harness.wire.plan import RunPlan
-from harness.wire.topics import CMD, STATS, alive_key, key
+from harness.wire.topics import CMD, STATS, alive_key, hears_key, key
 
 SecurityMode = Literal["off", "acl", "tls"]
 MODES: tuple[str, ...] = ("off", "acl", "tls")
@@ -166,7 +166,7 @@ def access_control(plan: RunPlan, mode: SecurityMode, me: str | None = None,
         subjects += [{"id": _subject_id(w), "zids": [zids[w]]} for w in opened]
     known = {sub["id"] for sub in subjects}
     rules: list[dict[str, Any]] = [{"id": "rig", "permission": "allow", "flows": ["ingress", "egress"],
-                                    "messages": list(ACL_MESSAGES), "key_exprs": [key(plan.rig, "**")]}]
+                                    "messages": list(ACL_MESSAGES), "key_exprs": [key(plan.rig, "**"), hears_key(plan.rig, "**")]}]
     policies: list[dict[str, Any]] = [{"id": "rig", "rules": ["rig"], "subjects": [sub["id"] for sub in subjects]}]
     for i, g in enumerate(grants(plan)):
         others = [_subject_id(w) for w in ids if w not in g.publishers and _subject_id(w) in known]

@@ -210,6 +210,13 @@ class _Publisher:
         except zenoh.ZError as exc:
             raise TransportError(f"put on {self.key} failed: {_short(exc)}") from None
 
+    def matched(self) -> bool:
+        """Zenoh's matching status: a subscriber of the key is known (local or remote)."""
+        try:
+            return bool(self._pub.matching_status.matching)
+        except zenoh.ZError:
+            return False
+
 
 class _Handle:
     def __init__(self, undeclare: Callable[[], None]) -> None:

@@ -150,6 +150,17 @@ def stream_of(key_expr: str, rig: str) -> str:
     return key_expr.removeprefix(prefix)
 
 
+HEARS_ROOT = "hil-hears"
+
+
+def hears_key(rig: str, node: str) -> str:
+    """hil-hears/<rig>/<node>: a key only ``node`` (the recorder) subscribes to, outside hil/<rig>/**
+    so no subscription of the rig covers it. A session that knows a subscriber of it has the
+    recorder's own declaration, so its puts reach the recorder (the router forwards nothing
+    between peers until their direct link is up: the first puts of a fresh peer went unrecorded)."""
+    return f"{HEARS_ROOT}/{rig}/{node}"
+
+
 def alive_key(rig: str, node: str) -> str:
     """Liveliness token key of a node: hil/<rig>/alive/<node>."""
     return key(rig, f"{ALIVE}/{node}")

@@ -56,3 +56,16 @@ def test_tokens_history_and_loss_and_closed_endpoints() -> None:
     a.close()
     with pytest.raises(TransportError, match="closed"):
         pub.put(b"late")
+
+
+def test_a_publisher_is_matched_while_a_subscriber_of_its_key_is_open() -> None:
+    bus = MemoryBus(SimScheduler())
+    a, b = bus.transport("a"), bus.transport("b")
+    pub = a.publisher("hil/r/stats/a", Qos.LIFECYCLE)
+    assert not pub.matched()
+    sub = b.subscribe("hil/r/**", lambda s: None)
+    assert pub.matched()
+    sub.close()
+    assert not pub.matched()
+    b.subscribe("hil/r/events", lambda s: None)
+    assert not pub.matched()  # another key

@@ -8,6 +8,7 @@ import socket
 import subprocess
 import sys
 import threading
+import time
 
 import pytest
 import zenoh
@@ -21,6 +22,7 @@ from harness.transport.zenoh_backend import (
     ZenohTransport,
     free_tcp_endpoint,
     on_free_port,
+    open_router,
     parse_cfg_item,
     zenoh_config,
 )
@@ -144,6 +146,35 @@ def test_transport_delivers_its_own_puts_and_closes_idempotently() -> None:
         tr.close()
         tr.close()
     assert tr.closed
+
+
+def test_a_matched_publisher_of_a_fresh_session_reaches_the_remote_subscriber() -> None:
+    """A fresh session learns remote subscriptions shortly after it opens (a put before that may
+    reach nobody): once ``matched()``, a put arrives; a key nobody subscribes to stays unmatched."""
+    router, ep = on_free_port(lambda e: open_router([e]))
+    got: list[bytes] = []
+    arrived = threading.Event()
+
+    def cb(sample) -> None:
+        got.append(sample.payload)
+        arrived.set()
+
+    node = None
+    try:
+        router.subscribe("hil/unit/stats/**", cb)
+        node = ZenohTransport(ZenohArgs(connect=[ep], listen=[free_tcp_endpoint()]))
+        pub = node.publisher("hil/unit/stats/n", Qos.LIFECYCLE)
+        deadline = time.monotonic() + 5.0
+        while not pub.matched() and time.monotonic() < deadline:
+            time.sleep(0.002)
+        assert pub.matched()
+        pub.put(b"heard")
+        assert arrived.wait(5.0) and got == [b"heard"]
+        assert not node.publisher("hil/unit/nobody", Qos.LIFECYCLE).matched()
+    finally:
+        if node is not None:
+            node.close()
+        router.close()
 
 
 def test_open_session_reports_unusable_endpoint() -> None:
