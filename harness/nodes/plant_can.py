@@ -111,16 +111,19 @@ class PlantCanFront:
     def _on_frames(self, batch: list[RxFrame]) -> None:
         node = self.node
         now = node.now()
-        if node.started:
-            node._integrate(now)
         robot, counters = self.robot, node.counters
         held_before = robot.held
         applied: tuple[int, int] | None = None  # (frame index, receive time) of the last command the robot took
+        integrated = False
         for rx in batch:
             r = robot.receive(rx.frame, now)
             if r.outcome is FrameOutcome.OWN_ECHO:  # udp_multicast hands our own frames back
                 counters.count(Counter.CAN_OWN_ECHO)
                 continue
+            if not integrated:  # the physics reach now before anything this batch brings acts (echoes bring nothing)
+                integrated = True
+                if node.started:
+                    node._integrate(now)
             counters.count(Counter.CAN_FRAMES_RX)
             index = self._track_torque_index(rx, r.outcome) if r.cmd is CmdId.TORQUE_CMD else None
             if r.outcome in MALFORMED:
@@ -141,7 +144,7 @@ class PlantCanFront:
         held = robot.held
         if applied is not None and held is not None and held is not held_before:
             self._apply(now, applied[0], applied[1])
-        if node.started:
+        if node.started and integrated:
             node._check_watchdog(now)
 
     def _apply(self, now: int, frame_index: int, t_rx_ns: int) -> None:

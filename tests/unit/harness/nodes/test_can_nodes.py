@@ -14,7 +14,7 @@ from harness.evaluate import summarize
 from harness.evaluate.facts import RunFacts
 from harness.evaluate.source import ListSource
 from harness.nodes.bridge import TOKEN_GRACE_NS
-from harness.nodes.can_io import NodeCanBus
+from harness.nodes.can_io import NodeCanBus, RxFrame
 from harness.run.lockstep import decode_samples, run_lockstep
 from harness.run.plan import build_plan
 from harness.scenario import Scenario
@@ -164,6 +164,30 @@ def test_the_plant_watchdog_zeroes_the_torque_over_can_and_the_robot_says_so_on_
     statuses = [m for m in rig.messages("can/frames") if m.frame == "Status" and m.t_sample_ns > t_stop + 150_000_000]
     assert statuses and all(m.signals["fault_watchdog"] and not m.signals["motors_enabled"] for m in statuses)
     assert not rig.events("bridge", EventKind.ESTOP)  # the robot's watchdog acts first
+    rig.stop()
+
+
+def test_the_plants_own_echoed_frames_do_not_wake_its_physics() -> None:
+    """udp_multicast hands the plant its own encoder and status frames back: they are counted and
+    bring nothing, so they neither integrate the plant nor check its watchdog."""
+    rig = CanRig(scenario(duration_s=5.0), nodes=("plant",))
+    plant = rig.node("plant")
+    calls: list[int] = []
+    integrate = plant._integrate
+    plant._integrate = lambda now: (calls.append(now), integrate(now))[1]  # type: ignore[method-assign]
+    rig.start()
+    rig.run_for(0.1)
+    own = [f for f in rig.heard() if f.arbitration_id in (ENC, STATUS)][-4:]  # the plant's own, still remembered
+    assert own
+    rig.run_for(0.0025)  # between two sensing instants (5 ms apart)
+
+    def echoes() -> int:
+        return plant.counters.snapshot("plant", 0, rig.now(), None, False, False, None).counters.get("can_own_echo", 0)
+
+    before, n_calls = echoes(), len(calls)
+    plant.can_front._on_frames([RxFrame(f, rig.now()) for f in own])  # the batch udp_multicast would hand back
+    assert echoes() == before + len(own)
+    assert len(calls) == n_calls  # no integration for a batch of echoes
     rig.stop()
 
 
