@@ -17,9 +17,9 @@ The orchestrator and the recorder never call this.
 The premise "a node sleeps between messages" fails when a loop cannot keep up (on two cores a
 1 kHz loop kept each node 70–90 % busy): at SCHED_FIFO it then leaves the orchestrator, the
 collector and every other process the few percent the RT throttling guarantees, so a run could not
-even be stopped. ``CpuBudget`` watches a node's process CPU time: above ``CPU_BUDGET`` of one CPU
-over a ``BUDGET_WINDOW_NS`` window the node gives real-time scheduling up (``demote``: every thread
-back to SCHED_OTHER) and reports why.
+even be stopped. ``CpuBudget`` watches a node's process CPU time: above ``CPU_BUDGET`` (70 %) of one
+CPU over a ``BUDGET_WINDOW_NS`` (3 s) window the node gives real-time scheduling up (``demote``: every
+thread back to SCHED_OTHER) and reports why.
 """
 
 from __future__ import annotations
@@ -104,11 +104,19 @@ def request_realtime(priority: int, mlockall: Callable[[int], None] = _libc_mloc
     return _current(int(priority), mlocked, "; ".join(reasons) or None)
 
 
-CPU_BUDGET = 0.5
-"""A real-time node may use at most this share of one CPU (its process, every thread) per window."""
+CPU_BUDGET = 0.7
+"""A real-time node may use at most this share of one CPU (its process, every thread) per window.
 
-BUDGET_WINDOW_NS = 1_000_000_000
-"""The window over which ``CpuBudget`` measures the share, ns."""
+Above what a healthy loop uses, below what an overloaded one does. Measured on this 2-CPU machine
+(``/proc/<pid>/stat``): the default run over CAN keeps the plant at 38-57 %, the bridge at 34-58 %
+and the controller at ~20 % of a CPU per 1 s window; the 1 kHz loop 89-94 % per 3 s window. With
+the earlier 0.5 per 1 s, a healthy plant or bridge was demoted in 5 of 9 default runs; a demoted
+loop node competes with the recorder and the orchestrator, and stalls, watchdog trips and a failed
+verdict followed in 4 of those 5. At 0.7 per 3 s: 6 of 6 default runs passed, none demoted."""
+
+BUDGET_WINDOW_NS = 3_000_000_000
+"""The window over which ``CpuBudget`` measures the share, ns: long enough that a healthy node's
+bursts average out, short enough that an overloaded loop gives FIFO up within seconds."""
 
 
 class CpuBudget:
