@@ -228,17 +228,23 @@ class NodeBase:
             self._ready_pending = False
             self._announce_when_heard(self.now())
 
+    def listeners(self) -> list[str]:
+        """The nodes this one must be heard by before it is ready: the run's recorder (it records
+        every message, and it is ready before any other node starts). Not the consumers: a node
+        alone, or one whose consumer is external and comes later, would wait for nothing."""
+        return [n.name for n in self.plan.nodes if n.role == Role.RECORDER and n.name != self.name]
+
     def _announce_when_heard(self, first_ns: int) -> None:
         """Announce once this session is heard: it knows a subscriber of the node's stats (the
-        orchestrator's collector) and the recorder's own key (``hears_key``: the recorder's
-        declaration reached us, so our puts reach it). A fresh Zenoh session learns remote
+        orchestrator's collector) and the own key (``hears_key``) of each of its ``listeners()``
+        (the recorder): its declaration reached us, so our puts reach it. A fresh Zenoh session learns remote
         subscriptions some ms after it opens, and the router forwards nothing between peers until
         their direct link is up: the ``ready`` event and first NodeStats put before that went
         unrecorded (seen here: run summaries without the bridge's or the plant's ``ready``). Polled
         every ``HEARD_POLL_S``; after ``HEARD_WAIT_S`` the node announces anyway (warning logged,
         ``unheard_ready`` counted)."""
-        probes = [self._publisher(self._stats_stream, Qos.LIFECYCLE)] + [self.transport.publisher(hears_key(self.rig, n.name), Qos.LIFECYCLE)
-                            for n in self.plan.nodes if n.role == Role.RECORDER and n.name != self.name]
+        probes = [self._publisher(self._stats_stream, Qos.LIFECYCLE)] + [
+            self.transport.publisher(hears_key(self.rig, name), Qos.LIFECYCLE) for name in self.listeners()]
 
         def attempt(now: int) -> None:
             if self.stop_cause is not None or self._deactivated:

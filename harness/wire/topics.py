@@ -154,10 +154,10 @@ HEARS_ROOT = "hil-hears"
 
 
 def hears_key(rig: str, node: str) -> str:
-    """hil-hears/<rig>/<node>: a key only ``node`` (the recorder) subscribes to, outside hil/<rig>/**
-    so no subscription of the rig covers it. A session that knows a subscriber of it has the
-    recorder's own declaration, so its puts reach the recorder (the router forwards nothing
-    between peers until their direct link is up: the first puts of a fresh peer went unrecorded)."""
+    """hil-hears/<rig>/<node>: a key only ``node`` subscribes to, outside hil/<rig>/** so no
+    subscription of the rig covers it. A session that knows a subscriber of it has ``node``'s own
+    declaration, so its puts reach ``node`` (the router forwards nothing between peers until their
+    direct link is up: the first puts of a fresh peer went unrecorded)."""
     return f"{HEARS_ROOT}/{rig}/{node}"
 
 

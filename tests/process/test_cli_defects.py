@@ -137,5 +137,6 @@ def test_a_long_sampling_interval_runs_and_is_never_a_hung_controller(tmp_path) 
     res = cli("run", "--h", "1", "--duration", "5", "--out", str(out), "--no-theory", "--quiet", timeout=180)
     summary = json.loads((out / "summary.json").read_text())
     assert not any("hung" in r for r in summary["reasons"]), summary["reasons"]
-    assert summary["commands_applied"] >= 4 and res.returncode in (0, 1)
+    # one command per h over the run window (a diverging run stops early; the last h may not fit)
+    assert summary["commands_applied"] >= max(2, int(summary["duration_s"] / 1.0) - 1) and res.returncode in (0, 1)
     assert all(p["exit_code"] == 0 for p in summary["processes"].values())

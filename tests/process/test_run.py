@@ -238,8 +238,11 @@ def test_two_concurrent_runs_with_different_rigs_both_pass(tmp_path, orchs):
     # TARC at h = 10 ms can leave its region (one such run failed its UUB rule in CI) and TDC at h = 20 ms
     # stays inside (tarc-hil theory --sampled --controller tdc --h 0.02 --latency-ms 10: [11.75, 56.18] ms).
     # Direct wiring, normal scheduling: two runs' six SCHED_FIFO loop processes on two cores stall each other
-    # (FIFO at one priority does not time-slice: plant stalls of ~130 ms were seen)
-    args = ("--controller", "tdc", "--h", "0.02", "--can", "none", "--set", "transport.realtime_priority=0")
+    # (FIFO at one priority does not time-slice: plant stalls of ~130 ms were seen). At normal scheduling, eight
+    # busy processes on two cores held a plant's commands back 107 ms once (CI: its receive thread not run; the
+    # controller sent on time): the plant watchdog gets 0.3 s here, since this test is about rig isolation
+    args = ("--controller", "tdc", "--h", "0.02", "--can", "none", "--set", "transport.realtime_priority=0",
+            "--set", "transport.watchdog_s=0.3")
     a = Orch(tmp_path, *args, duration_s=6.0)
     b = Orch(tmp_path, *args, duration_s=6.0)
     orchs.extend([a, b])

@@ -32,6 +32,10 @@ class Rig:
     def collector(self) -> None:
         self.bus.transport("orchestrator").subscribe(key(self.sc.rig, "**"), lambda s: self.heard.append(s.payload))
 
+    def listener(self, name: str) -> None:
+        """``name``'s own key, as its node declares it at configure."""
+        self.bus.transport(name).subscribe(hears_key(self.sc.rig, name), lambda s: None)
+
     def advance_s(self, dt_s: float) -> None:
         self.sched.run_until(self.sched.clock.now_ns() + int(dt_s * 1e9))
 
@@ -47,8 +51,9 @@ class Rig:
         return out
 
 
-def test_a_node_with_its_stats_heard_announces_at_once() -> None:
+def test_a_node_heard_by_the_collector_and_its_listeners_announces_at_once() -> None:
     r = Rig()
+    assert r.node.listeners() == []  # no recorder in this plan; consumers are not waited for
     r.collector()
     r.node.configure()
     t0 = r.sched.clock.now_ns()
@@ -73,12 +78,13 @@ def test_a_node_waits_for_a_subscriber_of_its_stats_and_then_announces() -> None
 
 def test_with_a_recorder_in_the_plan_a_node_also_waits_for_the_recorders_own_key() -> None:
     r = Rig(record=True)
+    assert r.node.listeners() == ["recorder"]
     r.collector()  # the orchestrator's subscription (hil/<rig>/**) is known, the recorder's is not yet
     r.node.configure()
     r.node.ready()
     r.advance_s(0.1)
     assert r.alive_ns == []
-    r.bus.transport("recorder").subscribe(hears_key(r.sc.rig, "recorder"), lambda s: None)
+    r.listener("recorder")
     t_sub = r.sched.clock.now_ns()
     r.advance_s(2 * HEARD_POLL_S)
     assert len(r.alive_ns) == 1 and r.alive_ns[0] >= t_sub
