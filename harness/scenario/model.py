@@ -84,7 +84,9 @@ class TransportSection(ValidatedModel):
 
     sampling: "timer" — the controller samples on its own clock, φ after each sensing instant;
     "on_sensor" — it runs on each arriving measurement (as the Pioneer's host client runs on each
-    status packet), at most once per h.
+    status packet), at most once per h; None (default) — ``on_sensor`` on runs over a CAN path
+    (``harness.run.can_plan.with_can_defaults``: there it measured better on the theory check),
+    ``timer`` otherwise (``Scenario.resolved``).
     """
 
     model_config = _FROZEN
@@ -92,7 +94,8 @@ class TransportSection(ValidatedModel):
     connect: list[str] = Field(default_factory=list, description="extra Zenoh endpoints to connect to")
     listen: list[str] = Field(default_factory=list, description="extra Zenoh endpoints to listen on")
     sensing_rate_hz: float = Field(200.0, gt=0.0, description="plant emulator sensor publication rate, Hz")
-    sampling: Literal["timer", "on_sensor"] = Field("timer", description="controller sampling mode")
+    sampling: Literal["timer", "on_sensor"] | None = Field(
+        None, description="controller sampling mode; None = on_sensor over a CAN path, timer otherwise")
     controller_phase_s: float | None = Field(
         None, ge=0.0, description="controller samples this long after each sensing instant (< h), s; "
         "None = min(1 ms, h/4); 0 aligns both clocks (the controller then uses the previous sample in real "
@@ -346,13 +349,14 @@ def _lookup(scenario: Scenario, dotted: str) -> Any:
 def _resolved_values(s: Scenario) -> dict[str, Any]:
     """Every h-dependent default, keyed by dotted field (the one place these rules live).
 
-    controller_phase_s = min(1 ms, h/4); watchdog_s = max(0.1 s, 5·h); max_measurement_age_s =
+    sampling = timer; controller_phase_s = min(1 ms, h/4); watchdog_s = max(0.1 s, 5·h); max_measurement_age_s =
     max(0.05 s, 5·h); estimator.window_s = (Λ + ½)·h; max_effective_delay_s = max(0.1 s, 10·h);
     controller.torque_limit_nm = the plant's actuator limit. Values already set are kept.
     """
     h = s.h_s
     tr, v, c = s.transport, s.verdict, s.controller
     return {
+        "transport.sampling": tr.sampling if tr.sampling is not None else "timer",
         "transport.controller_phase_s": tr.controller_phase_s if tr.controller_phase_s is not None else min(0.001, h / 4.0),
         "transport.watchdog_s": tr.watchdog_s if tr.watchdog_s is not None else max(0.1, 5.0 * h),
         "transport.max_measurement_age_s": tr.max_measurement_age_s if tr.max_measurement_age_s is not None

@@ -143,4 +143,22 @@ def test_over_can_the_automatic_controller_phase_leaves_room_for_the_bus_hop() -
     assert phase(sc(h_s=0.004), "auto") == 0.001  # h/4 caps it, as in a direct run
     assert phase(sc(), "none") == 0.001  # a direct run keeps min(1 ms, h/4)
     assert phase(sc(plant="arm2"), "auto") == 0.001  # auto runs the arm direct
+
     assert phase(sc(transport={"controller_phase_s": 0.0}), "auto") == 0.0  # a value the scenario sets stays
+
+
+def test_over_can_the_controller_samples_on_each_measurement_unless_told() -> None:
+    from harness.run.can_plan import with_can_defaults
+
+    def sampling(s: Scenario, can: str) -> str:
+        return with_can_defaults(s, can).resolved().transport.sampling
+
+    assert sc().transport.sampling is None and sc().resolved().transport.sampling == "timer"
+    assert sampling(sc(), "auto") == sampling(sc(), "udp_multicast:45129") == "on_sensor"
+    assert sampling(sc(), "none") == "timer" and sampling(sc(plant="arm2"), "auto") == "timer"
+    told = sc().with_overrides({"transport.sampling": "timer"})
+    assert sampling(told, "auto") == "timer"
+    # the phase still gets its CAN default beside an explicit sampling mode, and the reverse
+    assert with_can_defaults(told, "auto").resolved().transport.controller_phase_s == 0.0025
+    phased = sc().with_overrides({"transport.controller_phase_s": 0.002})
+    assert with_can_defaults(phased, "auto").resolved().transport.sampling == "on_sensor"
