@@ -235,32 +235,39 @@ class NodeBase:
         return [n.name for n in self.plan.nodes if n.role == Role.RECORDER and n.name != self.name]
 
     def _announce_when_heard(self, first_ns: int) -> None:
-        """Announce once this session is heard: it knows a subscriber of the node's stats (the
-        orchestrator's collector) and the own key (``hears_key``) of each of its ``listeners()``
-        (the recorder): its declaration reached us, so our puts reach it. A fresh Zenoh session learns remote
-        subscriptions some ms after it opens, and the router forwards nothing between peers until
-        their direct link is up: the ``ready`` event and first NodeStats put before that went
-        unrecorded (seen here: run summaries without the bridge's or the plant's ``ready``). Polled
-        every ``HEARD_POLL_S``; after ``HEARD_WAIT_S`` the node announces anyway (warning logged,
-        ``unheard_ready`` counted)."""
-        probes = [self._publisher(self._stats_stream, Qos.LIFECYCLE)] + [
-            self.transport.publisher(hears_key(self.rig, name), Qos.LIFECYCLE) for name in self.listeners()]
+        """Announce once this session is heard (``Transport.probe``: other sessions' subscribers,
+        not its own): it knows a subscriber of the node's stats (the orchestrator's collector) and
+        the own key (``hears_key``) of each of its ``listeners()`` (the recorder), whose declaration
+        reaching us means our puts reach it. A fresh Zenoh session learns remote subscriptions some
+        ms after it opens, and the router forwards nothing between peers until their direct link is
+        up: the ``ready`` event and first NodeStats put before that went unrecorded (seen here: run
+        summaries without the bridge's or the plant's ``ready``). Polled every ``HEARD_POLL_S``;
+        after ``HEARD_WAIT_S`` the node announces anyway (warning logged, ``unheard_ready``
+        counted), and at once if a ``start`` came first."""
+        probes = [self.transport.probe(self.plan.key(self._stats_stream))] + [
+            self.transport.probe(hears_key(self.rig, name)) for name in self.listeners()]
+        poll: list[Periodic] = []
 
-        def attempt(now: int) -> None:
+        def attempt(now: int) -> bool:
+            """True when done (announced, or nothing left to announce)."""
             if self.stop_cause is not None or self._deactivated:
-                return
-            unheard = [p.key for p in probes if not p.matched()]
-            if not unheard:
-                self._announce_ready()
-            elif now - first_ns >= int(HEARD_WAIT_S * 1e9):
+                return True
+            unheard = [p.key for p in probes if not p.heard()]
+            if unheard and self.state == LifecycleState.CONFIGURED and now - first_ns < int(HEARD_WAIT_S * 1e9):
+                return False
+            if unheard and self.state == LifecycleState.CONFIGURED:
                 self.counters.count(Counter.UNHEARD_READY)
                 self.log.warning("%s: no subscriber of %s known after %g s; announcing readiness anyway", self.name,
                                  ", ".join(unheard), HEARD_WAIT_S)
-                self._announce_ready()
-            else:
-                self.at(now + int(HEARD_POLL_S * 1e9), attempt)
+            self._announce_ready()  # heard, waited long enough, or already started (a start came first)
+            return True
 
-        attempt(first_ns)
+        def tick(now: int) -> None:
+            if attempt(now) and poll:
+                poll[0].cancel()
+
+        if not attempt(first_ns):
+            poll.append(self.every(int(HEARD_POLL_S * 1e9), tick))
 
     def _heartbeat(self, now: int) -> None:
         """NodeStats; a real-time node over its CPU budget first gives real-time scheduling up."""
@@ -326,6 +333,8 @@ class NodeBase:
         """Lifecycle: activate at t0 (the receipt time of ``start``)."""
         self.t0_ns = t0_ns
         self.state = LifecycleState.ACTIVE
+        if self._budget is not None:  # the CPU budget judges the run, not the idle wait before it
+            self._budget = CpuBudget(t0_ns)
         self.publish_stats(start=True)  # the baseline of the run window: nothing before it counts
         self.log.info("%s start: t0_ns=%d", self.name, t0_ns)
         self.on_activate(t0_ns)

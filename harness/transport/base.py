@@ -33,10 +33,16 @@ class Publisher(Protocol):
 
     def put(self, payload: bytes) -> None: ...
 
-    def matched(self) -> bool:
-        """True when the session knows a subscriber of this key (its own or another's). A fresh Zenoh
-        session learns the others' subscriptions a few ms after it opens: a put before that reaches
-        nobody, so a node announces readiness only once its stats publisher is matched."""
+
+class Probe(Protocol):
+    """Tells whether another session's subscriber of ``key`` is known to this session."""
+
+    key: str
+
+    def heard(self) -> bool:
+        """True once this session knows a subscriber of the key in another session (its own do not
+        count). A fresh Zenoh session learns the others' subscriptions some ms after it opens: a put
+        before that reaches nobody, so a node announces readiness only once it is heard."""
         ...
 
 
@@ -59,6 +65,8 @@ class Transport(Protocol):
     """
 
     def publisher(self, key: str, qos: Qos) -> Publisher: ...
+
+    def probe(self, key: str) -> Probe: ...
 
     def subscribe(self, key_expr: str, callback: SampleCallback) -> Handle: ...
 

@@ -141,9 +141,17 @@ class _Publisher:
             raise TransportError(f"put on {self.key}: the transport {self.transport.name} is closed")
         self.transport.bus._put(self.transport, self.key, bytes(payload))
 
-    def matched(self) -> bool:
-        """Any open subscriber matching the key (the bus knows every subscription at once)."""
-        return any(sub.open and not sub.owner.closed and key_matches(sub.expr, self.key) for sub in self.transport.bus._subs)
+
+class _Probe:
+    def __init__(self, transport: "MemoryTransport", key: str) -> None:
+        self.transport = transport
+        self.key = key
+
+    def heard(self) -> bool:
+        """Any open subscriber of another endpoint matching the key (the bus knows every subscription
+        at once)."""
+        return any(sub.open and not sub.owner.closed and sub.owner is not self.transport and key_matches(sub.expr, self.key)
+                   for sub in self.transport.bus._subs)
 
 
 class MemoryTransport:
@@ -157,6 +165,9 @@ class MemoryTransport:
 
     def publisher(self, key: str, qos: Qos) -> _Publisher:
         return _Publisher(self, key)
+
+    def probe(self, key: str) -> _Probe:
+        return _Probe(self, key)
 
     def subscribe(self, key_expr: str, callback: SampleCallback) -> _Sub:
         sub = _Sub(key_expr, callback, self)

@@ -115,8 +115,9 @@ loop node competes with the recorder and the orchestrator, and stalls, watchdog 
 verdict followed in 4 of those 5. At 0.7 per 3 s: 6 of 6 default runs passed, none demoted."""
 
 BUDGET_WINDOW_NS = 3_000_000_000
-"""The window over which ``CpuBudget`` measures the share, ns: long enough that a healthy node's
-bursts average out, short enough that an overloaded loop gives FIFO up within seconds."""
+"""The window over which ``CpuBudget`` measures the share, ns (the first one starts at the node's
+activation): long enough that a healthy node's bursts average out, short enough that an overloaded
+loop gives FIFO up within seconds."""
 
 
 class CpuBudget:

@@ -210,8 +210,16 @@ class _Publisher:
         except zenoh.ZError as exc:
             raise TransportError(f"put on {self.key} failed: {_short(exc)}") from None
 
-    def matched(self) -> bool:
-        """Zenoh's matching status: a subscriber of the key is known (local or remote)."""
+
+class _Probe:
+    """A publisher that never puts, declared for remote destinations only: its matching status
+    counts the subscribers of other sessions (Zenoh's matching counts the session's own too)."""
+
+    def __init__(self, session: zenoh.Session, key: str) -> None:
+        self.key = key
+        self._pub = session.declare_publisher(key, allowed_destination=zenoh.Locality.REMOTE)
+
+    def heard(self) -> bool:
         try:
             return bool(self._pub.matching_status.matching)
         except zenoh.ZError:
@@ -274,6 +282,9 @@ class ZenohTransport:
 
     def publisher(self, key: str, qos: Qos) -> _Publisher:
         return _Publisher(self.session, key, qos)
+
+    def probe(self, key: str) -> _Probe:
+        return _Probe(self.session, key)
 
     def subscribe(self, key_expr: str, callback: SampleCallback) -> _Handle:
         def on_sample(sample: zenoh.Sample) -> None:

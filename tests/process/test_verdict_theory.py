@@ -53,16 +53,14 @@ def test_the_default_run_reports_every_theory_field_and_passes(tmp_path, orchs) 
     assert raw["within_paper_bound"] is None and "Theorem 2" in raw["paper_bound"]["reason"]  # TARC: no paper bound
     assert code == 0 and s.verdict == "pass", s.reasons
     assert raw["uub"] is True
-    # inside or outside is the measured timing's to decide: the default loop's latency p99 over CAN
-    # sits near the region's latency edge at h = 10 ms on two cores (README "Limits"). The verdict's
-    # answer is the exact region's at the measured (interval p99, latency p99), recomputed here
+    # the default loop sits inside its exact region at the measured (interval p99, latency p99): 16 of 16
+    # default runs here since the CPU budget fix, timer and on_sensor (README "Limits"); recomputed here
+    assert raw["within_sampled_region"] is True and 0.0 < raw["margin_ratio"] < 1.0, raw["sampled"]
     sampled = raw["sampled"]
     again = sampled_check(Scenario.model_validate(s.scenario).resolved(), sampled["interval_p99_s"],
                           sampled["latency_p99_s"])
-    assert raw["within_sampled_region"] is again["within_sampled_region"] is (again["spectral_radius"] < 1.0)
+    assert again["within_sampled_region"] is True and again["spectral_radius"] < 1.0
     assert sampled["spectral_radius"] == pytest.approx(again["spectral_radius"], rel=1e-9)
-    if raw["within_sampled_region"]:
-        assert 0.0 < raw["margin_ratio"] < 1.0
     eff = raw["timing"]["effective_delay_s"]
     assert eff["p50"] <= eff["p99"] <= eff["max"] and eff["holds"] > 0
     assert raw["tracking"]["saturated_fraction"] == 0.0

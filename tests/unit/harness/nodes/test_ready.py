@@ -10,7 +10,7 @@ from harness.scenario import Scenario
 from harness.transport.executor import SimScheduler
 from harness.transport.memory import MemoryBus
 from harness.wire import Event, EventKind
-from harness.wire.codec import MessageRejected, decode
+from harness.wire.codec import MessageRejected, decode, encode
 from harness.wire.enums import Counter
 from harness.wire.topics import alive_key, hears_key, key
 
@@ -101,6 +101,19 @@ def test_a_node_nobody_hears_announces_after_the_wait_and_counts_it() -> None:
     assert len(r.alive_ns) == 1 and r.alive_ns[0] >= t0 + int(HEARD_WAIT_S * 1e9)
     snap = r.node.counters.snapshot("link", 0, r.sched.clock.now_ns(), None, False, False, None)
     assert snap.counters[Counter.UNHEARD_READY] == 1
+
+
+def test_a_start_that_came_first_ends_the_wait() -> None:
+    r = Rig()
+    r.node.configure()
+    r.node.ready()
+    r.advance_s(0.1)
+    assert r.alive_ns == []
+    now = r.sched.clock.now_ns()
+    r.bus.transport("orchestrator").publisher(key(r.sc.rig, "events"), "reliable").put(
+        encode(Event(seq=0, t_sample_ns=now, t_pub_ns=now, node="orchestrator", kind=EventKind.START)))
+    r.advance_s(2 * HEARD_POLL_S)
+    assert len(r.alive_ns) == 1 and r.alive_ns[0] < now + int(HEARD_WAIT_S * 1e9)
 
 
 def test_a_stop_while_waiting_never_announces() -> None:

@@ -58,14 +58,15 @@ def test_tokens_history_and_loss_and_closed_endpoints() -> None:
         pub.put(b"late")
 
 
-def test_a_publisher_is_matched_while_a_subscriber_of_its_key_is_open() -> None:
+def test_a_probe_is_heard_while_another_endpoints_subscriber_of_its_key_is_open() -> None:
     bus = MemoryBus(SimScheduler())
     a, b = bus.transport("a"), bus.transport("b")
-    pub = a.publisher("hil/r/stats/a", Qos.LIFECYCLE)
-    assert not pub.matched()
+    probe = a.probe("hil/r/stats/a")
+    a.subscribe("hil/r/**", lambda s: None)
+    assert not probe.heard()  # its own endpoint's subscriber does not count
     sub = b.subscribe("hil/r/**", lambda s: None)
-    assert pub.matched()
+    assert probe.heard()
     sub.close()
-    assert not pub.matched()
+    assert not probe.heard()
     b.subscribe("hil/r/events", lambda s: None)
-    assert not pub.matched()  # another key
+    assert not probe.heard()  # another key

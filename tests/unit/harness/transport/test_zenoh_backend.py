@@ -148,9 +148,10 @@ def test_transport_delivers_its_own_puts_and_closes_idempotently() -> None:
     assert tr.closed
 
 
-def test_a_matched_publisher_of_a_fresh_session_reaches_the_remote_subscriber() -> None:
+def test_a_probe_of_a_fresh_session_is_heard_only_by_a_remote_subscriber_and_then_puts_arrive() -> None:
     """A fresh session learns remote subscriptions shortly after it opens (a put before that may
-    reach nobody): once ``matched()``, a put arrives; a key nobody subscribes to stays unmatched."""
+    reach nobody): once its probe is heard, a put arrives. Its own subscribers never count; a key
+    nobody else subscribes to stays unheard."""
     router, ep = on_free_port(lambda e: open_router([e]))
     got: list[bytes] = []
     arrived = threading.Event()
@@ -163,14 +164,15 @@ def test_a_matched_publisher_of_a_fresh_session_reaches_the_remote_subscriber() 
     try:
         router.subscribe("hil/unit/stats/**", cb)
         node = ZenohTransport(ZenohArgs(connect=[ep], listen=[free_tcp_endpoint()]))
-        pub = node.publisher("hil/unit/stats/n", Qos.LIFECYCLE)
+        node.subscribe("hil/unit/**", lambda s: None)  # its own: matches both keys below, counts for neither
+        probe = node.probe("hil/unit/stats/n")
         deadline = time.monotonic() + 5.0
-        while not pub.matched() and time.monotonic() < deadline:
+        while not probe.heard() and time.monotonic() < deadline:
             time.sleep(0.002)
-        assert pub.matched()
-        pub.put(b"heard")
+        assert probe.heard()
+        node.publisher("hil/unit/stats/n", Qos.LIFECYCLE).put(b"heard")
         assert arrived.wait(5.0) and got == [b"heard"]
-        assert not node.publisher("hil/unit/nobody", Qos.LIFECYCLE).matched()
+        assert not node.probe("hil/unit/nobody").heard()
     finally:
         if node is not None:
             node.close()
