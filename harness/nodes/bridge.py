@@ -178,14 +178,7 @@ class BridgeNode(NodeBase):
                 self.estop(f"bridge stopping: {cause or 'stopped'}", now_ns)
         except TarcHilError as exc:
             self.log.warning("bridge: final frames not sent (%s)", exc)
-        try:
-            self.publish_status(final=True)
-        except TarcHilError:
-            pass
-        try:
-            self.bus.close()
-        except BusError as exc:
-            self.log.warning("bridge: closing the bus: %s", exc)
+        self.bus.close_after(lambda: self.publish_status(final=True), self.log, "bridge")
 
     def _on_events(self, samples: list[Sample]) -> None:
         super()._on_events(samples)

@@ -27,6 +27,7 @@ a frame this node sent recently is not logged (it is the ``T`` line already).
 
 from __future__ import annotations
 
+import logging
 import threading
 import weakref
 from collections import deque
@@ -35,7 +36,7 @@ from typing import Any, Callable
 
 from can_bridge.frames import CanFrame
 from can_bridge.port import FrameLog, PolledPort, ThreadedPort, log_channel
-from controller.errors import BusError
+from controller.errors import BusError, TarcHilError
 from harness.transport.executor import Executor
 from harness.wire.plan import PlanCan
 
@@ -180,6 +181,18 @@ class NodeCanBus:
         if self.log is not None:
             with self._log_lock:
                 self.log.flush()
+
+    def close_after(self, publish_final_status: Callable[[], None], log: logging.Logger, who: str) -> None:
+        """A CAN node's last words: its final status (best effort: a transport already gone is no
+        error here), then the bus closed (a failure to close is logged as ``who``'s)."""
+        try:
+            publish_final_status()
+        except TarcHilError:
+            pass
+        try:
+            self.close()
+        except BusError as exc:
+            log.warning("%s: closing the bus: %s", who, exc)
 
     def close(self) -> None:
         if self._closed:

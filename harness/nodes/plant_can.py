@@ -33,7 +33,6 @@ from typing import TYPE_CHECKING
 from can_bridge.frames import SAMPLE_COUNTER_MODULUS, CmdId
 from can_bridge.outcomes import MALFORMED, REJECTED, FrameOutcome
 from can_bridge.robot import RobotCanFront, RobotConfig
-from controller.errors import BusError, TarcHilError
 from harness.nodes.can_io import NodeCanBus, RxFrame
 from harness.wire.enums import Counter, EventKind
 from harness.wire.messages import CanStatus, CommandApplied
@@ -187,11 +186,4 @@ class PlantCanFront:
         """Final status, then the bus closed (idempotent; the torque is zero already)."""
         if self.bus.closed:
             return
-        try:
-            self.publish_status(final=True)
-        except TarcHilError:
-            pass
-        try:
-            self.bus.close()
-        except BusError as exc:
-            self.node.log.warning("plant CAN: closing the bus: %s", exc)
+        self.bus.close_after(lambda: self.publish_status(final=True), self.node.log, "plant CAN")
