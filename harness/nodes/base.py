@@ -253,9 +253,10 @@ class NodeBase:
             if self.stop_cause is not None or self._deactivated:
                 return True
             unheard = [p.key for p in probes if not p.heard()]
-            if unheard and self.state == LifecycleState.CONFIGURED and now - first_ns < int(HEARD_WAIT_S * 1e9):
+            waiting = bool(unheard) and self.state == LifecycleState.CONFIGURED  # a start that came first ends it
+            if waiting and now - first_ns < int(HEARD_WAIT_S * 1e9):
                 return False
-            if unheard and self.state == LifecycleState.CONFIGURED:
+            if waiting:
                 self.counters.count(Counter.UNHEARD_READY)
                 self.log.warning("%s: no subscriber of %s known after %g s; announcing readiness anyway", self.name,
                                  ", ".join(unheard), HEARD_WAIT_S)
