@@ -112,7 +112,7 @@ Above what a healthy loop uses, below what an overloaded one does. Measured on t
 and the controller at ~20 % of a CPU per 1 s window; the 1 kHz loop 89-94 % per 3 s window. With
 the earlier 0.5 per 1 s, a healthy plant or bridge was demoted in 5 of 9 default runs; a demoted
 loop node competes with the recorder and the orchestrator, and stalls, watchdog trips and a failed
-verdict followed in 4 of those 5. At 0.7 per 3 s: 6 of 6 default runs passed, none demoted."""
+verdict followed in 4 of those 5. At 0.7 per 3 s: 16 of 16 default runs passed, none demoted (README *Limits*)."""
 
 BUDGET_WINDOW_NS = 3_000_000_000
 """The window over which ``CpuBudget`` measures the share, ns (the first one starts at the node's

@@ -97,7 +97,7 @@ class Counter(StrEnum):
     SEQ_RESYNC = "seq_resync"
     DUPLICATE_START = "duplicate_start"
     ORCHESTRATOR_LOST = "orchestrator_lost"
-    UNHEARD_READY = "unheard_ready"  # readiness announced with no subscriber of its stats known yet
+    UNHEARD_READY = "unheard_ready"  # readiness announced before the collector and recorder were known to hear it
     # recorder
     RECORDED = "recorded"  # messages written to the recording (every channel, the recorder's own included)
     RECORDER_FLUSHED = "recorder_flushed"  # messages on disk at the last flush (what survives a SIGKILL)

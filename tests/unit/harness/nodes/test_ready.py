@@ -1,5 +1,6 @@
-"""Readiness waits until the node's session knows a subscriber of its stats (a fresh Zenoh session
-learns remote subscriptions a few ms after it opens; puts before that reach nobody)."""
+"""Readiness waits until the node's session knows another session's subscriber of its stats and the
+recorder's own key (a fresh Zenoh session learns remote subscriptions a few ms after it opens; puts
+before that reach nobody)."""
 
 from __future__ import annotations
 
@@ -33,7 +34,7 @@ class Rig:
         self.bus.transport("orchestrator").subscribe(key(self.sc.rig, "**"), lambda s: self.heard.append(s.payload))
 
     def listener(self, name: str) -> None:
-        """``name``'s own key, as its node declares it at configure."""
+        """``name``'s own key, as the recorder declares it at configure."""
         self.bus.transport(name).subscribe(hears_key(self.sc.rig, name), lambda s: None)
 
     def advance_s(self, dt_s: float) -> None:
