@@ -103,7 +103,10 @@ def test_a_run_over_can_passes_with_can_in_its_summary_and_a_replayable_candump_
     raw = json.loads((o.out / "summary.json").read_text())["can"]
     assert {"interface", "channel", "frames_tx", "frames_rx", "malformed", "watchdog_trips"} <= set(raw)
     assert c.malformed == 0 and c.watchdog_trips == 0 and c.estops == 0 and c.controller_lost == 0
-    assert s.commands_applied <= c.frames_tx <= s.messages["cmd/wheel_torque"].received + 1
+    # one frame per command, plus the bridge's own zero-torque frames at the end: the completed stop's, and one
+    # more when the controller's token vanished first (zero at once, harness/nodes/bridge.py; seen in CI: 603
+    # frames for 601 commands, the last three frames zero torque)
+    assert s.commands_applied <= c.frames_tx <= s.messages["cmd/wheel_torque"].received + 2
     assert c.frames_rx > 2 * s.messages["sensors/wheels"].sent * 0.9  # SampleTime + EncoderCount per sample
     assert s.messages["sensors/wheels"].publishers == ["bridge"] and s.messages["cmd/wheel_torque"].consumer == "bridge"
     assert s.loop_latency_s is not None and s.command_path_s is not None
