@@ -109,7 +109,9 @@ class BridgeNode(NodeBase):
         self.last_sample: EncoderSample | None = None
         self.last_cmd_ns: int | None = None
         self.torque_frames = 0
-        self._robot_fault_watchdog = False
+        # None until the first Status: a fault the robot already had then (its watchdog runs while it idles
+        # before any bridge talks to it) is the state first heard of, not a trip (a rising edge) seen here
+        self._robot_fault_watchdog: bool | None = None
         self._robot_state: RobotState | None = None
         self._t0_sent = False
         self._controller_leaving = False
@@ -303,7 +305,7 @@ class BridgeNode(NodeBase):
                 if r.status.motors_enabled:
                     counters.count(Counter.ROBOT_MOTORS_ENABLED)
                 fault = r.status.fault_watchdog
-                if fault and not self._robot_fault_watchdog:
+                if fault and self._robot_fault_watchdog is False:
                     counters.count(Counter.ROBOT_WATCHDOG_TRIPS)
                 self._robot_fault_watchdog = fault
             if r.heartbeat is not None and r.heartbeat.state is not self._robot_state:

@@ -310,17 +310,25 @@ def test_an_estop_latched_before_the_run_is_cleared_at_start_only_when_asked(cle
 
 
 # ------------------------------------------------------------------------------ a real robot (no emulator)
-def test_without_an_emulator_the_verdict_judges_what_the_bus_shows() -> None:
-    """A robot front driven by the test (standing in for a real one) with the bridge and the controller."""
+def _a_robot_on_the_bus(robot_up_before_ns: int = 0, first_frame_after_ns: int = 0,  # type: ignore[no-untyped-def]
+                        deaf_ns: tuple[int, int] | None = None):
+    """A robot front driven by the test (standing in for a real one) with the bridge and the controller, for
+    1 s: the robot started ``robot_up_before_ns`` before the rig, its first frame ``first_frame_after_ns``
+    after it; it hears nothing from ``deaf_ns[0]`` to ``deaf_ns[1]`` after the rig's start. Returns
+    (summary, the number of torque frames the robot applied)."""
     sc = scenario(duration_s=1.0).resolved()
     plan = build_plan(sc, "virtual", emulator=False, in_process=True)
     assert [n.name for n in plan.nodes] == ["bridge", "controller"]
     rig = CanRig(sc, nodes=("bridge", "controller"), plan=plan)
-    robot = RobotCanFront(RobotConfig(watchdog_timeout_ns=100_000_000), rig.now())
+    t_rig = rig.now()
+    robot = RobotCanFront(RobotConfig(watchdog_timeout_ns=100_000_000), t_rig - robot_up_before_ns)
     ex: SimExecutor = rig.sched.executor()
     applied = []
 
     def on_frames(batch) -> None:  # type: ignore[no-untyped-def]
+        now = ex.clock.now_ns()
+        if deaf_ns is not None and deaf_ns[0] <= now - t_rig <= deaf_ns[1]:
+            return
         for rx in batch:
             applied.append(robot.receive(rx.frame, ex.clock.now_ns()).applied)
 
@@ -333,22 +341,42 @@ def test_without_an_emulator_the_verdict_judges_what_the_bus_shows() -> None:
             port.send(f)
         ex.call_at(now + 5_000_000, sense)
 
-    ex.call_at(rig.now(), sense)
+    ex.call_at(rig.now() + first_frame_after_ns, sense)
     rig.start()
     t0 = rig.t_start
     rig.run_for(sc.duration_s)
     t1 = rig.now()
     rig.stop()
     port.close()
-    assert sum(applied) > 50
     items, bad = decode_samples(sc.rig, rig.raw)
     facts = RunFacts(run_id="x", t_start_ns=t0, t_stop_ns=t1, processes={
         n: ProcessInfo(pid=None, exit_code=0) for n in ("bridge", "controller")})
-    s = summarize(ListSource(sc.rig, items, bad), scenario=sc, plan=plan, facts=facts)
+    return summarize(ListSource(sc.rig, items, bad), scenario=sc, plan=plan, facts=facts), sum(applied)
+
+
+def test_without_an_emulator_the_verdict_judges_what_the_bus_shows() -> None:
+    s, applied = _a_robot_on_the_bus()
+    assert applied > 50
     assert s.verdict == "pass", s.reasons
     assert s.can is not None and not s.can.emulator and s.can.robot is None and s.can.robot_motors_enabled > 0
     assert "no emulator" in (s.can.note or "") and s.rms_tracking_error_rad is None and s.commands_applied == 0
     assert s.can.watchdog_trips == 0 and s.can.frames_rx > 2 * 190
+
+
+def test_a_watchdog_fault_the_robot_had_before_the_bridge_heard_it_is_no_trip_of_the_run() -> None:
+    """A robot up (and idle) for a second has tripped its watchdog long before the run; when its first Status
+    reaches the bridge only after the start (CI saw it: the bridge was ready 12 ms before the start, its
+    Status comes every 20 ms), that fault is the state the bridge first hears of, not a rising edge."""
+    s, applied = _a_robot_on_the_bus(robot_up_before_ns=1_000_000_000, first_frame_after_ns=60_000_000)
+    assert applied > 50
+    assert s.can is not None and s.can.watchdog_trips == 0 and s.verdict == "pass", s.reasons
+
+
+def test_a_robot_deaf_for_longer_than_its_watchdog_is_one_trip_and_a_failed_run() -> None:
+    s, _ = _a_robot_on_the_bus(robot_up_before_ns=1_000_000_000, first_frame_after_ns=60_000_000,
+                               deaf_ns=(400_000_000, 600_000_000))
+    assert s.can is not None and s.can.watchdog_trips == 1 and s.verdict == "fail"
+    assert "robot watchdog tripped 1 time" in s.reasons[0]
 
 
 def test_without_an_emulator_the_robots_watchdog_and_motors_decide() -> None:
