@@ -30,7 +30,7 @@ from harness.scenario import Scenario
 from harness.transport.base import Handle, Publisher, Sample, Transport
 from harness.transport.executor import Executor, Timer
 from harness.transport.lifecycle import LifecycleState
-from harness.transport.realtime import CpuBudget, demote
+from harness.transport.realtime import CpuBudget, GcPauses, demote
 from harness.wire.codec import MessageRejected, decode, encode
 from harness.wire.enums import Counter, EventKind, RejectReason, Role
 from harness.wire.messages import ClockSyncResult, Event, Header, Scheduling
@@ -60,7 +60,8 @@ class NodeContext:
     the ready event and the log; pid: the OS process id (None in lockstep, where nodes share one);
     run_dir: the run directory (where the recorder writes ``run.mcap``; None without one, e.g. lockstep);
     scheduling: what the process got from ``harness.transport.realtime`` (None: not asked, e.g. lockstep),
-    reported in every NodeStats and in the ready event.
+    reported in every NodeStats and in the ready event; gc: the garbage collector's watch of a node that
+    owns its process (None otherwise): frozen at readiness, its counts since start in every NodeStats.
     """
 
     scenario: Scenario
@@ -73,6 +74,7 @@ class NodeContext:
     log: logging.Logger = field(default_factory=lambda: logging.getLogger("tarc-hil.node"))
     run_dir: Path | None = None
     scheduling: Scheduling | None = None
+    gc: GcPauses | None = None
 
 
 class NodeBase:
@@ -177,6 +179,11 @@ class NodeBase:
     def publish_stats(self, final: bool = False, start: bool = False) -> None:
         """Publish NodeStats now (stamped when the counters are read); ``start``: the snapshot taken at
         activation, the baseline of the run window's accounting."""
+        gc_watch = self.ctx.gc
+        if gc_watch is not None and self.t0_ns is not None:  # counted from the start on
+            self.counters.set(Counter.GC_FULL_COLLECTIONS, gc_watch.full)
+            self.counters.set(Counter.GC_PAUSES_OVER_1MS, gc_watch.over_1ms)
+            self.counters.set(Counter.GC_MAX_PAUSE_US, gc_watch.max_pause_ns // 1000)
         msg = self.counters.snapshot(self.name, self.next_seq(self._stats_stream), self.now(), self.ctx.pid, final,
                                      start, self.ctx.scheduling)
         self.put(self._stats_stream, msg, Qos.RELIABLE if final else Qos.LIFECYCLE)
@@ -281,6 +288,8 @@ class NodeBase:
         self.publish_stats()
 
     def _announce_ready(self) -> None:
+        if self.ctx.gc is not None:  # what exists now lives for the run: later collections skip it
+            self.ctx.gc.freeze()
         self._token = self.transport.declare_token(alive_key(self.rig, self.name))
         parts = [f"pid={self.ctx.pid}" if self.ctx.pid is not None else "pid=-",
                  f"run_id={self.ctx.run_id}" if self.ctx.run_id else "", self.describe(), self.transport.describe(),
@@ -336,6 +345,8 @@ class NodeBase:
         self.state = LifecycleState.ACTIVE
         if self._budget is not None:  # the CPU budget judges the run, not the idle wait before it
             self._budget = CpuBudget(t0_ns)
+        if self.ctx.gc is not None:
+            self.ctx.gc.reset()
         self.publish_stats(start=True)  # the baseline of the run window: nothing before it counts
         self.log.info("%s start: t0_ns=%d", self.name, t0_ns)
         self.on_activate(t0_ns)

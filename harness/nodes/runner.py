@@ -10,6 +10,11 @@ its process's main thread asks for ``transport.realtime_priority`` (SCHED_FIFO a
 it; it logs what it got and reports it in every NodeStats (summary.json
 ``processes.<node>.scheduling``). A node run in a caller's thread (tests) asks for nothing: the
 process is the caller's.
+
+Garbage collection: a node that owns its process (main thread, signals handled) watches the
+collector's pauses and freezes its heap when it announces readiness
+(``harness.transport.realtime.GcPauses``): NodeStats counters ``gc_full_collections``,
+``gc_pauses_over_1ms``, ``gc_max_pause_us``, counted from the start.
 """
 
 from __future__ import annotations
@@ -25,7 +30,7 @@ from harness.nodes.registry import node_class
 from harness.scenario import Scenario
 from harness.transport.executor import RealtimeExecutor
 from harness.transport.lifecycle import run_realtime
-from harness.transport.realtime import request_realtime
+from harness.transport.realtime import GcPauses, request_realtime
 from harness.transport.zenoh_backend import ZenohArgs, ZenohTransport
 from harness.wire.messages import Scheduling
 from harness.wire.plan import RunPlan, standard_plan
@@ -76,14 +81,19 @@ def run_node(role: str, scenario: Scenario, zargs: ZenohArgs, *, plan: RunPlan |
     node_name = name or str(role)
     log = node_logger(node_name)
     scheduling = node_scheduling(cls.realtime, scenario.transport.realtime_priority, log, node_name)
+    own_process = handle_signals and threading.current_thread() is threading.main_thread()
+    gc_watch = GcPauses().install() if own_process else None  # freezes the heap: only a process of its own
     transport = ZenohTransport(zargs.with_transport(scenario.transport))
     executor = RealtimeExecutor()
     ctx = NodeContext(scenario=scenario, plan=plan, name=node_name, transport=transport, executor=executor,
-                      run_id=run_id, pid=os.getpid(), log=log, run_dir=None if run_dir is None else Path(run_dir), scheduling=scheduling)
+                      run_id=run_id, pid=os.getpid(), log=log, run_dir=None if run_dir is None else Path(run_dir),
+                      scheduling=scheduling, gc=gc_watch)
     try:
         node = cls(ctx)
     except BaseException:
         transport.close()
+        if gc_watch is not None:
+            gc_watch.close()
         raise
     if stop is not None:
         def watch() -> None:
@@ -93,5 +103,9 @@ def run_node(role: str, scenario: Scenario, zargs: ZenohArgs, *, plan: RunPlan |
                     return
 
         threading.Thread(target=watch, name=f"{node_name}-stop", daemon=True).start()
-    run_realtime(node, executor, handle_signals=handle_signals and threading.current_thread() is threading.main_thread())
+    try:
+        run_realtime(node, executor, handle_signals=own_process)
+    finally:
+        if gc_watch is not None:
+            gc_watch.close()
     return 0

@@ -43,6 +43,10 @@ class TopicCounters:
         key = str(Counter(name))
         self._counters[key] = self._counters.get(key, 0) + k
 
+    def set(self, name: Counter, value: int) -> None:
+        """A counter that is a reading (e.g. a maximum), not a sum."""
+        self._counters[str(Counter(name))] = int(value)
+
     def get(self, name: Counter) -> int:
         return self._counters.get(str(Counter(name)), 0)
 

@@ -27,6 +27,7 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import errno
+import gc
 import os
 import time
 from typing import Callable
@@ -162,3 +163,77 @@ def demote(was: Scheduling, share: float, budget: float = CPU_BUDGET) -> Schedul
            f"(> {budget:.0%}: at SCHED_FIFO it would starve the machine)")
     got = _current(was.requested_priority, was.mlocked, why)
     return got
+
+
+class GcPauses:
+    """The cyclic garbage collector's pauses in this process (``gc.callbacks``), and the freeze that
+    keeps them short.
+
+    A full (generation 2) collection walks every tracked object while holding the GIL, stalling
+    every thread of the process: in a node process after its imports (Zenoh, pydantic, numpy,
+    cantools) a ``gc.collect()`` takes ~35 ms (measured with ``time.perf_counter`` around it). One
+    such collection soon after the start is what made a default run's loop latency p99 12 ms
+    (the bridge published sensor samples 6–15 ms late between 0.86 and 0.95 s after the start; CI).
+    ``freeze()`` — called by a node owning its process when it announces readiness — collects once
+    and moves every object then alive into the permanent generation (``gc.freeze``), which later
+    collections do not walk: a full collection during the run then only walks what the run itself
+    allocated and kept.
+
+    Counts since ``reset()`` (the node's activation): ``full`` (generation-2 collections),
+    ``over_1ms`` (collections of any generation longer than 1 ms) and ``max_pause_ns``. The
+    callback runs on whichever thread triggered the collection; it only reads a clock and adds.
+    """
+
+    SLOW_NS = 1_000_000
+
+    def __init__(self, clock: Callable[[], int] = time.perf_counter_ns) -> None:
+        self._clock = clock
+        self._t_start: int | None = None
+        self._installed = False
+        self.reset()
+
+    def reset(self) -> None:
+        self.full = 0
+        self.over_1ms = 0
+        self.max_pause_ns = 0
+
+    def install(self) -> "GcPauses":
+        if not self._installed:
+            gc.callbacks.append(self._on_gc)
+            self._installed = True
+        return self
+
+    def close(self) -> None:
+        """Stop watching (idempotent)."""
+        if self._installed:
+            gc.callbacks.remove(self._on_gc)
+            self._installed = False
+
+    def __enter__(self) -> "GcPauses":
+        return self.install()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _on_gc(self, phase: str, info: dict[str, int]) -> None:
+        if phase == "start":
+            self._t_start = self._clock()
+            return
+        if self._t_start is None:
+            return
+        pause = self._clock() - self._t_start
+        self._t_start = None
+        if info.get("generation") == 2:
+            self.full += 1
+        if pause > self.SLOW_NS:
+            self.over_1ms += 1
+        if pause > self.max_pause_ns:
+            self.max_pause_ns = pause
+
+    @staticmethod
+    def freeze() -> int:
+        """Collect once, then freeze every object alive into the permanent generation; returns how
+        many are frozen (``gc.get_freeze_count``). Process-wide: only for a process a node owns."""
+        gc.collect()
+        gc.freeze()
+        return gc.get_freeze_count()

@@ -98,6 +98,10 @@ class Counter(StrEnum):
     DUPLICATE_START = "duplicate_start"
     ORCHESTRATOR_LOST = "orchestrator_lost"
     UNHEARD_READY = "unheard_ready"  # readiness announced before the collector and recorder were known to hear it
+    # a node owning its process (harness.transport.realtime.GcPauses; since start, set, not added)
+    GC_FULL_COLLECTIONS = "gc_full_collections"
+    GC_PAUSES_OVER_1MS = "gc_pauses_over_1ms"
+    GC_MAX_PAUSE_US = "gc_max_pause_us"
     # recorder
     RECORDED = "recorded"  # messages written to the recording (every channel, the recorder's own included)
     RECORDER_FLUSHED = "recorder_flushed"  # messages on disk at the last flush (what survives a SIGKILL)

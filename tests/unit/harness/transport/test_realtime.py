@@ -7,6 +7,7 @@ so the test process keeps its scheduling whatever the machine permits.
 from __future__ import annotations
 
 import errno
+import gc
 import logging
 import os
 import threading
@@ -16,7 +17,7 @@ import pytest
 from harness.nodes import runner
 from harness.nodes.runner import node_scheduling
 from harness.transport import realtime
-from harness.transport.realtime import MCL_CURRENT, MCL_FUTURE, CpuBudget, request_realtime
+from harness.transport.realtime import MCL_CURRENT, MCL_FUTURE, CpuBudget, GcPauses, request_realtime
 
 
 def _refuse(*args: object) -> None:
@@ -94,3 +95,27 @@ def test_demotion_puts_every_thread_back_and_says_why(monkeypatch: pytest.Monkey
     assert {c[1:] for c in calls} == {(os.SCHED_OTHER, 0)} and len(calls) == len(os.listdir("/proc/self/task"))
     assert got.requested_priority == 50 and got.mlocked
     assert got.reason is not None and got.reason.startswith("demoted to SCHED_OTHER: the node used 90% of a CPU")
+
+
+def test_gc_pauses_counts_full_collections_and_slow_ones_and_stops_when_closed() -> None:
+    ticks = iter(range(0, 10**12, 2_000_000))  # every clock reading 2 ms after the previous: each pause 2 ms
+    with GcPauses(clock=lambda: next(ticks)) as watch:
+        gc.collect(0)
+        gc.collect(2)
+        assert watch.full == 1 and watch.over_1ms == 2 and watch.max_pause_ns == 2_000_000
+        watch.reset()
+        assert (watch.full, watch.over_1ms, watch.max_pause_ns) == (0, 0, 0)
+    gc.collect()
+    assert watch.full == 0 and watch._on_gc not in gc.callbacks
+    watch.close()  # idempotent
+
+
+def test_gc_freeze_moves_the_live_heap_out_of_later_collections() -> None:
+    try:
+        frozen = GcPauses.freeze()
+        assert frozen > 1000 and gc.get_freeze_count() == frozen
+        kept = [[i] for i in range(10)]  # allocated after the freeze: young, walked as usual
+        assert all(gc.is_tracked(x) for x in kept)
+    finally:
+        gc.unfreeze()  # this is the test process (a node owning its process freezes; a test runner must not)
+    assert gc.get_freeze_count() == 0
