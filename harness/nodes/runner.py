@@ -63,21 +63,31 @@ def node_logger(name: str) -> logging.Logger:
     return log
 
 
+def node_scenario(scenario: Scenario, plan: RunPlan) -> Scenario:
+    """The scenario a node of ``plan`` runs, resolved: over a plan's CAN link with the CAN path's
+    defaults first (``Scenario.with_can_path_defaults``), as the orchestrator resolves its runs."""
+    if plan.can is not None:
+        scenario = scenario.with_can_path_defaults()
+    return scenario.resolved()
+
+
 def run_node(role: str, scenario: Scenario, zargs: ZenohArgs, *, plan: RunPlan | None = None, name: str | None = None,
              run_id: str | None = None, handle_signals: bool = True, stop: threading.Event | None = None,
              run_dir: str | os.PathLike[str] | None = None) -> int:
     """Run the node of ``role`` until it is stopped; 0 on a clean stop.
 
-    ``plan`` defaults to the standard plan of the scenario's rig (``harness.wire.plan.standard_plan``).
+    ``plan`` defaults to the standard plan of the scenario's rig (``harness.wire.plan.standard_plan``);
+    a plan with a CAN link resolves the scenario with the CAN path's defaults
+    (``Scenario.with_can_path_defaults``), as the orchestrator does for its own nodes.
     Raises ConfigError on bad configuration (before anything is declared) and TarcHilError when
     the node stops on an error (a start timeout, a transport failure). ``stop``: setting it stops
     the node as a signal would (for callers running it in a thread, where signals cannot be used).
     ``run_dir``: the run directory (``NodeContext.run_dir``; the recorder writes DIR/run.mcap there).
     """
     cls = node_class(role)
-    scenario = scenario.resolved()
     if plan is None:
         plan = standard_plan(scenario.rig)
+    scenario = node_scenario(scenario, plan)
     node_name = name or str(role)
     log = node_logger(node_name)
     scheduling = node_scheduling(cls.realtime, scenario.transport.realtime_priority, log, node_name)

@@ -41,20 +41,6 @@ from controller.errors import ConfigError
 from harness.scenario import Scenario
 from harness.wire.plan import PlanCan, RunPlan
 
-CAN_CONTROLLER_PHASE_S = 0.003
-"""Over CAN the controller samples min(3 ms, h/4) after each sensing instant unless the scenario sets
-``transport.controller_phase_s`` (the direct default is min(1 ms, h/4)): the sample crosses the bus
-and the bridge before Zenoh, and with 1 ms it missed the controller's instant for most samples on
-this machine, which then used the one sensed 5 ms earlier (docs/can.md: the figures)."""
-
-CAN_SAMPLING = "on_sensor"
-"""Over CAN the controller runs on each arriving measurement unless the scenario sets
-``transport.sampling``: with the timer's phase a sample that crossed the bus and the bridge late is
-missed and the one sensed 5 ms earlier used. On the theory check (issue 12's rule for the default)
-on_sensor measured better over CAN: ten alternating 10 s default runs (README, *Limits*), all inside
-the sampled region, effective delay p99 12.7-13.0 ms against the timer's 13.6-13.9 ms, margin ratio
-0.140-0.154 against 0.144-0.156."""
-
 UDP_PORT_BASE = 43200
 UDP_PORT_SPAN = 2048
 MIN_TIMEOUT_S = 0.5
@@ -177,17 +163,10 @@ def can_line(scenario: Scenario, can: str, plan: RunPlan) -> str:
 
 
 def with_can_defaults(scenario: Scenario, can: str, *, in_process: bool = False) -> Scenario:
-    """``scenario`` with the CAN path's own defaults of what it leaves automatic, when ``can`` gives
-    the run a CAN link (unchanged otherwise): the sampling mode ``on_sensor`` (CAN_SAMPLING) and the
-    controller phase of the timer mode (``CAN_CONTROLLER_PHASE_S``)."""
-    tr = scenario.transport
-    if can == "none" or (tr.controller_phase_s is not None and tr.sampling is not None):
+    """``scenario`` with the CAN path's own defaults of what it leaves automatic
+    (``Scenario.with_can_path_defaults``), when ``can`` gives the run a CAN link (unchanged otherwise)."""
+    if can == "none":
         return scenario
     if can == "auto" and not in_process and scenario.plant_config.torque_limit_nm > TORQUE_MAX_NM:
         return scenario  # runs direct (auto_note)
-    overrides: dict[str, object] = {}
-    if tr.sampling is None:
-        overrides["transport.sampling"] = CAN_SAMPLING
-    if tr.controller_phase_s is None:
-        overrides["transport.controller_phase_s"] = min(CAN_CONTROLLER_PHASE_S, scenario.h_s / 4)
-    return scenario.with_overrides(overrides)
+    return scenario.with_can_path_defaults()

@@ -85,7 +85,7 @@ class TransportSection(ValidatedModel):
     sampling: "timer" — the controller samples on its own clock, φ after each sensing instant;
     "on_sensor" — it runs on each arriving measurement (as the Pioneer's host client runs on each
     status packet), at most once per h; None (default) — ``on_sensor`` on runs over a CAN path
-    (``harness.run.can_plan.with_can_defaults``: there it measured better on the theory check),
+    (``Scenario.with_can_path_defaults``: there it measured better on the theory check),
     ``timer`` otherwise (``Scenario.resolved``).
     """
 
@@ -319,6 +319,34 @@ class Scenario(ValidatedModel):
         """A copy with dotted-key overrides applied, e.g. {"controller.kind": "tdc", "h_s": 0.02}."""
         return scenario_from_dict(apply_overrides(self.model_dump(mode="python"), overrides))
 
+    def with_can_path_defaults(self) -> "Scenario":
+        """This scenario as a run over a CAN path takes it: what it leaves automatic of the sampling mode
+        becomes ``CAN_SAMPLING`` and of the timer's phase ``min(CAN_CONTROLLER_PHASE_S, h/4)`` (unchanged
+        where set). The orchestrator applies it to a run it gives a CAN link, and a node process to a
+        plan with one (``harness.nodes.runner``), so a node started by hand from the plan and the
+        original scenario resolves the same way as the orchestrator's own nodes."""
+        tr = self.transport
+        overrides: dict[str, object] = {}
+        if tr.sampling is None:
+            overrides["transport.sampling"] = CAN_SAMPLING
+        if tr.controller_phase_s is None:
+            overrides["transport.controller_phase_s"] = min(CAN_CONTROLLER_PHASE_S, self.h_s / 4)
+        return self.with_overrides(overrides) if overrides else self
+
+
+CAN_CONTROLLER_PHASE_S = 0.003
+"""Over CAN the controller samples min(3 ms, h/4) after each sensing instant unless the scenario sets
+``transport.controller_phase_s`` (the direct default is min(1 ms, h/4)): the sample crosses the bus
+and the bridge before Zenoh, and with 1 ms it missed the controller's instant for most samples on
+this machine, which then used the one sensed 5 ms earlier (docs/can.md: the figures)."""
+
+CAN_SAMPLING = "on_sensor"
+"""Over CAN the controller runs on each arriving measurement unless the scenario sets
+``transport.sampling``: with the timer's phase a sample that crossed the bus and the bridge late is
+missed and the one sensed 5 ms earlier used. On the theory check (issue 12's rule for the default)
+on_sensor measured better over CAN: ten alternating 10 s default runs (README, *Limits*), all inside
+the sampled region, effective delay p99 12.7-13.0 ms against the timer's 13.6-13.9 ms, margin ratio
+0.140-0.154 against 0.144-0.156."""
 
 _LAW_FIELD_SECTIONS = {"alpha": "tarc", "epsilon": "tarc", "gamma": "tarc", "c_hat0": "tarc", "q_lyap": "tarc",
                        "variant": "tarc", "sigma": "tarc",

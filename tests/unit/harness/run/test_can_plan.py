@@ -131,7 +131,8 @@ def test_the_probe_is_a_real_bind() -> None:
 
 
 def test_over_can_the_automatic_controller_phase_leaves_room_for_the_bus_hop() -> None:
-    from harness.run.can_plan import CAN_CONTROLLER_PHASE_S, with_can_defaults
+    from harness.run.can_plan import with_can_defaults
+    from harness.scenario.model import CAN_CONTROLLER_PHASE_S
 
     def phase(s: Scenario, can: str) -> float:
         v = with_can_defaults(s, can).resolved().transport.controller_phase_s
@@ -162,3 +163,21 @@ def test_over_can_the_controller_samples_on_each_measurement_unless_told() -> No
     assert with_can_defaults(told, "auto").resolved().transport.controller_phase_s == 0.0025
     phased = sc().with_overrides({"transport.controller_phase_s": 0.002})
     assert with_can_defaults(phased, "auto").resolved().transport.sampling == "on_sensor"
+
+
+def test_a_node_started_from_a_can_plan_resolves_the_scenario_as_the_orchestrator_does() -> None:
+    """An external node (``tarc-hil node ROLE --plan plan.json --scenario original.toml``) gets the CAN
+    path's defaults from the plan's CAN link, as the orchestrator's own nodes get them from their run."""
+    from harness.nodes.runner import node_scenario
+    from harness.run.can_plan import with_can_defaults
+
+    s = sc()
+    over_can = build_plan(s, "udp_multicast:45129")
+    direct = build_plan(s, "none")
+    assert over_can.can is not None and direct.can is None
+    assert node_scenario(s, over_can) == with_can_defaults(s, "udp_multicast:45129").resolved()
+    assert node_scenario(s, over_can).transport.sampling == "on_sensor"
+    assert node_scenario(s, direct) == s.resolved() and node_scenario(s, direct).transport.sampling == "timer"
+    told = s.with_overrides({"transport.sampling": "timer", "transport.controller_phase_s": 0.002})
+    assert node_scenario(told, over_can).transport.sampling == "timer"  # what the scenario sets stays
+    assert node_scenario(told, over_can).transport.controller_phase_s == 0.002
