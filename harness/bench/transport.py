@@ -269,6 +269,7 @@ def loop_latency(h_s: float, duration_s: float, tmp: Path, sensing_rate_hz: floa
                            "p99_us": None if lat is None else lat.p99 * 1e6, "n": 0 if lat is None else lat.n,
                            "max_us": None if lat is None else lat.max * 1e6,
                            "deadline_misses": summary.deadline_misses, "commands_applied": summary.commands_applied,
+                           "commands_sent": _sent(summary, "cmd/wheel_torque"),
                            "verdict": summary.verdict, "reasons": summary.reasons, "h_s": h_s, "duration_s": duration_s,
                            "sensing_rate_hz": sensing_rate_hz, "recorder": record, "sampling": sampling,
                            "bus": summary.can.bus if summary.can is not None else None}
@@ -281,6 +282,12 @@ def loop_latency(h_s: float, duration_s: float, tmp: Path, sensing_rate_hz: floa
     row["stages_us"] = {stage: {"p50": p.p50 * 1e6, "p99": p.p99 * 1e6, "n": p.n}
                         for stage, p in summary.loop_stages_s.items()}
     return row
+
+
+def _sent(summary: Any, stream: str) -> int | None:
+    """What the run's publishers of ``stream`` sent from start to stop (summary.json ``messages``)."""
+    acc = summary.messages.get(stream)
+    return None if acc is None else acc.sent
 
 
 def _target(name: str, value: float | None, limit: float | None, unit: str, rule: str,
@@ -296,7 +303,7 @@ def transport_targets(rows: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
     direct, on_sensor, khz = rows["loop_latency_100hz"], rows["loop_latency_100hz_on_sensor"], rows["loop_latency_1khz"]
     expected = round(khz["duration_s"] / khz["h_s"])
     misses = khz["deadline_misses"]
-    applied = khz["commands_applied"]
+    applied, sent = khz["commands_applied"], khz.get("commands_sent")
     return [
         _target("100 Hz command path p50", direct.get("command_path_p50_us"), 1.5 * rtt, "us",
                 "<= 1.5 x the Zenoh round trip p50"),
@@ -305,8 +312,10 @@ def transport_targets(rows: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
                 "<= the Zenoh round trip p50"),
         _target("1 kHz deadline misses", None if misses is None else 100.0 * misses / expected, 0.1, "%",
                 f"< 0.1 % of the {expected} samples", strict=True),
-        _target("1 kHz commands not applied", None if applied is None else 100.0 * (1 - applied / expected), 0.1, "%",
-                f">= 99.9 % of the {expected} samples applied"),
+        # of the commands the controller sent (its re-sends of a held torque for a late measurement
+        # included): the sampling grid's instants would count those re-sends as applied samples
+        _target("1 kHz commands not applied", None if applied is None or not sent else 100.0 * (1 - applied / sent),
+                0.1, "%", f">= 99.9 % of the {sent} commands sent applied"),
         _target("1 kHz sampling interval p99", khz.get("sampling_interval_p99_us"), 1200.0, "us", "<= 1.2 ms"),
     ]
 

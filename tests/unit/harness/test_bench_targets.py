@@ -1,0 +1,31 @@
+"""Issue 12's targets as `tarc-hil bench transport` judges them, on rows written here (no run)."""
+
+from __future__ import annotations
+
+from harness.bench.transport import transport_targets
+
+
+def rows(**khz: object) -> dict[str, dict[str, object]]:
+    base = {"duration_s": 3.0, "h_s": 0.001, "deadline_misses": 0, "commands_applied": 3000, "commands_sent": 3000,
+            "sampling_interval_p99_us": 1100.0}
+    return {"zenoh_rtt": {"p50_us": 250.0},
+            "loop_latency_100hz": {"command_path_p50_us": 300.0, "command_path_p99_us": 900.0},
+            "loop_latency_100hz_on_sensor": {"measurement_age_p50_us": 240.0},
+            "loop_latency_1khz": {**base, **khz}}
+
+
+def by_name(r: dict[str, dict[str, object]]) -> dict[str, dict[str, object]]:
+    return {t["name"]: t for t in transport_targets(r)}
+
+
+def test_every_target_is_met_by_figures_inside_it() -> None:
+    assert all(t["met"] is True for t in by_name(rows()).values())
+
+
+def test_commands_applied_are_counted_against_the_commands_sent() -> None:
+    """The controller re-sends its held torque when a measurement is late; those are commands too. A run
+    that applied 3026 commands in 3 s at 1 kHz (a bench run did) is not 'more than all' applied."""
+    t = by_name(rows(commands_applied=3026, commands_sent=3030))["1 kHz commands not applied"]
+    assert 0.0 < t["value"] < 0.2 and t["met"] is False and "3030 commands sent" in t["rule"]
+    assert by_name(rows(commands_applied=3028, commands_sent=3030))["1 kHz commands not applied"]["met"] is True
+    assert by_name(rows(commands_sent=None))["1 kHz commands not applied"]["met"] is None  # not measured
