@@ -314,8 +314,9 @@ def transport_targets(rows: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
                 f"< 0.1 % of the {expected} samples", strict=True),
         # of the commands the controller sent (its re-sends of a held torque for a late measurement
         # included): the sampling grid's instants would count those re-sends as applied samples
-        _target("1 kHz commands not applied", None if applied is None or not sent else 100.0 * (1 - applied / sent),
-                0.1, "%", f">= 99.9 % of the {sent} commands sent applied"),
+        _target("1 kHz commands not applied",
+                None if applied is None or not sent else max(0.0, 100.0 * (1 - applied / sent)), 0.1, "%",
+                f">= 99.9 % of the {sent if sent else 'unknown number of'} commands sent applied"),
         _target("1 kHz sampling interval p99", khz.get("sampling_interval_p99_us"), 1200.0, "us", "<= 1.2 ms"),
     ]
 

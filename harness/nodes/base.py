@@ -288,8 +288,8 @@ class NodeBase:
         self.publish_stats()
 
     def _announce_ready(self) -> None:
-        if self.ctx.gc is not None:  # what exists now lives for the run: later collections skip it
-            self.ctx.gc.freeze()
+        if self.ctx.gc is not None and self.state == LifecycleState.CONFIGURED:  # not once running: a
+            self.ctx.gc.freeze()  # full collection then would stall the loop; what exists now lives for the run
         self._token = self.transport.declare_token(alive_key(self.rig, self.name))
         parts = [f"pid={self.ctx.pid}" if self.ctx.pid is not None else "pid=-",
                  f"run_id={self.ctx.run_id}" if self.ctx.run_id else "", self.describe(), self.transport.describe(),

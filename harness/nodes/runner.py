@@ -92,8 +92,8 @@ def run_node(role: str, scenario: Scenario, zargs: ZenohArgs, *, plan: RunPlan |
     log = node_logger(node_name)
     scheduling = node_scheduling(cls.realtime, scenario.transport.realtime_priority, log, node_name)
     own_process = handle_signals and threading.current_thread() is threading.main_thread()
-    gc_watch = GcPauses().install() if own_process else None  # freezes the heap: only a process of its own
     transport = ZenohTransport(zargs.with_transport(scenario.transport))
+    gc_watch = GcPauses().install() if own_process else None  # freezes the heap: only a process of its own
     executor = RealtimeExecutor()
     ctx = NodeContext(scenario=scenario, plan=plan, name=node_name, transport=transport, executor=executor,
                       run_id=run_id, pid=os.getpid(), log=log, run_dir=None if run_dir is None else Path(run_dir),

@@ -171,13 +171,13 @@ class GcPauses:
 
     A full (generation 2) collection walks every tracked object while holding the GIL, stalling
     every thread of the process: in a node process after its imports (Zenoh, pydantic, numpy,
-    cantools) a ``gc.collect()`` takes ~35 ms (measured with ``time.perf_counter`` around it). One
-    such collection soon after the start is what made a default run's loop latency p99 12 ms
-    (the bridge published sensor samples 6–15 ms late between 0.86 and 0.95 s after the start; CI).
-    ``freeze()`` — called by a node owning its process when it announces readiness — collects once
-    and moves every object then alive into the permanent generation (``gc.freeze``), which later
-    collections do not walk: a full collection during the run then only walks what the run itself
-    allocated and kept.
+    cantools) a ``gc.collect()`` takes ~30 ms (measured with ``time.perf_counter`` around it). That
+    was the suspect for a CI default run whose bridge published sensor samples 6–15 ms late for a
+    tenth of a second; the counts below ruled it out (no full collection in any of six default runs,
+    README *Limits*), but they keep the question answerable for every run. ``freeze()`` — called by
+    a node owning its process when it announces readiness — collects once and moves every object then
+    alive into the permanent generation (``gc.freeze``), which later collections do not walk: the
+    bridge's longest pause fell from 0.6–1.0 ms to ~30 µs with it.
 
     Counts since ``reset()`` (the node's activation): ``full`` (generation-2 collections),
     ``over_1ms`` (collections of any generation longer than 1 ms) and ``max_pause_ns``. The

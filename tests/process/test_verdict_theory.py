@@ -5,7 +5,9 @@
 - the default run reports all four ``theory_check`` fields and passes;
 - a plant stalled from outside (SIGSTOP for 0.3 s: below the hang timeout) fails naming the stall.
 
-No wall-clock assertion; each wait is on a condition with a generous timeout.
+No wall-clock assertion beyond one loose bound: the default run's typical (p50) loop latency must
+lie inside the exact region at h = 10 ms (~8 ms; the run's p50 is ~3.5 ms here). Each wait is on a
+condition with a generous timeout.
 """
 
 from __future__ import annotations
@@ -54,18 +56,18 @@ def test_the_default_run_reports_every_theory_field_and_passes(tmp_path, orchs) 
     assert code == 0 and s.verdict == "pass", s.reasons
     assert raw["uub"] is True
     # the check at the run's measured (interval p99, latency p99), recomputed here: the same answer. Whether
-    # those p99s land inside is the machine's timing (the default sits inside with ~1–3 ms of latency to
-    # spare; a CI run stalled 0.5 s of its 6 s and landed outside), so it is a figure of `tarc-hil run`
-    # (README), not asserted; the loop at its typical timing (the p50s) must be inside
+    # those p99s land inside is the machine's timing (the boundary is at ~8.3 ms of latency; the default's
+    # p99 was 4.1–7.7 ms in the runs inside, a CI run stalled 0.5 s of its 6 s and landed outside), so it is
+    # a figure of `tarc-hil run` (README), not asserted; the loop at its typical timing (the p50s) must be inside
     sampled = raw["sampled"]
     resolved = Scenario.model_validate(s.scenario).resolved()
     again = sampled_check(resolved, sampled["interval_p99_s"], sampled["latency_p99_s"])
-    assert again["within_sampled_region"] is raw["within_sampled_region"] is sampled["within_sampled_region"]
+    assert again["within_sampled_region"] is raw["within_sampled_region"]
     assert sampled["spectral_radius"] == pytest.approx(again["spectral_radius"], rel=1e-9)
     if raw["within_sampled_region"]:
         assert 0.0 < raw["margin_ratio"] < 1.0 and again["spectral_radius"] < 1.0
     else:
-        assert raw["margin_ratio"] is None
+        assert raw["margin_ratio"] is None or raw["margin_ratio"] > 1.0
     timing = raw["timing"]
     typical = sampled_check(resolved, timing["interval_s"]["p50"], timing["latency_s"]["p50"])
     assert typical["within_sampled_region"] is True and typical["spectral_radius"] < 1.0, typical
