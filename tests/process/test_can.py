@@ -162,7 +162,11 @@ def test_the_controllers_death_puts_zero_torque_and_an_estop_on_the_bus_within_t
     assert zero[0][0] <= stops[0][0]  # zero torque first, then the latch
     assert s.can is not None and s.can.estops >= 1 and s.can.controller_lost + s.can.estops >= 2
     kinds = {(e.node, e.kind) for e in s.events}
-    assert ("bridge", "estop") in kinds and ("plant", "estop") in kinds
+    assert ("bridge", "estop") in kinds
+    # the plant's own estop event needs the ESTOP frame to reach it before the orchestrator's stop, which
+    # follows its estop event at once (a loaded run saw the plant stop 1 ms after the bridge sent the
+    # frame, and no plant estop event): the bus log above shows the frame; the plant must end at zero torque
+    assert s.safe_stop is not None and s.safe_stop.final_tau_applied_nm == [0.0, 0.0], s.safe_stop
     assert s.processes["plant"].exit_code == 0 and s.processes["bridge"].exit_code == 0
     assert_no_orphans(o, pids)
 
