@@ -21,7 +21,9 @@ every message kind on ``hil/<rig>/**`` is allowed for the run's identities; then
 per granted key for every identity that is not its publisher (explicit deny wins over allow in
 Zenoh): only the controller may put on ``cmd/…``, only the plant (or the bridge) on
 ``sensors/…``, each node on its ``stats/<node>``, the clock exchange's client on its probes and its
-server on its echoes, and only node X may declare the liveliness token ``alive/X``. Events are open
+server on its echoes, only node X may declare the liveliness token ``alive/X``, and only the
+recorder may declare a subscriber of its readiness key ``hil-hears/<rig>/<recorder>`` (the key a node
+waits to see subscribed before it announces readiness). Events are open
 to every identity (their ``node`` field is not authenticated). In tls mode the subjects are
 certificate common names and the block is the same in every session; in acl mode a peer that
 connects to a session is its username there, a peer the session connects to is its Zenoh id (fixed
@@ -66,11 +68,17 @@ CONNECT_TIMEOUT_MS = 10_000
 
 @dataclass(frozen=True)
 class Grant:
-    """Only ``publishers`` may put on ``key`` (what = "put") or declare the token ``key`` ("token")."""
+    """Only ``publishers`` may put on ``key`` (what = "put"), declare the token ``key`` ("token") or
+    declare a subscriber of ``key`` ("subscribe")."""
 
     key: str
     publishers: tuple[str, ...]
-    what: Literal["put", "token"] = "put"
+    what: Literal["put", "token", "subscribe"] = "put"
+
+
+GRANT_MESSAGES: dict[str, list[str]] = {"put": ["put", "delete"], "token": ["liveliness_token"],
+                                        "subscribe": ["declare_subscriber"]}
+"""The message kinds a grant's deny rule names, by ``Grant.what``."""
 
 
 @dataclass(frozen=True)
@@ -102,6 +110,10 @@ def grants(plan: RunPlan) -> list[Grant]:
         client, server = pair
         out += [Grant(plan.key(probe_stream(server)), (client,)), Grant(plan.key(echo_stream(client)), (server,))]
     out += [Grant(alive_key(plan.rig, who), (who,), "token") for who in identities(plan)]
+    # a node announces readiness once it knows a subscriber of its recorder's own key (NodeBase): only
+    # the recorder may declare one, or a rogue could make the nodes believe they are recorded
+    recorders = [n.name for n in plan.nodes if n.role == Role.RECORDER]
+    out += [Grant(hears_key(plan.rig, rec), (rec,), "subscribe") for rec in recorders]
     return out
 
 
@@ -174,7 +186,7 @@ def access_control(plan: RunPlan, mode: SecurityMode, me: str | None = None,
             continue
         rid = f"only-{'-'.join(g.publishers)}-{i}"
         rules.append({"id": rid, "permission": "deny", "flows": ["ingress"],
-                      "messages": ["put", "delete"] if g.what == "put" else ["liveliness_token"],
+                      "messages": GRANT_MESSAGES[g.what],
                       "key_exprs": [g.key]})
         policies.append({"id": rid, "rules": [rid], "subjects": others})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}

@@ -20,12 +20,14 @@ from typing import Iterator
 import pytest
 
 from controller.errors import TransportError
+from harness.run.plan import build_plan
 from harness.run.security import SecurityFiles, prepare_security
+from harness.scenario import Scenario
 from harness.transport.certs import CertificateAuthority
 from harness.transport.security import access_control, grants, session_config, with_scheme
 from harness.transport.zenoh_backend import ZenohArgs, ZenohTransport, on_free_port, open_router
 from harness.wire.plan import standard_plan
-from harness.wire.topics import Qos, key
+from harness.wire.topics import Qos, hears_key, key
 
 from tests.conftest import unique_rig, wait_for
 
@@ -54,9 +56,9 @@ class Inbox:
 class Rig:
     """Router + plant + controller sessions of one run's security files."""
 
-    def __init__(self, tmp: Path, mode: str) -> None:
+    def __init__(self, tmp: Path, mode: str, record: bool = False) -> None:
         self.rig = unique_rig("sec")
-        self.plan = standard_plan(self.rig)
+        self.plan = standard_plan(self.rig) if not record else build_plan(Scenario(rig=self.rig).resolved(), record=True)
         self.mode = mode
         self.files: SecurityFiles = prepare_security(self.plan, mode, tmp / "security")
         cfg = str(self.files.configs["orchestrator"]) if mode != "off" else None
@@ -94,8 +96,8 @@ class Rig:
 def make_rig(tmp_path: Path) -> Iterator:  # type: ignore[type-arg]
     rigs: list[Rig] = []
 
-    def make(mode: str) -> Rig:
-        r = Rig(tmp_path, mode)
+    def make(mode: str, record: bool = False) -> Rig:
+        r = Rig(tmp_path, mode, record)
         rigs.append(r)
         return r
 
@@ -247,6 +249,26 @@ def test_acl_subjects_are_usernames_of_who_connects_and_zids_of_who_is_connected
     assert _denied(controller)["hil/r/sensors/wheels"] == ["id:orchestrator"]
     for acl in (router, plant, controller):  # never a wildcard subject (it would switch the deny rules off)
         assert all(len(s) == 2 for s in acl["subjects"])
+
+
+@pytest.mark.parametrize("mode", ["acl", "tls"])
+def test_only_the_recorder_may_make_a_node_believe_it_is_heard(make_rig, tmp_path: Path, mode: str) -> None:  # type: ignore[no-untyped-def]
+    """A node announces readiness once it knows a subscriber of ``hil-hears/<rig>/<recorder>`` (NodeBase).
+    A rogue with the controller's credentials declares one: the plant's probe must not see it, although the
+    same rogue's subscriber of a key of the rig does reach the plant (its path there); the recorder's does."""
+    r = make_rig(mode, record=True)
+    assert "recorder" in [n.name for n in r.plan.nodes]
+    rogue = r.session(rogue_config(r, "controller", "client"), [r.router_ep], tmp_path, "rogue")
+    hears = r.plant.probe(hears_key(r.rig, "recorder"))
+    path = r.plant.probe(key(r.rig, "rogue/path"))
+    rogue.subscribe(hears_key(r.rig, "recorder"), lambda s: None)
+    rogue.subscribe(key(r.rig, "rogue/path"), lambda s: None)  # declared after: seen means the first came too
+    wait_for(path.heard, 20.0, "the rogue's subscriber of a rig key at the plant")
+    threading.Event().wait(GRACE_S)
+    assert not hears.heard()
+    recorder = r.node("recorder")
+    recorder.subscribe(hears_key(r.rig, "recorder"), lambda s: None)
+    wait_for(hears.heard, 20.0, "the recorder's own key subscribed, seen by the plant")
 
 
 def test_a_session_says_what_it_secures_and_never_shows_a_secret(make_rig) -> None:  # type: ignore[no-untyped-def]
