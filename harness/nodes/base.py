@@ -239,7 +239,7 @@ class NodeBase:
         """The nodes this one must be heard by before it is ready: the run's recorder (it records
         every message, and it is ready before any other node starts). Not the consumers: a node
         alone, or one whose consumer is external and comes later, would wait for nothing."""
-        return [n.name for n in self.plan.nodes if n.role == Role.RECORDER and n.name != self.name]
+        return [name for name in self.plan.recorders() if name != self.name]
 
     def _announce_when_heard(self, first_ns: int) -> None:
         """Announce once this session is heard (``Transport.probe``: other sessions' subscribers,

@@ -337,8 +337,9 @@ class Orchestrator:
         if self.external:
             self.printer.message(f"waiting for external node(s): {', '.join(self.external)} "
                                  f"(connect them to {self.endpoint}, rig {self.rig}"
-                                 + (f", --plan {self.plan_path} --scenario {self.scenario_path}: this run goes over CAN "
-                                    "and its CAN defaults (sampling, phase) are in that scenario" if self.plan.can else "")
+                                 + (f", --plan {self.plan_path}: this run goes over CAN, and the plan's CAN link gives "
+                                    f"a node its CAN defaults; --scenario {self.scenario_path} is the run's resolved "
+                                    "scenario" if self.plan.can else "")
                                  + ")")
             for name in self.external:
                 if self.security.mode != "off":

@@ -112,8 +112,7 @@ def grants(plan: RunPlan) -> list[Grant]:
     out += [Grant(alive_key(plan.rig, who), (who,), "token") for who in identities(plan)]
     # a node announces readiness once it knows a subscriber of its recorder's own key (NodeBase): only
     # the recorder may declare one, or a rogue could make the nodes believe they are recorded
-    recorders = [n.name for n in plan.nodes if n.role == Role.RECORDER]
-    out += [Grant(hears_key(plan.rig, rec), (rec,), "subscribe") for rec in recorders]
+    out += [Grant(hears_key(plan.rig, rec), (rec,), "subscribe") for rec in plan.recorders()]
     return out
 
 
@@ -125,7 +124,7 @@ def direct_links(plan: RunPlan) -> list[tuple[str, str]]:
     wanted: list[tuple[str, str]] = []
     for p in plan.ports:
         wanted += [(p.publisher, c) for c in p.consumers]
-    for rec in (n for n, r in roles.items() if r == Role.RECORDER):
+    for rec in plan.recorders():
         wanted += [(other, rec) for other in roles if other != rec]
     pairs: list[tuple[str, str]] = []
     for x, y in wanted:

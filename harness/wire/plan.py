@@ -114,6 +114,10 @@ class RunPlan(BaseModel):
     def node(self, name: str) -> PlanNode | None:
         return next((n for n in self.nodes if n.name == name), None)
 
+    def recorders(self) -> list[str]:
+        """The names of the plan's recorder nodes (each records every stream of the run)."""
+        return [n.name for n in self.nodes if n.role == Role.RECORDER]
+
     def key(self, stream: str) -> str:
         return key(self.rig, stream)
 
