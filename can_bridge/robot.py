@@ -163,6 +163,17 @@ class RobotCanFront:
         self.estop_clears = 0
         self.frames_tx = 0
 
+    def start(self, t_ns: int) -> None:
+        """A run starts at ``t_ns`` (the emulator's ``start``): with no command held and no e-stop
+        latched the robot is Idle and its watchdog counts from ``t_ns``, as the plant actuator's does
+        (``plant_emulator.actuator.Actuator.start``); a held command keeps its data's age. Without it
+        the watchdog of a robot idle since its construction expires at a moment set by how long the
+        run took to start, sometimes just after the start (a trip counted in the run; CI saw one)."""
+        self._advance(t_ns)
+        if self.held is None and not self.estop_latched:
+            self._state = RobotState.IDLE
+            self._watchdog_base_ns = int(t_ns)
+
     @property
     def state(self) -> RobotState:
         return self._state

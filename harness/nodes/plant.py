@@ -101,7 +101,7 @@ class PlantNode(NodeBase):
         self._grid0, self._k = t0_ns, 0  # first post-start sample at once
         self._sense_timer = self.executor.call_at(t0_ns, self._on_sense)
         if self.can_front is not None:
-            self.can_front.publish_status(start=True)
+            self.can_front.start(t0_ns)
         # the controller anchors its sampling grid on this (our sensing instants: t0 + j/rate)
         self.event(EventKind.T0, t0_ns=t0_ns)
 

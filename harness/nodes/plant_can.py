@@ -179,6 +179,12 @@ class PlantCanFront:
                          frames_rx=self.bus.frames_rx, outcomes=outcomes, counters=counters,
                          robot_state=self.robot.state.name, start=start, final=final)
 
+    def start(self, t0_ns: int) -> None:
+        """The run starts: the robot's watchdog counts from t0 (``RobotCanFront.start``), then the
+        status snapshot the run window's counts start from."""
+        self.robot.start(t0_ns)
+        self.publish_status(start=True)
+
     def publish_status(self, start: bool = False, final: bool = False) -> None:
         self.node.put(self.s_status, self.status(start, final), Qos.RELIABLE if final else Qos.LIFECYCLE)
 

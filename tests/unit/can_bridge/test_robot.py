@@ -79,6 +79,22 @@ def test_no_command_at_all_trips_the_watchdog_from_the_start(pair) -> None:
     assert robot.step(T0 + TIMEOUT + 1).state is RobotState.WATCHDOG
 
 
+def test_a_run_start_restarts_the_watchdog_of_an_idle_robot_and_keeps_a_held_commands_age(pair) -> None:
+    robot, host = pair
+    t_start = T0 + TIMEOUT - 5 * MS  # idle since T0: without the start it would trip 5 ms into the run
+    robot.start(t_start)
+    assert robot.watchdog_expiry_ns == t_start + TIMEOUT and robot.state is RobotState.IDLE
+    assert robot.step(T0 + TIMEOUT + 1).state is RobotState.IDLE and robot.watchdog_trips == 0
+    tripped = RobotCanFront(RobotConfig(watchdog_timeout_ns=TIMEOUT), T0)
+    tripped.step(T0 + TIMEOUT + 1)  # a robot that tripped while idle before the run is Idle again at its start
+    tripped.start(T0 + 2 * TIMEOUT)
+    assert tripped.state is RobotState.IDLE and tripped.watchdog_trips == 1
+    s = sample(robot, host, T0 + 110 * MS)
+    command(robot, host, T0 + 111 * MS, s)
+    robot.start(T0 + 112 * MS)  # a command held from before the start keeps its data's age
+    assert robot.state is RobotState.ACTIVE and robot.watchdog_expiry_ns == T0 + 110 * MS + TIMEOUT
+
+
 def test_the_next_fresh_command_recovers_from_a_trip(pair) -> None:
     robot, host = pair
     robot.step(T0 + TIMEOUT + 1)

@@ -167,6 +167,26 @@ def test_the_plant_watchdog_zeroes_the_torque_over_can_and_the_robot_says_so_on_
     rig.stop()
 
 
+def test_the_robots_watchdog_counts_from_the_start_not_from_the_plants_configuration() -> None:
+    """The plant's CAN robot idles from its configuration until the start; a start that takes nearly the
+    watchdog's 0.1 s, and a first command 10 ms into the run, is no watchdog trip of the run."""
+    sc = scenario(duration_s=5.0)
+    rig = CanRig(sc, nodes=("plant", "bridge"))
+
+    def answer(m: WheelSensors) -> list[float] | None:
+        return [1.0, 1.0] if rig.t_start is not None and m.t_sample_ns >= rig.t_start + 10_000_000 else None
+
+    rig.command_on_each_sample(answer)
+    rig.start(settle_s=0.095)
+    rig.run_for(0.2)
+    assert len(rig.messages("plant/applied")) > 10
+    started = [m for m in rig.messages("can/status/plant") if m.start]
+    latest = rig.messages("can/status/plant")[-1]
+    assert started and latest.counters["watchdog_trips"] - started[0].counters["watchdog_trips"] == 0, latest
+    assert not rig.events("plant", EventKind.WATCHDOG)
+    rig.stop()
+
+
 def test_the_plants_own_echoed_frames_do_not_wake_its_physics() -> None:
     """udp_multicast hands the plant its own encoder and status frames back: they are counted and
     bring nothing, so they neither integrate the plant nor check its watchdog."""
