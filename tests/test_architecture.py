@@ -205,8 +205,8 @@ def test_the_checker_sees_imports() -> None:
 
 
 def test_pytest_collects_every_test_directory() -> None:
-    """``testpaths`` orders the suite (unit tests first); a test directory missing from it would
-    silently never run."""
+    """``testpaths`` lists the suite's directories; a test directory missing from it would silently
+    never run."""
     import tomllib
 
     paths = tomllib.loads((REPO / "pyproject.toml").read_text(encoding="utf-8"))["tool"]["pytest"]["ini_options"]["testpaths"]

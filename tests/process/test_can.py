@@ -89,11 +89,9 @@ class BridgeStats:
 
 
 # ------------------------------------------------------------------------------ the default run over CAN
-def test_a_run_over_can_passes_with_can_in_its_summary_and_a_replayable_candump_log(tmp_path: Path, orchs) -> None:
-    log = tmp_path / "frames" / "can.log"
-    o = Orch(tmp_path, "--can-log", str(log), duration_s=6.0)
-    orchs.append(o)
-    code = o.finish()
+def test_a_run_over_can_passes_with_can_in_its_summary_and_a_replayable_candump_log(tmp_path: Path,
+                                                                                     default_run) -> None:
+    o, code, log = default_run.orch, default_run.code, default_run.can_log
     assert code == 0, "".join(o.stderr) + o.stdout
     s = o.summary()
     assert s.verdict == "pass" and set(s.processes) == {"plant", "bridge", "controller", "recorder"}

@@ -26,7 +26,9 @@ def test_the_exchange_recovers_a_shifted_plant_clock_within_half_the_round_trip(
                       extra_node_args={"plant": ("--test-clock-shift-ns", str(SHIFT_NS))})
     s = run_hil(scenario, tmp_path / "run", opts)
     sync = s.clock_sync
-    assert sync is not None and sync.used and sync.rounds == 8, sync
+    # at least the 8 rounds asked for: echoes that arrive in one batch are all counted (10 of 11 probes, seen in a
+    # suite run beside other tests)
+    assert sync is not None and sync.used and 8 <= sync.rounds <= sync.probes, sync
     assert sync.round_trip_ns is not None and sync.offset_ns is not None
     # controller clock − plant clock = −shift, recovered within half the round trip (NTP's bound)
     assert abs(sync.offset_ns - (-SHIFT_NS)) <= sync.round_trip_ns // 2, sync

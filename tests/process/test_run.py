@@ -133,10 +133,8 @@ def assert_no_orphans(o: Orch, pids: dict[str, int]) -> None:
 
 # ------------------------------------------------------------------------------ full runs
 @pytest.mark.process
-def test_default_run_passes_with_separate_processes(tmp_path, orchs):
-    o = Orch(tmp_path, duration_s=6.0, report=True)
-    orchs.append(o)
-    code = o.finish()
+def test_default_run_passes_with_separate_processes(default_run):
+    o, code = default_run.orch, default_run.code
     assert code == 0, "".join(o.stderr) + o.stdout
     s = o.summary()
     assert s.verdict == "pass" and s.reasons == []

@@ -2,7 +2,8 @@
 
 - the review's case (TDC, M̂/M = 1.6, payload 0, h = 30 ms: beyond the exact sampled boundary)
   reports ``within_sampled_region: false`` and fails on its tracking bound or UUB;
-- the default run reports all four ``theory_check`` fields and passes;
+- the default run (the session's shared one: tests/process/conftest.py) reports all four
+  ``theory_check`` fields and passes;
 - a plant stalled from outside (SIGSTOP for 0.3 s: below the hang timeout) fails naming the stall.
 
 No wall-clock assertion beyond one loose bound: the default run's typical (p50) loop latency must
@@ -42,12 +43,13 @@ def test_the_review_case_is_outside_the_sampled_region_and_fails(tmp_path, orchs
     assert any(r.startswith("RMS tracking error") or r.startswith("tracking error not ultimately bounded")
                for r in s.reasons), s.reasons
     assert "within sampled region      NO" in o.stdout
+    # --no-report (the Orch default): recorded, summary from the file, no plots or HTML
+    assert s.artifacts == {"mcap": str((o.out / "run.mcap").resolve()), "report": None}
+    assert not (o.out / "report").exists() and "no report (--no-report" in "".join(o.stderr)
 
 
-def test_the_default_run_reports_every_theory_field_and_passes(tmp_path, orchs) -> None:  # noqa: F811
-    o = Orch(tmp_path, duration_s=6.0)
-    orchs.append(o)
-    code = o.finish()
+def test_the_default_run_reports_every_theory_field_and_passes(default_run) -> None:
+    o, code = default_run.orch, default_run.code
     s = o.summary()
     raw = json.loads((o.out / "summary.json").read_text())["theory_check"]
     for key in ("within_paper_bound", "within_sampled_region", "margin_ratio", "uub"):
@@ -78,9 +80,6 @@ def test_the_default_run_reports_every_theory_field_and_passes(tmp_path, orchs) 
     counters = json.loads((o.out / "summary.json").read_text())["node_counters"]
     for node in ("plant", "bridge", "controller", "recorder"):
         assert {"gc_full_collections", "gc_pauses_over_1ms", "gc_max_pause_us"} <= set(counters[node]), node
-    # --no-report (the Orch default): recorded, summary from the file, no plots or HTML
-    assert s.artifacts == {"mcap": str((o.out / "run.mcap").resolve()), "report": None}
-    assert not (o.out / "report").exists() and "no report (--no-report" in "".join(o.stderr)
 
 
 def test_a_stalled_plant_fails_naming_the_stall(tmp_path, orchs) -> None:  # noqa: F811
