@@ -73,14 +73,16 @@ class _SuiteOrder:
     once every serial test but those ``BESIDE_THE_GUEST`` has finished, start the SocketCAN programs if a selected test reads them;
     print their summary lines; remove the shared directory at the end."""
 
-    def __init__(self, shared: Path) -> None:
+    def __init__(self, config: pytest.Config, shared: Path) -> None:
+        self.config = config
         self.shared = shared
         self.serial_left: set[str] | None = None
         self.wanted = False
         self.started = False
+        self.failures = 0
 
     def _collected(self, ids: list[str]) -> None:
-        if self.serial_left is not None:  # every worker reports the same collection
+        if self.serial_left is not None or self.config.option.collectonly:  # every worker reports the same
             return
         self.serial_left = {i for i in ids if i.startswith(SERIAL) and not i.startswith(BESIDE_THE_GUEST)}
         self.wanted = any(i.startswith(WANTS_PROGRAMS) for i in ids)
@@ -92,10 +94,11 @@ class _SuiteOrder:
 
     def _maybe_start(self) -> None:
         if self.wanted and not self.started and self.serial_left is not None and not self.serial_left:
-            from tests.socketcan.programs import start_in_background
+            from tests.socketcan.programs import STARTED_FILE, start_in_background
 
             self.started = True
-            start_in_background(self.shared)
+            if not (self.shared / STARTED_FILE).exists():  # a fixture of this process may have run them itself
+                start_in_background(self.shared)
 
     @pytest.hookimpl(optionalhook=True)
     def pytest_xdist_node_collection_finished(self, node: Any, ids: list[str]) -> None:
@@ -105,9 +108,19 @@ class _SuiteOrder:
         self._collected([item.nodeid for item in session.items])
 
     def pytest_runtest_logreport(self, report: pytest.TestReport) -> None:
-        # "???": xdist's report for a test whose worker crashed
+        if report.failed:
+            self.failures += 1
+            maxfail = int(self.config.option.maxfail or 0)
+            if maxfail and self.failures >= maxfail and self.wanted and not self.started:
+                # -x / --maxfail: the serial tests will never all finish; a waiting fixture must not wait
+                from tests.socketcan.programs import Outcome, write_outcome
+
+                self.started = True
+                write_outcome(self.shared, Outcome(skip=f"the session stops after {self.failures} failure(s) "
+                                                        "(-x / --maxfail): the SocketCAN programs were not run"))
+        # "???": xdist's report for a test whose worker crashed (its id carries the group as "@serial")
         if self.serial_left and report.when in ("teardown", "???"):
-            self.serial_left.discard(report.nodeid)
+            self.serial_left.discard(report.nodeid.removesuffix("@serial"))
             self._maybe_start()
 
     def pytest_terminal_summary(self, terminalreporter: Any) -> None:
@@ -132,11 +145,12 @@ def pytest_configure(config: pytest.Config) -> None:
     if not _is_worker(config):
         shared = Path(tempfile.mkdtemp(prefix="tarc-tests-"))
         os.environ[SHARED_ENV] = str(shared)  # before xdist starts its workers: they inherit it
-        config.pluginmanager.register(_SuiteOrder(shared), "tarc-suite-order")
+        config.pluginmanager.register(_SuiteOrder(config, shared), "tarc-suite-order")
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    items.sort(key=lambda item: item.nodeid.startswith(BESIDE_THE_GUEST))  # stable: last, else in order
+    # stable: the serial tests beside the guest after the others, the tests that wait for the guest last
+    items.sort(key=lambda item: 2 if item.nodeid.startswith(WANTS_PROGRAMS) else int(item.nodeid.startswith(BESIDE_THE_GUEST)))
     for item in items:
         if item.nodeid.startswith(SERIAL):
             item.add_marker(pytest.mark.xdist_group("serial"))
@@ -147,7 +161,11 @@ def pytest_runtest_setup(item: pytest.Item) -> None:
     if _is_worker(item.config) and os.geteuid() == 0:
         policy = os.SCHED_OTHER if item.nodeid.startswith(SERIAL) else os.SCHED_IDLE
         if os.sched_getscheduler(0) != policy:
-            os.sched_setscheduler(0, policy, os.sched_param(0))
+            for tid in os.listdir("/proc/self/task"):  # every thread: a Zenoh runtime started by an earlier test too
+                try:
+                    os.sched_setscheduler(int(tid), policy, os.sched_param(0))
+                except (ProcessLookupError, PermissionError):
+                    pass
 
 
 @pytest.fixture

@@ -18,9 +18,13 @@ from tests.process.test_run import Orch, run_processes
 
 @dataclass(frozen=True)
 class DefaultRun:
+    """The finished run: the orchestrator's exit code, its candump log and the processes of the run
+    still alive just after the orchestrator exited (none expected; they are killed then)."""
+
     orch: Orch
     code: int
     can_log: Path
+    left_alive: list[int]
 
 
 @pytest.fixture(scope="session")
@@ -29,7 +33,11 @@ def default_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DefaultRun
     log = tmp / "frames" / "can.log"
     o = Orch(tmp, "--can-log", str(log), duration_s=6.0, report=True)
     try:
-        yield DefaultRun(o, o.finish(), log)
+        code = o.finish()
+        left_alive = run_processes(str(o.out))
+        for pid in left_alive:
+            os.kill(pid, signal.SIGKILL)
+        yield DefaultRun(o, code, log, left_alive)
     finally:
         o.kill()
         for pid in run_processes(str(o.out)):  # never leave anything behind, even on failure

@@ -170,6 +170,7 @@ def test_default_run_passes_with_separate_processes(default_run):
         assert (got.policy, got.priority, got.reason) == ("SCHED_FIFO", 50, None) or got.reason, got
         assert f"{node} scheduling: {got.policy} priority {got.priority}" in (o.out / f"{node}.log").read_text()
     assert s.processes["recorder"].scheduling is None
+    assert default_run.left_alive == []  # read just after the orchestrator exited
     assert_no_orphans(o, pids)
 
 

@@ -2,9 +2,9 @@
 run (the bridge and the emulator's CAN front, real node classes), run natively where vcan0 exists,
 in one qemu guest otherwise (``programs.py``; ``TARC_VCAN=auto|native|guest``).
 
-The programs run in the process that sees every test's report, started once the load-sensitive
-serial tests are done (tests/conftest.py), beside the rest of the unit tests; these fixtures read
-their outcome. The tests are skipped — with the reason — only where neither is possible (no vcan0,
+The programs run in the process that sees every test's report, started once the serial tests that
+judge a run's timing are done (tests/conftest.py), beside the remaining tests; these fixtures read
+their outcome (in a single pytest process with nothing started yet, they run them themselves). The tests are skipped — with the reason — only where neither is possible (no vcan0,
 and no qemu / busybox-static / kernel package). A guest that boots but gives no result fails the
 tests, it does not skip them.
 """
@@ -18,7 +18,8 @@ from typing import Any
 
 import pytest
 
-from tests.socketcan.programs import LINES_FILE, WANTED_FILE, Outcome, run_programs, wait_outcome
+from tests.socketcan.programs import (LINES_FILE, OUTCOME_FILE, STARTED_FILE, WANTED_FILE, Outcome, run_programs,
+                                     wait_outcome)
 
 RESULT_WAIT_S = 870.0
 """The fixture waits this long for the programs' outcome: under the 900 s timeout of the first test
@@ -49,10 +50,16 @@ def _summary_line(line: str) -> None:
 
 
 @pytest.fixture(scope="session")
-def vcan_outputs() -> tuple[str, str, str]:
-    """(where, stdout, stderr) of both SocketCAN programs (started beside the unit tests, or now)."""
+def vcan_outputs(request: pytest.FixtureRequest) -> tuple[str, str, str]:
+    """(where, stdout, stderr) of both SocketCAN programs (started by the reporting process, or now)."""
     shared = _shared()
-    res: Outcome = wait_outcome(shared, RESULT_WAIT_S) if shared is not None else run_programs()
+    alone = not hasattr(request.config, "workerinput")  # no xdist: nobody else can start them while this waits
+    if shared is None or (alone and not (shared / STARTED_FILE).exists() and not (shared / OUTCOME_FILE).exists()):
+        if shared is not None:
+            (shared / STARTED_FILE).touch()  # the reporting process then starts no second run
+        res: Outcome = run_programs()
+    else:
+        res = wait_outcome(shared, RESULT_WAIT_S)
     if res.skip is not None:
         pytest.skip(res.skip)
     if res.fail is not None:

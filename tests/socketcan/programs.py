@@ -31,6 +31,8 @@ NODES = [sys.executable, "-m", "tests.socketcan.vcan_nodes", "socketcan:vcan0"]
 GUEST_TIMEOUT_S = 840.0
 WANTED_FILE = "vcan-wanted"
 """Written at collection by the process that will run the programs: a selected test needs them."""
+STARTED_FILE = "vcan-started"
+"""Written when the programs start."""
 OUTCOME_FILE = "vcan-outcome.json"
 LINES_FILE = "vcan-summary-lines.txt"
 """Lines for the terminal summary, appended by the fixtures (any process), printed by the reporter."""
@@ -85,13 +87,19 @@ def start_in_background(shared: Path) -> threading.Thread:
             outcome = run_programs()
         except Exception as exc:  # noqa: BLE001 - reported by the fixture as a failure
             outcome = Outcome(fail=f"running the SocketCAN programs raised {exc!r}")
-        tmp = shared / (OUTCOME_FILE + ".tmp")
-        tmp.write_text(json.dumps(dataclasses.asdict(outcome)))
-        tmp.replace(shared / OUTCOME_FILE)  # atomic: a reader never sees half a file
+        write_outcome(shared, outcome)
 
+    (shared / STARTED_FILE).touch()
     thread = threading.Thread(target=_run, name="vcan-programs", daemon=True)
     thread.start()
     return thread
+
+
+def write_outcome(shared: Path, outcome: Outcome) -> None:
+    """The outcome file, written at once (a reader never sees half a file)."""
+    tmp = shared / (OUTCOME_FILE + ".tmp")
+    tmp.write_text(json.dumps(dataclasses.asdict(outcome)))
+    tmp.replace(shared / OUTCOME_FILE)
 
 
 def wait_outcome(shared: Path, timeout_s: float) -> Outcome:
