@@ -161,11 +161,9 @@ def pytest_runtest_setup(item: pytest.Item) -> None:
     if _is_worker(item.config) and os.geteuid() == 0:
         policy = os.SCHED_OTHER if item.nodeid.startswith(SERIAL) else os.SCHED_IDLE
         if os.sched_getscheduler(0) != policy:
-            for tid in os.listdir("/proc/self/task"):  # every thread: a Zenoh runtime started by an earlier test too
-                try:
-                    os.sched_setscheduler(int(tid), policy, os.sched_param(0))
-                except (ProcessLookupError, PermissionError):
-                    pass
+            from harness.transport.realtime import set_every_thread
+
+            set_every_thread(policy)  # every thread: a Zenoh runtime started by an earlier test too
 
 
 @pytest.fixture

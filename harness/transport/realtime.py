@@ -147,18 +147,23 @@ class CpuBudget:
         return share if share > self.budget else None
 
 
-def demote(was: Scheduling, share: float, budget: float = CPU_BUDGET) -> Scheduling:
-    """Every thread of this process back to SCHED_OTHER (errors ignored); the Scheduling saying why."""
-    other = getattr(os, "SCHED_OTHER", 0)
+def set_every_thread(policy: int, priority: int = 0) -> None:
+    """Every thread of this process (``/proc/self/task``; this thread alone where that cannot be read)
+    to ``policy`` at ``priority``; a thread that refuses or has exited is left as it is."""
     try:
         tids = [int(t) for t in os.listdir("/proc/self/task")]
     except OSError:
         tids = [0]
     for tid in tids:
         try:
-            os.sched_setscheduler(tid, other, os.sched_param(0))
+            os.sched_setscheduler(tid, policy, os.sched_param(priority))
         except (AttributeError, OSError):
             pass
+
+
+def demote(was: Scheduling, share: float, budget: float = CPU_BUDGET) -> Scheduling:
+    """Every thread of this process back to SCHED_OTHER (errors ignored); the Scheduling saying why."""
+    set_every_thread(getattr(os, "SCHED_OTHER", 0))
     why = (f"demoted to SCHED_OTHER: the node used {share:.0%} of a CPU over {BUDGET_WINDOW_NS / 1e9:g} s "
            f"(> {budget:.0%}: at SCHED_FIFO it would starve the machine)")
     got = _current(was.requested_priority, was.mlocked, why)
