@@ -19,6 +19,7 @@ collector's pauses and freezes its heap when it announces readiness
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import sys
@@ -93,29 +94,24 @@ def run_node(role: str, scenario: Scenario, zargs: ZenohArgs, *, plan: RunPlan |
     scheduling = node_scheduling(cls.realtime, scenario.transport.realtime_priority, log, node_name)
     own_process = handle_signals and threading.current_thread() is threading.main_thread()
     transport = ZenohTransport(zargs.with_transport(scenario.transport))
-    gc_watch = GcPauses().install() if own_process else None  # freezes the heap: only a process of its own
+    gc_watch = GcPauses() if own_process else None  # freezes the heap: only a process of its own
     executor = RealtimeExecutor()
     ctx = NodeContext(scenario=scenario, plan=plan, name=node_name, transport=transport, executor=executor,
                       run_id=run_id, pid=os.getpid(), log=log, run_dir=None if run_dir is None else Path(run_dir),
                       scheduling=scheduling, gc=gc_watch)
-    try:
-        node = cls(ctx)
-    except BaseException:
-        transport.close()
-        if gc_watch is not None:
-            gc_watch.close()
-        raise
-    if stop is not None:
-        def watch() -> None:
-            while not executor.stopped:
-                if stop.wait(0.1):
-                    node.request_stop("stop requested by the caller")
-                    return
+    with gc_watch if gc_watch is not None else contextlib.nullcontext():  # watching until the node is done
+        try:
+            node = cls(ctx)
+        except BaseException:
+            transport.close()
+            raise
+        if stop is not None:
+            def watch() -> None:
+                while not executor.stopped:
+                    if stop.wait(0.1):
+                        node.request_stop("stop requested by the caller")
+                        return
 
-        threading.Thread(target=watch, name=f"{node_name}-stop", daemon=True).start()
-    try:
+            threading.Thread(target=watch, name=f"{node_name}-stop", daemon=True).start()
         run_realtime(node, executor, handle_signals=own_process)
-    finally:
-        if gc_watch is not None:
-            gc_watch.close()
     return 0
