@@ -1,19 +1,18 @@
-"""The process tests' shared default run: one ``tarc-hil run`` of the default scenario (6 s, over CAN,
+"""The process tests' fixtures: ``orchs`` (orchestrators a test starts, and every process of their runs,
+killed at teardown) and the shared default run: one ``tarc-hil run`` of the default scenario (6 s, over CAN,
 with a candump log and the report), read by every test that only reads what a healthy default run
 leaves behind (its exit code, summary, logs, recording, report and CAN log). The serial tests run on
 one worker (tests/conftest.py), so the session holds one such run."""
 
 from __future__ import annotations
 
-import os
-import signal
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
 
 import pytest
 
-from tests.process.test_run import Orch, run_processes
+from tests.process.test_run import Orch
 
 
 @dataclass(frozen=True)
@@ -27,6 +26,14 @@ class DefaultRun:
     left_alive: list[int]
 
 
+@pytest.fixture
+def orchs() -> Iterator[list[Orch]]:
+    started: list[Orch] = []
+    yield started
+    for o in started:
+        o.kill_all()
+
+
 @pytest.fixture(scope="session")
 def default_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DefaultRun]:
     tmp = tmp_path_factory.mktemp("default-run")
@@ -34,11 +41,6 @@ def default_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DefaultRun
     o = Orch(tmp, "--can-log", str(log), duration_s=6.0, report=True)
     try:
         code = o.finish()
-        left_alive = run_processes(str(o.out))
-        for pid in left_alive:
-            os.kill(pid, signal.SIGKILL)
-        yield DefaultRun(o, code, log, left_alive)
+        yield DefaultRun(o, code, log, o.kill_all())
     finally:
-        o.kill()
-        for pid in run_processes(str(o.out)):  # never leave anything behind, even on failure
-            os.kill(pid, signal.SIGKILL)
+        o.kill_all()

@@ -30,7 +30,7 @@ from harness.wire.enums import EventKind
 from harness.wire.messages import Event, NodeStats
 from harness.wire.topics import Qos
 from tests.conftest import REPO, wait_for
-from tests.process.test_run import Orch, assert_no_orphans, run_processes
+from tests.process.test_run import Orch, assert_no_orphans
 
 pytestmark = pytest.mark.process
 
@@ -44,16 +44,6 @@ def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("", 0))
         return int(s.getsockname()[1])
-
-
-@pytest.fixture
-def orchs():  # type: ignore[no-untyped-def]
-    started: list[Orch] = []
-    yield started
-    for o in started:
-        o.kill()
-        for pid in run_processes(str(o.out)):  # never leave anything behind, even on failure
-            os.kill(pid, signal.SIGKILL)
 
 
 def read_log(path: Path) -> list[tuple[float, int, bytes, str]]:

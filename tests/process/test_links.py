@@ -6,8 +6,6 @@ link's own hold), never on how long anything took.
 
 from __future__ import annotations
 
-import os
-import signal
 import threading
 from pathlib import Path
 
@@ -18,7 +16,7 @@ from harness.scenario import Scenario
 from harness.transport.zenoh_backend import ZenohArgs, ZenohTransport
 from harness.wire import LinkTimes, PlantTruth, Qos, key
 from tests.conftest import unique_rig, wait_for
-from tests.process.test_run import Orch, assert_no_orphans, run_processes
+from tests.process.test_run import Orch, assert_no_orphans, kill_run, run_processes
 
 pytestmark = pytest.mark.process
 
@@ -29,12 +27,9 @@ def started():
     yield runs
     for o in runs:
         if isinstance(o, Orch):
-            o.kill()
-            marker = str(o.out)
+            o.kill_all()
         else:
-            marker = str(o)
-        for pid in run_processes(marker):
-            os.kill(pid, signal.SIGKILL)
+            kill_run(str(o))
 
 
 def in_process(sc: Scenario, out: Path) -> tuple[Orchestrator, threading.Thread, dict]:

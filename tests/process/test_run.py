@@ -43,6 +43,15 @@ def run_processes(marker: str) -> list[int]:
     return pids_alive(found)
 
 
+def kill_run(marker: str) -> list[int]:
+    """SIGKILL every live process whose command line contains ``marker``; their pids (never leave anything
+    behind, even on failure)."""
+    left = run_processes(marker)
+    for pid in left:
+        os.kill(pid, signal.SIGKILL)
+    return left
+
+
 class Orch:
     """``python -m harness.cli run …`` as a subprocess, its stderr lines in a queue."""
 
@@ -115,15 +124,10 @@ class Orch:
             self.proc.kill()
             self.proc.wait(timeout=30)
 
-
-@pytest.fixture
-def orchs():
-    started: list[Orch] = []
-    yield started
-    for o in started:
-        o.kill()
-        for pid in run_processes(str(o.out)):  # never leave anything behind, even on failure
-            os.kill(pid, signal.SIGKILL)
+    def kill_all(self) -> list[int]:
+        """Kill the orchestrator if it still runs, then every process of its run still alive; their pids."""
+        self.kill()
+        return kill_run(str(self.out))
 
 
 def assert_no_orphans(o: Orch, pids: dict[str, int]) -> None:

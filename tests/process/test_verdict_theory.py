@@ -23,14 +23,14 @@ import pytest
 from harness.scenario import Scenario
 from harness.theory_sampled import theory_check as sampled_check
 from tests.conftest import wait_for
-from tests.process.test_run import Orch, assert_no_orphans, orchs  # noqa: F401 - the fixture
+from tests.process.test_run import Orch, assert_no_orphans
 
 pytestmark = pytest.mark.process
 
 REVIEW_CASE = ("--controller", "tdc", "--set", "controller.m_hat_scale=1.6", "--payload-kg", "0", "--h", "0.03")
 
 
-def test_the_review_case_is_outside_the_sampled_region_and_fails(tmp_path, orchs) -> None:  # noqa: F811
+def test_the_review_case_is_outside_the_sampled_region_and_fails(tmp_path, orchs) -> None:
     o = Orch(tmp_path, *REVIEW_CASE, duration_s=8.0)
     orchs.append(o)
     code = o.finish()
@@ -82,7 +82,7 @@ def test_the_default_run_reports_every_theory_field_and_passes(default_run) -> N
         assert {"gc_full_collections", "gc_pauses_over_1ms", "gc_max_pause_us"} <= set(counters[node]), node
 
 
-def test_a_stalled_plant_fails_naming_the_stall(tmp_path, orchs) -> None:  # noqa: F811
+def test_a_stalled_plant_fails_naming_the_stall(tmp_path, orchs) -> None:
     o = Orch(tmp_path, duration_s=6.0)
     orchs.append(o)
     o.wait_line("start: run for")

@@ -18,6 +18,7 @@ from typing import Any
 
 import pytest
 
+from tests.conftest import SHARED_ENV
 from tests.socketcan.programs import (LINES_FILE, OUTCOME_FILE, STARTED_FILE, WANTED_FILE, Outcome, run_programs,
                                      wait_outcome)
 
@@ -34,18 +35,22 @@ def _parse(stdout: str, stderr: str, where: str, prefix: str = "VCAN-CHECKS") ->
                 f"stderr:\n{stderr[-3000:]}")
 
 
+def _shared_dir() -> Path | None:
+    """The session's shared directory (tests/conftest.py), if this process has one."""
+    shared = os.environ.get(SHARED_ENV)
+    return Path(shared) if shared and Path(shared).is_dir() else None
+
+
 def _shared() -> Path | None:
-    """The run's shared directory where the reporting process announced it runs the programs."""
-    shared = os.environ.get("TARC_TESTS_SHARED")
-    if shared and (Path(shared) / WANTED_FILE).exists():
-        return Path(shared)
-    return None
+    """The shared directory where the reporting process announced it runs the programs."""
+    shared = _shared_dir()
+    return shared if shared is not None and (shared / WANTED_FILE).exists() else None
 
 
 def _summary_line(line: str) -> None:
-    shared = os.environ.get("TARC_TESTS_SHARED")
-    if shared and Path(shared).is_dir():
-        with open(Path(shared) / LINES_FILE, "a", encoding="utf-8") as f:
+    shared = _shared_dir()
+    if shared is not None:
+        with open(shared / LINES_FILE, "a", encoding="utf-8") as f:
             f.write(line + "\n")
 
 
