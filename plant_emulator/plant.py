@@ -16,12 +16,22 @@ Integration: fixed-step classical RK4 with ``ceil(dt_s / substep_s)`` equal subs
 The RK4 stages are written out on Python floats: for n = 2 this measured ~10 ms of wall time
 per simulated second at 0.5 ms substeps, against ~117 ms for the same RK4 on small numpy arrays.
 
+Core. ``plant_emulator/_rk4.c`` repeats ``_rk4_step`` and ``_Disturbance.pair`` term for term in C
+(an optional extension, built by ``pip install`` where a C compiler is found): one call integrates
+every substep of an ``advance``, with results bit for bit those of the Python code (same operations
+in the same order, no fused multiply-adds, the same libm; tests/unit/plant_emulator/test_plant_core.py). A plant
+uses it when it is built, the Python code otherwise; ``TARC_HIL_PLANT_CORE=python`` (or ``c``)
+chooses at construction (``PLANT_CORE_ENV``, ``Plant.core`` says which one a plant runs).
+
 No I/O, no clocks: time only moves by ``advance``.
 """
 
 from __future__ import annotations
 
 import math
+import os
+import struct
+from array import array
 from dataclasses import dataclass
 from typing import Protocol, Sequence
 
@@ -35,6 +45,28 @@ FloatArray = NDArray[np.float64]
 
 _TWO_PI = 2.0 * math.pi
 
+try:
+    from plant_emulator import _rk4 as _native
+except ImportError:  # not built (no C compiler at install): the Python substeps
+    _native = None
+
+PLANT_CORE_ENV = "TARC_HIL_PLANT_CORE"
+PLANT_CORES = ("c", "python")
+
+
+def plant_core(requested: str | None = None) -> str:
+    """The RK4 core a plant built now runs: ``requested``, else $TARC_HIL_PLANT_CORE, else "c" where
+    the extension is built, "python" otherwise. Asking for "c" where it is not built is an error."""
+    name = requested if requested is not None else os.environ.get(PLANT_CORE_ENV, "")
+    if name == "":
+        return "python" if _native is None else "c"
+    if name not in PLANT_CORES:
+        raise ConfigError(PLANT_CORE_ENV, name, f"must be one of {PLANT_CORES} (or unset: c where built)")
+    if name == "c" and _native is None:
+        raise ConfigError(PLANT_CORE_ENV, name, "the C core plant_emulator._rk4 is not built (no C compiler at "
+                          "install?): unset it or use python")
+    return name
+
 __all__ = [
     "Arm2",
     "Pioneer3DX",
@@ -43,6 +75,8 @@ __all__ = [
     "PioneerInertia",
     "PLANT_KINDS",
     "make_plant",
+    "plant_core",
+    "PLANT_CORE_ENV",
     "nominal_mass_matrix",
     "arm2_mass_matrix",
     "pioneer_mass_matrix",
@@ -109,6 +143,9 @@ class _Disturbance:
         self.terms: list[tuple[tuple[float, float, float], ...]] = [
             tuple((weight, _TWO_PI * f, float(phases[i, k])) for k, f in enumerate(freqs)) for i in range(n)
         ]
+        # the terms for the C core: float64 (weight, 2πf, phase) of axis 0, then axis 1; none when inactive
+        self.packed = array("d", [v for axis in self.terms for term in axis for v in term]).tobytes() \
+            if self.active else b""
 
     def pair(self, t_s: float) -> tuple[float, float]:
         if not self.active:
@@ -148,12 +185,18 @@ class _TwoAxisPlant:
         self._tau1 = 0.0
         self._sat = (False, False)
         self._dist = _Disturbance(disturbance, 2, 0)
+        self.core = plant_core()
+        """The RK4 core this plant runs: "c" (plant_emulator._rk4) or "python" (module docstring)."""
 
     # ---- inputs --------------------------------------------------------------------------
     @staticmethod
     def _pair(name: str, value: object, default: tuple[float, float]) -> tuple[float, float]:
         if value is None:
             return default
+        if type(value) is np.ndarray and value.shape == (2,) and value.dtype == np.float64:  # the usual input, fast
+            a, b = value.tolist()
+            if math.isfinite(a) and math.isfinite(b):
+                return a, b
         try:
             arr = np.asarray(value, dtype=float)
         except (TypeError, ValueError) as exc:
@@ -201,11 +244,19 @@ class _TwoAxisPlant:
         n_sub = max(1, math.ceil(dt / self._substep * (1.0 - 1e-12)))
         h = dt / n_sub
         t_start = self._t
-        for k in range(n_sub):
-            self._rk4_step(t_start + k * h, h, t0, t1)
+        if self.core == "c":
+            self._native_substeps(t_start, h, n_sub, t0, t1)
+        else:
+            for k in range(n_sub):
+                self._rk4_step(t_start + k * h, h, t0, t1)
         self._t = t_start + dt
 
     def _rk4_step(self, t_s: float, h: float, tau0: float, tau1: float) -> None:  # pragma: no cover
+        raise NotImplementedError
+
+    def _native_substeps(self, t_start_s: float, h: float, n_sub: int, tau0: float,
+                         tau1: float) -> None:  # pragma: no cover
+        """The same ``n_sub`` substeps as ``_rk4_step`` at t_start_s + k·h, in the C core."""
         raise NotImplementedError
 
     def _accel(self, t_s: float) -> tuple[float, float]:  # pragma: no cover
@@ -369,6 +420,8 @@ class Pioneer3DX(_TwoAxisPlant):
         self._cV = R**2 / (2.0 * L) * p.body_mass_kg * p.com_offset_m  # (R²/2L) m_c d
         self._kphi = R / (2.0 * L)
         self._kv = R / 2.0
+        self._core_params = struct.pack("9d", self._mi11, self._mi12, self._mi22, self._cV, self._kphi, self._kv,
+                                        self._bv, self._bc, self._inv_eps)
         self._x = 0.0
         self._y = 0.0
         self._phi = 0.0
@@ -421,6 +474,11 @@ class Pioneer3DX(_TwoAxisPlant):
     def _accel(self, t_s: float) -> tuple[float, float]:
         dR, dL = self._dist.pair(t_s)
         return self._acc(self._w0, self._w1, self._tau0, self._tau1, dR, dL)
+
+    def _native_substeps(self, t_start_s: float, h: float, n_sub: int, tR: float, tL: float) -> None:
+        (self._q0, self._q1, self._w0, self._w1, self._x, self._y, self._phi) = _native.pioneer_advance(
+            self._core_params, self._dist.packed, self._q0, self._q1, self._w0, self._w1, self._x, self._y,
+            self._phi, tR, tL, t_start_s, h, n_sub)
 
     def _rk4_step(self, t_s: float, h: float, tR: float, tL: float) -> None:
         acc = self._acc
@@ -521,6 +579,8 @@ class Arm2(_TwoAxisPlant):
         self._c = i2 + m2p * l2**2
         self._g1 = (m1 + m2p) * c.gravity_mps2 * l1
         self._g2 = m2p * c.gravity_mps2 * l2
+        self._core_params = struct.pack("8d", self._a, self._b, self._c, self._g1, self._g2, self._bv, self._bc,
+                                        self._inv_eps)
 
     def reset(self, t0_s: float = 0.0, q0: Sequence[float] | None = None, seed: int = 0, *,
               qdot0: Sequence[float] | None = None) -> None:
@@ -578,6 +638,10 @@ class Arm2(_TwoAxisPlant):
     def _accel(self, t_s: float) -> tuple[float, float]:
         d1, d2 = self._dist.pair(t_s)
         return self._acc(self._q0, self._q1, self._w0, self._w1, self._tau0, self._tau1, d1, d2)
+
+    def _native_substeps(self, t_start_s: float, h: float, n_sub: int, t1: float, t2: float) -> None:
+        self._q0, self._q1, self._w0, self._w1 = _native.arm2_advance(
+            self._core_params, self._dist.packed, self._q0, self._q1, self._w0, self._w1, t1, t2, t_start_s, h, n_sub)
 
     def _rk4_step(self, t_s: float, h: float, t1: float, t2: float) -> None:
         acc = self._acc
