@@ -8,7 +8,10 @@ single-threaded) and per wall second, best of ``repeats``, for the default scena
   the in-memory transport, judged by the same summary as a real run;
 - ``lockstep+link0``: the same with the link node in the loop on both directions, no impairment;
 - ``lockstep+link``: the link impairing both directions (5 ms ± 1 ms normal jitter, 1 % loss);
-- ``lockstep+hook``: the same impairment by the MemoryBus delay hook (no link node: what sweeps run).
+- ``lockstep+hook``: the same impairment by the MemoryBus delay hook (no link node: what sweeps run);
+- ``sim/python``, ``lockstep/python``: ``sim`` and ``lockstep`` with the plant's Python RK4 substeps
+  (``TARC_HIL_PLANT_CORE=python``) where the C core is built and used by the rows above: what the
+  compiled core buys, in the same run.
 
 ``profile=True`` adds where the lockstep run's time goes: the self time of every function (cProfile)
 summed by part of the code (plant physics, law, codec and validation, transport and scheduler,
@@ -17,15 +20,18 @@ node logic, evaluation, numpy, other).
 
 from __future__ import annotations
 
+import contextlib
 import cProfile
+import os
 import platform
 import pstats
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 from controller.errors import ConfigError
 from harness.scenario import Scenario
+from plant_emulator.plant import PLANT_CORE_ENV, plant_core
 
 GOAL_SPEED = 100.0
 """The goal (issue 9): lockstep at >= 100 simulated seconds per second of one core."""
@@ -45,6 +51,26 @@ _PARTS = (
     ("evaluation", ("harness/evaluate/", "harness/run/lockstep.py")),
     ("numpy", ("numpy",)),
 )
+
+
+PYTHON_CORE = "python"
+
+
+@contextlib.contextmanager
+def _core(name: str | None) -> Iterator[None]:
+    """Plants built inside run the RK4 core ``name`` (None: the default), as TARC_HIL_PLANT_CORE says."""
+    if name is None:
+        yield
+        return
+    before = os.environ.get(PLANT_CORE_ENV)
+    os.environ[PLANT_CORE_ENV] = name
+    try:
+        yield
+    finally:
+        if before is None:
+            del os.environ[PLANT_CORE_ENV]
+        else:
+            os.environ[PLANT_CORE_ENV] = before
 
 
 def _timed(fn: Callable[[], Any], repeats: int) -> tuple[float, float, Any]:
@@ -91,19 +117,24 @@ def bench_lockstep(duration_s: float = 20.0, repeats: int = 3, profile: bool = F
         ("lockstep+link", lambda: run_lockstep(base.with_overrides({"links": [LINK_IMPAIRED]}))),
         ("lockstep+hook", lambda: run_lockstep(base.with_overrides({"links": [LINK_IMPAIRED]}), links="hook")),
     ]
+    core = plant_core()
+    if core == "c":
+        cases += [("sim/python", lambda: run_sim(base)), ("lockstep/python", lambda: run_lockstep(base))]
     rows: list[dict[str, Any]] = []
     for name, fn in cases:
-        wall, cpu, out = _timed(fn, repeats)
-        verdict = "pass" if name == "sim" and not out.diverged else getattr(getattr(out, "summary", None), "verdict", None)
+        with _core(PYTHON_CORE if name.endswith("/python") else None):
+            wall, cpu, out = _timed(fn, repeats)
+        is_sim = name.startswith("sim")
+        verdict = ("diverged" if out.diverged else "bounded") if is_sim else out.summary.verdict
         rows.append({"name": name, "simulated_s": duration_s, "wall_s": round(wall, 4), "cpu_s": round(cpu, 4),
                      "speed_wall": round(duration_s / wall, 2), "speed_cpu": round(duration_s / cpu, 2),
-                     "verdict": verdict if name != "sim" else ("diverged" if out.diverged else "bounded")})
+                     "verdict": verdict, "plant_core": PYTHON_CORE if name.endswith("/python") else core})
     sim_speed = rows[0]["speed_cpu"]
     for r in rows:
         r["vs_sim"] = round(r["speed_cpu"] / sim_speed, 3) if sim_speed else None
     res: dict[str, Any] = {
         "benchmark": "lockstep", "scenario": "default (pioneer3dx figure-8, TARC, h = 10 ms, sensing 200 Hz)",
-        "duration_s": duration_s, "repeats": repeats, "goal_speed_cpu": GOAL_SPEED,
+        "duration_s": duration_s, "repeats": repeats, "goal_speed_cpu": GOAL_SPEED, "plant_core": core,
         "goal_met": rows[1]["speed_cpu"] >= GOAL_SPEED,
         "python": platform.python_version(), "machine": platform.machine(), "rows": rows,
     }
@@ -116,7 +147,7 @@ def bench_lockstep(duration_s: float = 20.0, repeats: int = 3, profile: bool = F
 def format_lockstep_bench(res: dict[str, Any]) -> str:
     """Text of ``bench_lockstep``'s result."""
     lines = [f"lockstep speed, {res['scenario']}, {res['duration_s']:g} simulated s, best of {res['repeats']} "
-             f"(python {res['python']}, {res['machine']})",
+             f"(python {res['python']}, {res['machine']}, plant core {res['plant_core']})",
              f"{'case':<16} {'wall s':>8} {'cpu s':>8} {'sim s / wall s':>15} {'sim s / cpu s':>14} {'vs sim':>7}  verdict"]
     for r in res["rows"]:
         lines.append(f"{r['name']:<16} {r['wall_s']:>8.3f} {r['cpu_s']:>8.3f} {r['speed_wall']:>15.1f} "

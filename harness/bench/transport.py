@@ -58,6 +58,7 @@ from controller.errors import ConfigError, TransportError
 from harness.run.processes import ManagedProcess, launcher_argv, stop_processes
 from harness.transport.zenoh_backend import ZenohArgs, ZenohTransport, on_free_port
 from harness.wire.topics import Qos
+from plant_emulator.plant import plant_core
 
 WARMUP = 200
 PAYLOAD = json.dumps({"seq": 0, "t_sample_ns": 0, "t_pub_ns": 0, "q_rad": [1.234567, 2.345678],
@@ -352,6 +353,7 @@ def bench_transport(samples: int = 10_000, loop_duration_s: float = 3.0) -> dict
         "targets": transport_targets({r["name"]: r for r in rows}),
         "zenoh_over_udp_p50": zr["p50_us"] / ur["p50_us"] if ur["p50_us"] else None,
         "payload_bytes": len(PAYLOAD),
+        "plant_core": plant_core(),  # the RK4 core the plant node runs (plant_emulator.plant)
         "machine": {"python": platform.python_version(), "platform": platform.platform(), "cpus": os.cpu_count(),
                     "loadavg_1m_before": load_before[0], "loadavg_1m_after": os.getloadavg()[0]},
         "notes": "round trips: perf_counter_ns, 200 warm-up trips discarded; loop latency: CommandApplied.t_sample_ns "

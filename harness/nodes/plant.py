@@ -86,8 +86,8 @@ class PlantNode(NodeBase):
         self._sense_timer: Timer | None = self.executor.call_at(self._grid0, self._on_sense)
 
     def describe(self) -> str:
-        return (f"role=plant plant={self.sc.plant} sensing_rate_hz={self.sc.transport.sensing_rate_hz:g} "
-                f"watchdog_ns={self.actuator.watchdog_ns}" + (f" {self.can_front.describe()}" if self.can_front else ""))
+        return (f"role=plant plant={self.sc.plant} core={self.plant.core} "
+                f"sensing_rate_hz={self.sc.transport.sensing_rate_hz:g} watchdog_ns={self.actuator.watchdog_ns}" + (f" {self.can_front.describe()}" if self.can_front else ""))
 
     # ------------------------------------------------------------------ lifecycle
     def on_activate(self, t0_ns: int) -> None:

@@ -1,0 +1,38 @@
+"""`tarc-hil bench lockstep` on a short scenario: every row measured, the plant core of each named."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+import plant_emulator.plant as plant_mod
+from controller.errors import ConfigError
+from harness.bench.lockstep import bench_lockstep, format_lockstep_bench
+
+
+def test_bench_lockstep_rows_and_the_python_core_beside_the_c_core() -> None:
+    before = os.environ.get(plant_mod.PLANT_CORE_ENV)
+    res = bench_lockstep(duration_s=1.0, repeats=1)
+    assert os.environ.get(plant_mod.PLANT_CORE_ENV) == before  # the A/B rows restore the choice
+    rows = {r["name"]: r for r in res["rows"]}
+    base = ["sim", "lockstep", "lockstep+link0", "lockstep+link", "lockstep+hook"]
+    built = plant_mod._native is not None
+    assert list(rows) == base + (["sim/python", "lockstep/python"] if built else [])
+    assert res["plant_core"] == ("c" if built else "python")
+    for name, r in rows.items():
+        assert r["cpu_s"] > 0 and r["speed_cpu"] == pytest.approx(1.0 / r["cpu_s"], rel=0.01)
+        assert r["plant_core"] == ("python" if name.endswith("/python") else res["plant_core"])
+    assert rows["sim"]["verdict"] == "bounded" and rows["lockstep"]["verdict"] == "pass"
+    if built:  # the same physics bit for bit: the same outcome
+        assert rows["sim/python"]["verdict"] == "bounded" and rows["lockstep/python"]["verdict"] == "pass"
+    assert res["goal_met"] is (rows["lockstep"]["speed_cpu"] >= res["goal_speed_cpu"])
+    text = format_lockstep_bench(res)
+    assert f"plant core {res['plant_core']}" in text and "lockstep+hook" in text
+
+
+def test_bench_lockstep_refuses_bad_arguments() -> None:
+    with pytest.raises(ConfigError, match="--duration"):
+        bench_lockstep(duration_s=0.5)
+    with pytest.raises(ConfigError, match="--repeats"):
+        bench_lockstep(duration_s=1.0, repeats=0)
