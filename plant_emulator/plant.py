@@ -46,7 +46,7 @@ FloatArray = NDArray[np.float64]
 _TWO_PI = 2.0 * math.pi
 
 try:
-    from plant_emulator import _rk4 as _native
+    import plant_emulator._rk4 as _native
 except ImportError:  # not built (no C compiler at install): the Python substeps
     _native = None
 

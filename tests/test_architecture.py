@@ -40,6 +40,9 @@ def _modules() -> dict[str, Path]:
 
 
 MODULES = _modules()
+EXTENSIONS = {_module_name(p) for pkg in PACKAGES for p in (REPO / pkg).rglob("*.c")}
+"""C extension modules (``plant_emulator/_rk4.c`` is ``plant_emulator._rk4``): they import nothing of the
+project, and an import of one is an import of it, not of its package."""
 
 
 def _is_type_checking(node: ast.If) -> bool:
@@ -84,6 +87,8 @@ IMPORTS = {m: _imports(p) for m, p in MODULES.items()}
 
 def _project(name: str) -> str | None:
     """The project module an import refers to (longest known prefix), None for third-party."""
+    if name in EXTENSIONS:
+        return None  # a leaf: no project import leaves it
     parts = name.split(".")
     for i in range(len(parts), 0, -1):
         cand = ".".join(parts[:i])
