@@ -95,7 +95,8 @@ def run_node(role: str, scenario: Scenario, zargs: ZenohArgs, *, plan: RunPlan |
     own_process = handle_signals and threading.current_thread() is threading.main_thread()
     transport = ZenohTransport(zargs.with_transport(scenario.transport))
     gc_watch = GcPauses() if own_process else None  # freezes the heap: only a process of its own
-    executor = RealtimeExecutor()
+    # the nodes of the control loop take a sample on the receive thread when idle (transport.delivery)
+    executor = RealtimeExecutor(inline=cls.realtime and scenario.transport.delivery == "inline")
     ctx = NodeContext(scenario=scenario, plan=plan, name=node_name, transport=transport, executor=executor,
                       run_id=run_id, pid=os.getpid(), log=log, run_dir=None if run_dir is None else Path(run_dir),
                       scheduling=scheduling, gc=gc_watch)

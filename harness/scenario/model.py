@@ -116,6 +116,10 @@ class TransportSection(ValidatedModel):
         8, ge=0, description="rounds of the NTP-style clock exchange controller <-> plant before start (the one with "
         "the smallest round trip gives the offset, reported in summary.json clock_sync); 0 = no exchange")
     clock_sync_interval_s: float = Field(0.002, gt=0.0, le=1.0, description="between two clock probes, s")
+    delivery: Literal["inline", "queue"] = Field(
+        "inline", description="how a sample reaches the plant, controller and bridge: inline — on the transport's "
+        "receive thread when the node is idle (no thread wake-up; node code still runs one piece at a time), else "
+        "queued; queue — always through the node's executor thread. The recorder and link nodes always queue")
     realtime_priority: int = Field(
         50, description="SCHED_FIFO priority of the plant, controller and bridge processes (1..99; with mlockall), "
         "where the kernel permits it (else they run as they are and summary.json processes.<node>.scheduling says "

@@ -7,7 +7,11 @@ implementations run the same node code:
 - ``RealtimeExecutor`` (one per node process): a single thread that sleeps in ``select`` until
   the next timer or until a sample arrives (a self-pipe written by the transport's callback
   thread), so wake-ups never poll. ``request_stop`` is safe from any thread and from a signal
-  handler (it only sets a flag and writes one byte to the pipe).
+  handler (it only sets a flag and writes one byte to the pipe). With ``inline=True`` a sample
+  that arrives while the executor is idle (nothing queued, no node code running) is handed to its
+  handler at once on the transport's callback thread, without waking the executor thread (a
+  thread wake-up is tens of µs in the loop); node code still never runs twice at once: one lock is
+  held by whichever thread runs it.
 - ``SimScheduler`` + ``SimExecutor`` (lockstep): one event heap for every node of a process,
   ordered by (time, class, insertion): deliveries at an instant come before timers at that instant,
   so a zero-delay message published at t is seen by a timer firing at t. No thread, no sleep:
@@ -21,6 +25,7 @@ import heapq
 import itertools
 import os
 import select
+import threading
 from typing import Callable, Protocol
 
 from controller.errors import TransportError
@@ -68,8 +73,14 @@ class RealtimeExecutor:
     """Single-threaded event loop on CLOCK_MONOTONIC (see the module docstring).
 
     ``run()`` returns after ``on_stop`` ran (a stop was requested) — or at once if it was
-    requested before. Timers fire no earlier than their time; ``call_at`` may be called from the
-    executor thread only (from handlers, timers, or before ``run``).
+    requested before. Timers fire no earlier than their time; ``call_at`` may be called from node
+    code only (handlers, timers, or before ``run``).
+
+    ``inline``: deliver a sample at once on the calling (transport) thread when the executor is
+    idle: ``run`` is in its loop, nothing is queued and the node lock is free (taken without
+    waiting); else it is queued as always. The handler then gets a batch of one. An exception in
+    an inline handler is raised by the executor thread, as if the handler had run there; a timer
+    an inline handler schedules before the executor's next wake-up wakes it.
     """
 
     MAX_SLEEP_S = 1.0
@@ -77,8 +88,14 @@ class RealtimeExecutor:
     """Samples queued beyond this (a flood faster than the node drains) push out the oldest, counted
     per handler in ``overflowed``."""
 
-    def __init__(self, clock: Clock | None = None) -> None:
+    def __init__(self, clock: Clock | None = None, inline: bool = False) -> None:
         self.clock: Clock = clock if clock is not None else MonotonicClock()
+        self.inline = bool(inline)
+        self.inline_deliveries = 0
+        """Samples handed over on the transport's thread (``inline``), since construction."""
+        self._node_lock = threading.Lock()  # held while node code runs, by whichever thread runs it
+        self._running = False
+        self._inline_error: BaseException | None = None
         self.on_stop: Callable[[], None] | None = None
         self.error: BaseException | None = None
         self._overflow: dict[SampleHandler, int] = {}
@@ -100,7 +117,10 @@ class RealtimeExecutor:
             pass
 
     def deliver(self, handler: SampleHandler, sample: Sample) -> None:
-        """Queue a sample for ``handler`` (thread-safe: deque append, one byte to the pipe)."""
+        """Queue a sample for ``handler`` (thread-safe: deque append, one byte to the pipe), or with
+        ``inline`` hand it over at once when the executor is idle (class docstring)."""
+        if self.inline and self._running and not self._inbox and self._deliver_inline(handler, sample):
+            return
         if len(self._inbox) >= self.MAX_PENDING:
             try:
                 lost_handler, _ = self._inbox.popleft()
@@ -109,6 +129,30 @@ class RealtimeExecutor:
                 pass
         self._inbox.append((handler, sample))
         self._wake()
+
+    def _deliver_inline(self, handler: SampleHandler, sample: Sample) -> bool:
+        """Run ``handler([sample])`` here if the node lock is free and nothing is queued; False: queue it."""
+        if not self._node_lock.acquire(blocking=False):
+            return False
+        try:
+            if self._inbox or not self._running:  # queued meanwhile (keep the order) or stopping
+                return False
+            if self._stop_requested or self._inline_error is not None:
+                return True  # as a queued sample: not handed over once a stop was asked for
+            heap = self._heap
+            first = heap[0][0] if heap else None
+            self.inline_deliveries += 1
+            try:
+                handler([sample])
+            except BaseException as exc:  # raised by the executor thread (``_loop``)
+                self._inline_error = exc
+                self._wake()
+                return True
+            if heap and (first is None or heap[0][0] < first):
+                self._wake()  # an earlier timer than the one the executor sleeps towards
+            return True
+        finally:
+            self._node_lock.release()
 
     def overflowed(self, handler: SampleHandler) -> int:
         """Samples of ``handler`` pushed out of the queue since the last call (and reset)."""
@@ -163,22 +207,27 @@ class RealtimeExecutor:
             self._finish()
 
     def _loop(self, clock: Clock, heap: list[tuple[int, int, Timer]]) -> None:
+        lock = self._node_lock
+        self._running = True
         while not self._stop_requested:
-            self._drain()
-            while heap and not self._stop_requested:
-                now = clock.now_ns()
-                if heap[0][0] > now:
+            with lock:  # node code runs on this thread now: no inline delivery meanwhile
+                if self._inline_error is not None:
+                    raise self._inline_error
+                self._drain()
+                while heap and not self._stop_requested:
+                    now = clock.now_ns()
+                    if heap[0][0] > now:
+                        break
+                    timer = heapq.heappop(heap)[2]
+                    if not timer.cancelled:
+                        timer.fn(now)
+                if self._stop_requested:
                     break
-                timer = heapq.heappop(heap)[2]
-                if not timer.cancelled:
-                    timer.fn(now)
-            if self._stop_requested:
-                break
-            timeout = self.MAX_SLEEP_S
-            if heap:
-                timeout = min(timeout, max(0.0, (heap[0][0] - clock.now_ns()) / 1e9))
-            if self._inbox:
-                continue
+                timeout = self.MAX_SLEEP_S
+                if heap:
+                    timeout = min(timeout, max(0.0, (heap[0][0] - clock.now_ns()) / 1e9))
+                if self._inbox:
+                    continue
             if timeout > 0.0:
                 select.select([self._rfd], [], [], timeout)
 
@@ -186,11 +235,13 @@ class RealtimeExecutor:
         if self._stopped:
             return
         self._stopped = True
-        try:
-            if self.on_stop is not None:
-                self.on_stop()
-        finally:
-            self.close()
+        with self._node_lock:  # an inline handler running now finishes first; none starts after
+            self._running = False
+            try:
+                if self.on_stop is not None:
+                    self.on_stop()
+            finally:
+                self.close()
 
     def close(self) -> None:
         """Release the pipe (idempotent; after ``run`` returned)."""
@@ -270,6 +321,30 @@ class SimExecutor:
         self.error: BaseException | None = None
         self._stopped = False
         self._stop_requested = False
+
+    def _deliver_inline(self, handler: SampleHandler, sample: Sample) -> bool:
+        """Run ``handler([sample])`` here if the node lock is free and nothing is queued; False: queue it."""
+        if not self._node_lock.acquire(blocking=False):
+            return False
+        try:
+            if self._inbox or not self._running:  # queued meanwhile (keep the order) or stopping
+                return False
+            if self._stop_requested or self._inline_error is not None:
+                return True  # as a queued sample: not handed over once a stop was asked for
+            heap = self._heap
+            first = heap[0][0] if heap else None
+            self.inline_deliveries += 1
+            try:
+                handler([sample])
+            except BaseException as exc:  # raised by the executor thread (``_loop``)
+                self._inline_error = exc
+                self._wake()
+                return True
+            if heap and (first is None or heap[0][0] < first):
+                self._wake()  # an earlier timer than the one the executor sleeps towards
+            return True
+        finally:
+            self._node_lock.release()
 
     def overflowed(self, handler: SampleHandler) -> int:
         """Deliveries are never queued in simulated time: nothing overflows."""

@@ -125,3 +125,144 @@ def test_sim_time_never_goes_back_and_a_failing_node_stops_alone() -> None:
     assert isinstance(bad.error, TransportError) and bad.stopped
     assert ticks == [-1, 6000, 6100, 6200]  # the failed node stops at once, before the other node's timer
     assert good.error is None and not good.stopped
+
+
+# ----------------------------------------------------------------------------- inline delivery
+def _start(ex: RealtimeExecutor) -> threading.Thread:
+    """Run ``ex`` on a thread of its own; return once its loop runs (a timer it fired says so)."""
+    looping = threading.Event()
+    ex.call_at(ex.clock.now_ns(), lambda t: looping.set())
+    t = threading.Thread(target=ex.run, daemon=True)
+    t.start()
+    assert looping.wait(10.0)
+    return t
+
+
+def test_inline_delivery_runs_on_the_callers_thread_when_idle() -> None:
+    ex = RealtimeExecutor(inline=True)
+    ex.deliver(lambda s: None, Sample("k", b"before", 0))  # before run: queued, not inline
+    assert ex.inline_deliveries == 0
+    loop = _start(ex)
+    seen: list[tuple[list[bytes], str]] = []
+
+    def handler(samples: list[Sample]) -> None:
+        seen.append(([s.payload for s in samples], threading.current_thread().name))
+
+    feeder = threading.Thread(target=lambda: [ex.deliver(handler, Sample("k", bytes([i]), i)) for i in range(5)],
+                              name="feeder")
+    feeder.start()
+    feeder.join(10.0)
+    ex.request_stop()
+    loop.join(10.0)
+    assert seen == [([bytes([i])], "feeder") for i in range(5)]  # one by one, on the transport's thread
+    assert ex.inline_deliveries == 5
+
+
+def test_queue_mode_always_delivers_on_the_executor_thread() -> None:
+    ex = RealtimeExecutor(inline=False)
+    loop = _start(ex)
+    names: list[str] = []
+    done = threading.Event()
+
+    def handler(samples: list[Sample]) -> None:
+        names.extend(threading.current_thread().name for _ in samples)
+        if len(names) == 3:
+            done.set()
+
+    feeder = threading.Thread(target=lambda: [ex.deliver(handler, Sample("k", b"x", 0)) for _ in range(3)],
+                              name="feeder")
+    feeder.start()
+    assert done.wait(10.0)
+    ex.request_stop()
+    loop.join(10.0)
+    assert names == [loop.name] * 3 and ex.inline_deliveries == 0
+
+
+def test_inline_delivery_never_runs_beside_node_code_and_keeps_the_order() -> None:
+    """A sample arriving while a timer runs is queued and handed over after it, on the executor thread."""
+    ex = RealtimeExecutor(inline=True)
+    loop = _start(ex)
+    busy = threading.Event()
+    release = threading.Event()
+    inside = [0]
+    overlaps: list[int] = []
+    got: list[tuple[bytes, str]] = []
+
+    def enter() -> None:
+        inside[0] += 1
+        if inside[0] > 1:
+            overlaps.append(inside[0])
+
+    def slow_timer(t: int) -> None:
+        enter()
+        busy.set()
+        release.wait(10.0)  # node code running: the feeder's samples must wait for it
+        inside[0] -= 1
+
+    two = threading.Event()
+
+    def handler(samples: list[Sample]) -> None:
+        enter()
+        got.extend((s.payload, threading.current_thread().name) for s in samples)
+        inside[0] -= 1
+        if len(got) == 2:
+            two.set()
+        if len(got) == 3:
+            ex.request_stop()
+
+    ex.call_at(ex.clock.now_ns(), slow_timer)  # from the test thread before the loop wakes: it sleeps 1 s at most
+    ex._wake()
+    assert busy.wait(10.0)
+    for i in range(2):
+        ex.deliver(handler, Sample("k", bytes([i]), i))  # node code running: queued
+    release.set()
+    assert two.wait(10.0)
+    ex.deliver(handler, Sample("k", bytes([2]), 2))  # idle again: inline (or queued if it races the drain's end)
+    loop.join(10.0)
+    assert not loop.is_alive()
+    assert [p for p, _ in got] == [b"\x00", b"\x01", b"\x02"] and overlaps == []
+    assert [n for _, n in got[:2]] == [loop.name] * 2
+
+
+def test_an_error_in_an_inline_handler_is_raised_by_run_after_on_stop() -> None:
+    ex = RealtimeExecutor(inline=True)
+    seen: list[BaseException | None] = []
+    ex.on_stop = lambda: seen.append(ex.error)
+    raised: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            ex.run()
+        except TransportError as exc:
+            raised.append(exc)
+
+    looping = threading.Event()
+    ex.call_at(ex.clock.now_ns(), lambda t: looping.set())
+    loop = threading.Thread(target=run, daemon=True)
+    loop.start()
+    assert looping.wait(10.0)
+
+    def bad(samples: list[Sample]) -> None:
+        raise TransportError("inline boom")
+
+    ex.deliver(bad, Sample("k", b"x", 0))
+    loop.join(10.0)
+    assert [str(e) for e in raised] == ["inline boom"] and isinstance(seen[0], TransportError)
+    assert ex.inline_deliveries == 1
+
+
+def test_a_timer_an_inline_handler_schedules_wakes_the_sleeping_executor() -> None:
+    ex = RealtimeExecutor(inline=True)
+    ex.MAX_SLEEP_S = 120.0
+    ex.call_at(ex.clock.now_ns() + 120_000_000_000, lambda t: None)  # the executor sleeps towards this
+    loop = _start(ex)
+    fired = threading.Event()
+
+    def handler(samples: list[Sample]) -> None:
+        ex.call_at(ex.clock.now_ns(), lambda t: fired.set())  # no stop request: only the wake can run it
+
+    ex.deliver(handler, Sample("k", b"x", 0))
+    assert ex.inline_deliveries == 1
+    assert fired.wait(30.0)  # without the wake it would fire after the 120 s sleep
+    ex.request_stop()
+    loop.join(10.0)
