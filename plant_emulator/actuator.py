@@ -21,6 +21,7 @@ the caller does, from the outcomes.
 
 from __future__ import annotations
 
+import math
 from collections import OrderedDict
 from dataclasses import dataclass
 from enum import StrEnum
@@ -120,9 +121,13 @@ class Actuator:
     def saturate(self, tau_nm: FloatArray) -> FloatArray:
         """τ clipped to ±torque_limit_nm per axis (PlantInputError unless n finite numbers)."""
         tau = np.asarray(tau_nm, dtype=float)
-        if tau.shape != (self.n,) or not np.all(np.isfinite(tau)):
-            raise PlantInputError(f"tau_nm={np.asarray(tau_nm).tolist()!r}: must be {self.n} finite numbers (N·m)")
-        return np.clip(tau, -self.limit_nm, self.limit_nm)
+        if tau.shape != (self.n,):
+            raise PlantInputError(f"tau_nm={tau.tolist()!r}: must be {self.n} finite numbers (N·m)")
+        lim = self.limit_nm
+        values = tau.tolist()  # floats: the clip of a few values without numpy's per-call cost (in the loop)
+        if not all(math.isfinite(v) for v in values):
+            raise PlantInputError(f"tau_nm={values!r}: must be {self.n} finite numbers (N·m)")
+        return np.array([min(max(v, -lim), lim) for v in values])
 
     def apply(self, tau_nm: FloatArray, cmd_id: int, meas_seq: int, meas_t_sample_ns: int) -> bool:
         """Hold a checked command from now on; its data time re-arms the watchdog. True if this

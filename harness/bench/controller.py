@@ -3,6 +3,11 @@
 Every law (and the PD baseline) is fed the same synthetic measurement stream — the default
 scenario's wheel reference plus a small sinusoidal tracking error, quantised like the encoder —
 so the figures compare computation only. Times are perf_counter_ns around each ``step`` call.
+
+``numpy-pd_idle10ms`` / ``tarc_idle10ms``: the same steps, each after 10 ms asleep (alternately PD
+and TARC), as a 100 Hz loop runs them — a core left idle that long comes back slow (its caches and
+predictors taken over, on a VM the vCPU halted): what a loop's law stage costs beside the figures
+of steps run back to back. Their ``p50_vs_pd`` is against the idle PD row (``baseline``).
 """
 
 from __future__ import annotations
@@ -57,10 +62,35 @@ def _time_steps(step: Callable[[float, np.ndarray, RefSample], np.ndarray], ts: 
     return out
 
 
-def bench_controller(steps: int = 10_000, h_s: float = 0.001) -> dict[str, Any]:
-    """Median/p99 step time per law and the numpy PD baseline over ``steps`` samples at h."""
+IDLE_S = 0.010
+"""The sleep before each step of the ``_idle10ms`` rows: one period of the default 100 Hz loop."""
+
+
+def _after_idle(pd: NumpyPd, tarc: Any, ts: np.ndarray, qs: np.ndarray, refs: list[RefSample],
+                n: int) -> list[dict[str, Any]]:
+    """``n`` steps of PD and of TARC, each after IDLE_S asleep, interleaved (the same conditions for both)."""
+    pd.reset()
+    tarc.reset()
+    out = {"pd": np.empty(n, dtype=np.int64), "tarc": np.empty(n, dtype=np.int64)}
+    clock = time.perf_counter_ns
+    for i in range(n):
+        for key, law in (("pd", pd), ("tarc", tarc)):
+            time.sleep(IDLE_S)
+            t0 = clock()
+            law.step(float(ts[i]), qs[i], refs[i])
+            out[key][i] = clock() - t0
+    pd_name = f"{pd.name}_idle10ms"
+    return [{"name": pd_name, "n": n, "idle_s": IDLE_S, "baseline": pd_name, **_percentiles_us(out["pd"])},
+            {"name": "tarc_idle10ms", "n": n, "idle_s": IDLE_S, "baseline": pd_name, **_percentiles_us(out["tarc"])}]
+
+
+def bench_controller(steps: int = 10_000, h_s: float = 0.001, idle_steps: int = 200) -> dict[str, Any]:
+    """Median/p99 step time per law and the numpy PD baseline over ``steps`` samples at h; then
+    ``idle_steps`` of PD and TARC each after 10 ms asleep (module docstring; 0: none)."""
     if steps < 10_000:
         raise ConfigError("steps", steps, "at least 10000 samples are needed for a meaningful p99")
+    if idle_steps < 0:
+        raise ConfigError("idle_steps", idle_steps, "must be >= 0")
     base = Scenario(h_s=h_s, duration_s=max(steps * h_s, 1.0))
     m_hat = nominal_mass_matrix(base.plant, base.plant_config)
     reference = build_reference(base)
@@ -79,9 +109,14 @@ def bench_controller(steps: int = 10_000, h_s: float = 0.001) -> dict[str, Any]:
     law = build_law(base.with_overrides({"controller.kind": "tarc"}))
     rows.append({"name": "tarc_jittered", "n": steps, "jitter": "uniform ±5 % of h",
                  **_percentiles_us(_time_steps(law.step, ts_jit, qs, refs))})
-    pd_p50 = rows[0]["p50_us"]
     for r in rows:
-        r["p50_vs_pd"] = r["p50_us"] / pd_p50 if pd_p50 > 0 else None
+        r["baseline"] = pd.name
+    if idle_steps:
+        rows += _after_idle(pd, build_law(base.with_overrides({"controller.kind": "tarc"})), ts, qs, refs, idle_steps)
+    p50 = {r["name"]: r["p50_us"] for r in rows}
+    for r in rows:
+        base_p50 = p50[r["baseline"]]
+        r["p50_vs_pd"] = r["p50_us"] / base_p50 if base_p50 > 0 else None
     return {
         "benchmark": "controller",
         "h_s": h_s,

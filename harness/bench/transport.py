@@ -9,6 +9,10 @@ Measured in the same run, on the same machine:
   a busy poll would hold Zenoh's callback thread for up to the 5 ms switch interval). The echo is synchronised by
   events, never by sleeping: its liveliness token (declared after its subscriber), then a probe
   answered; it exits on ``quit`` or when the benchmark's own token disappears.
+- ``zenoh_rtt_inline``: the same round trip with no thread hand-off at either end: the echo puts
+  each pong from its subscriber's callback, the benchmark the next ping from the pong's callback
+  (the main thread only waits for the end and for lost trips). The loop's nodes take their samples
+  so (``transport.delivery = "inline"``): the fair baseline for them, judged beside the first.
 - ``udp_rtt``: the baseline — the same payload bounced between two Python processes over a
   plain UDP socket on 127.0.0.1 (blocking ``recvfrom`` with the trip's deadline; the echo's hello is the
   readiness handshake).
@@ -27,7 +31,9 @@ TransportError instead of hanging.
   sample wait, law, command build/encode/put, command transport, plant wake-up, integrate, apply;
   ``harness.evaluate.timing.LOOP_STAGES``). ``loop_latency_100hz_recorder`` is the same 100 Hz
   run with the recorder writing DIR/run.mcap (subscribed to hil/<rig>/**), beside the row without
-  it: what recording costs the loop, in the same benchmark run.
+  it: what recording costs the loop, in the same benchmark run. ``loop_latency_100hz_queue`` is
+  the 100 Hz run with ``transport.delivery = "queue"`` (every sample through the node's executor
+  thread): what taking samples on the receive thread buys, in the same run.
 - ``loop_latency_100hz_can``: the same 100 Hz run over the CAN path (``--can auto``: SocketCAN
   vcan0 where the kernel has it, else udp_multicast on a port derived from the rig), with the
   bridge between the controller and the plant's CAN front: sensor frames robot → bridge →
@@ -76,16 +82,22 @@ def _peer(listen: list[str], connect: list[str]) -> ZenohTransport:
 
 
 # ------------------------------------------------------------------------------ echo processes
-def _echo_zenoh(endpoint: str, prefix: str) -> int:
+def _echo_zenoh(endpoint: str, prefix: str, inline: bool = False) -> int:
     """Echo every ping back as a pong; declares ``<prefix>/alive`` once its subscriber exists.
 
-    Exits on ``quit``, or when the benchmark's token ``<prefix>/bench`` disappears (its process
-    died), or after ECHO_IDLE_S without ever seeing the benchmark. Waits on an event, never sleeps."""
+    ``inline``: the pong is put from the subscriber's callback (no thread hand-off), else the main
+    thread puts it (callback into a queue). Exits on ``quit``, or when the benchmark's token
+    ``<prefix>/bench`` disappears (its process died), or after ECHO_IDLE_S without ever seeing the
+    benchmark. Waits on an event, never sleeps."""
     pings: queue.SimpleQueue[bytes] = queue.SimpleQueue()
     wake = threading.Event()
     bench_state = {"seen": False, "gone": False}
+    pub: Any = None
 
     def on_ping(s: Any) -> None:
+        if inline and s.payload != b"quit" and pub is not None:
+            pub.put(s.payload)
+            return
         pings.put(s.payload)
         wake.set()
 
@@ -174,17 +186,87 @@ def _ping_pong(send: Any, poll: Any, samples: int, what: str) -> tuple[np.ndarra
     return out[:n], lost
 
 
-def zenoh_round_trip(samples: int, tmp: Path) -> dict[str, Any]:
-    prefix = f"bench/{os.getpid()}"
+class _CallbackChain:
+    """Round trips sent from the pong's callback: no thread hand-off on the benchmark's side either.
+
+    Trip i+1 is put by the callback that receives pong i; the main thread only waits for the end and
+    counts a trip lost (then sends the next one) when no pong came within TRIP_TIMEOUT_S."""
+
+    def __init__(self, send: Any, samples: int, what: str) -> None:
+        self.send, self.samples, self.what = send, samples, what
+        self.clock = time.perf_counter_ns
+        self.out = np.empty(samples, dtype=np.int64)
+        self.n = self.lost = 0
+        self.i = -WARMUP
+        self.tag = b""
+        self.t0 = 0
+        self.lock = threading.Lock()
+        self.done = threading.Event()
+
+    def _fire(self) -> None:  # lock held
+        self.tag = _payload(self.i)
+        self.t0 = self.clock()
+        self.send(self.tag)
+
+    def _next(self) -> None:  # lock held
+        self.i += 1
+        if self.i >= self.samples:
+            self.done.set()
+        else:
+            self._fire()
+
+    def on_pong(self, payload: bytes) -> None:
+        now = self.clock()
+        with self.lock:
+            if self.done.is_set() or payload != self.tag:
+                return  # a late pong of a trip counted lost
+            if self.i >= 0:
+                self.out[self.n] = now - self.t0
+                self.n += 1
+            self._next()
+
+    def run(self) -> tuple[np.ndarray, int]:
+        limit_ns = int(TRIP_TIMEOUT_S * 1e9)
+        with self.lock:
+            self._fire()
+        while not self.done.wait(TRIP_TIMEOUT_S / 4):
+            with self.lock:
+                if self.done.is_set() or self.clock() - self.t0 <= limit_ns:
+                    continue
+                if self.i >= 0:
+                    self.lost += 1
+                if self.lost > max(1, int(MAX_LOST_FRACTION * self.samples)):
+                    self.done.set()
+                    raise TransportError(f"{self.what}: {self.lost} of {self.i + 1} round trips lost (no answer "
+                                         f"within {TRIP_TIMEOUT_S:g} s)")
+                self._next()
+        if self.n == 0:
+            raise TransportError(f"{self.what}: no round trip answered")
+        return self.out[:self.n], self.lost
+
+
+def zenoh_round_trip(samples: int, tmp: Path, inline: bool = False) -> dict[str, Any]:
+    """The Zenoh round trip; ``inline``: both sides answer in their subscriber's callback (``zenoh_rtt_inline``:
+    no thread hand-off at either end, as the loop's nodes take samples with ``transport.delivery = "inline"``)."""
+    prefix = f"bench/{os.getpid()}{'i' if inline else ''}"
     tr, endpoint = on_free_port(lambda e: _peer([e], []))
     pongs: queue.SimpleQueue[bytes] = queue.SimpleQueue()
     alive = threading.Event()
+    chain: list[_CallbackChain] = []  # set once the echo answers: then pongs go to the chain
+
+    def on_pong(s: Any) -> None:
+        if chain:
+            chain[0].on_pong(s.payload)
+        else:
+            pongs.put(s.payload)
+
     with tr:
-        tr.subscribe(f"{prefix}/pong", lambda s: pongs.put(s.payload))
+        tr.subscribe(f"{prefix}/pong", on_pong)
         tr.watch_tokens(f"{prefix}/alive", lambda k, up, t: alive.set() if up else None)
         me = tr.declare_token(f"{prefix}/bench")
         pub = tr.publisher(f"{prefix}/ping", Qos.CONTROL)
-        proc = ManagedProcess("zenoh-echo", launcher_argv("harness.bench.transport", ["--echo-zenoh", endpoint, prefix]),
+        echo_args = ["--echo-zenoh", endpoint, prefix] + (["--inline"] if inline else [])
+        proc = ManagedProcess("zenoh-echo", launcher_argv("harness.bench.transport", echo_args),
                               tmp / "zenoh-echo.log").start()
         try:
             deadline = time.monotonic() + READY_TIMEOUT_S
@@ -213,11 +295,18 @@ def zenoh_round_trip(samples: int, tmp: Path) -> dict[str, Any]:
                 except queue.Empty:
                     return None
 
-            out, lost = _ping_pong(pub.put, poll, samples, "zenoh round trip")
+            if inline:
+                chain.append(_CallbackChain(pub.put, samples, "zenoh round trip (inline)"))
+                out, lost = chain[0].run()
+            else:
+                out, lost = _ping_pong(pub.put, poll, samples, "zenoh round trip")
             pub.put(b"quit")
         finally:
             me.close()
             stop_processes([proc], grace_s=2.0)
+    if inline:
+        return _row("zenoh_rtt_inline", out, lost=lost, topology="2 peers, tcp/127.0.0.1, express, REAL_TIME, DROP; "
+                    "each side puts from its subscriber's callback")
     return _row("zenoh_rtt", out, lost=lost, topology="2 peers, tcp/127.0.0.1, express, REAL_TIME, DROP; "
                 "callback into a queue, blocking get")
 
@@ -252,16 +341,17 @@ def udp_round_trip(samples: int, tmp: Path) -> dict[str, Any]:
 
 
 def loop_latency(h_s: float, duration_s: float, tmp: Path, sensing_rate_hz: float, record: bool = False,
-                 can: str = "none", sampling: str = "timer") -> dict[str, Any]:
+                 can: str = "none", sampling: str = "timer", delivery: str = "inline") -> dict[str, Any]:
     from harness.run.orchestrator import RunOptions, run_hil
     from harness.scenario import Scenario
 
     rate = round(1.0 / h_s)
     suffix = ("_recorder" if record else "") + ("" if can == "none" else "_can") + (
-        "" if sampling == "timer" else f"_{sampling}")
+        "" if sampling == "timer" else f"_{sampling}") + ("" if delivery == "inline" else f"_{delivery}")
     rig = f"bench{rate}hz{suffix.replace('_', '')}{os.getpid()}"
     scenario = Scenario(rig=rig, h_s=h_s, duration_s=duration_s, sim={"transient_s": min(2.0, duration_s / 2)},
-                        transport={"sensing_rate_hz": float(sensing_rate_hz), "sampling": sampling})
+                        transport={"sensing_rate_hz": float(sensing_rate_hz), "sampling": sampling,
+                                   "delivery": delivery})
     summary = run_hil(scenario, tmp / rig, RunOptions(progress=None, handle_signals=False, theory=False, record=record,
                                                       report=False, can=can))
     lat = summary.loop_latency_s
@@ -273,6 +363,7 @@ def loop_latency(h_s: float, duration_s: float, tmp: Path, sensing_rate_hz: floa
                            "commands_sent": _sent(summary, "cmd/wheel_torque"),
                            "verdict": summary.verdict, "reasons": summary.reasons, "h_s": h_s, "duration_s": duration_s,
                            "sensing_rate_hz": sensing_rate_hz, "recorder": record, "sampling": sampling,
+                           "delivery": delivery,
                            "bus": summary.can.bus if summary.can is not None else None}
     for name_, p in (("sampling_interval", summary.sampling_interval_s), ("measurement_age", summary.measurement_age_s),
                      ("command_path", summary.command_path_s)):
@@ -305,6 +396,13 @@ def transport_targets(rows: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
     expected = round(khz["duration_s"] / khz["h_s"])
     misses = khz["deadline_misses"]
     applied, sent = khz["commands_applied"], khz.get("commands_sent")
+    inline = rows.get("zenoh_rtt_inline")
+    stricter = [] if inline is None else [  # the same two targets against the round trip without thread hand-offs
+        _target("100 Hz command path p50 (inline round trip)", direct.get("command_path_p50_us"),
+                1.5 * inline["p50_us"], "us", "<= 1.5 x the inline Zenoh round trip p50"),
+        _target("100 Hz on_sensor measurement age p50 (inline round trip)", on_sensor.get("measurement_age_p50_us"),
+                inline["p50_us"], "us", "<= the inline Zenoh round trip p50"),
+    ]
     return [
         _target("100 Hz command path p50", direct.get("command_path_p50_us"), 1.5 * rtt, "us",
                 "<= 1.5 x the Zenoh round trip p50"),
@@ -319,6 +417,7 @@ def transport_targets(rows: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
                 None if applied is None or not sent else max(0.0, 100.0 * (1 - applied / sent)), 0.1, "%",
                 f">= 99.9 % of the {sent if sent else 'unknown number of'} commands sent applied"),
         _target("1 kHz sampling interval p99", khz.get("sampling_interval_p99_us"), 1200.0, "us", "<= 1.2 ms"),
+        *stricter,
     ]
 
 
@@ -340,13 +439,15 @@ def bench_transport(samples: int = 10_000, loop_duration_s: float = 3.0) -> dict
     load_before = os.getloadavg()
     with tempfile.TemporaryDirectory(prefix="tarc-hil-bench-") as d:
         tmp = Path(d)
-        rows = [zenoh_round_trip(samples, tmp), udp_round_trip(samples, tmp),
+        rows = [zenoh_round_trip(samples, tmp), zenoh_round_trip(samples, tmp, inline=True),
+                udp_round_trip(samples, tmp),
                 loop_latency(0.01, loop_duration_s, tmp, 200.0),
+                loop_latency(0.01, loop_duration_s, tmp, 200.0, delivery="queue"),
                 loop_latency(0.01, loop_duration_s, tmp, 200.0, sampling="on_sensor"),
                 loop_latency(0.01, loop_duration_s, tmp, 200.0, record=True),
                 loop_latency(0.01, loop_duration_s, tmp, 200.0, can="auto"),
                 loop_latency(0.001, loop_duration_s, tmp, 1000.0)]
-    zr, ur = rows[0], rows[1]
+    zr, ur = rows[0], rows[2]
     return {
         "benchmark": "transport",
         "rows": rows,
@@ -366,10 +467,11 @@ def bench_transport(samples: int = 10_000, loop_duration_s: float = 3.0) -> dict
 def _main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m harness.bench.transport")
     ap.add_argument("--echo-zenoh", nargs=2, metavar=("ENDPOINT", "PREFIX"))
+    ap.add_argument("--inline", action="store_true", help="with --echo-zenoh: answer in the subscriber's callback")
     ap.add_argument("--echo-udp", type=int, metavar="PORT")
     args = ap.parse_args(argv)
     if args.echo_zenoh:
-        return _echo_zenoh(*args.echo_zenoh)
+        return _echo_zenoh(*args.echo_zenoh, inline=args.inline)
     if args.echo_udp:
         return _echo_udp(args.echo_udp)
     print(json.dumps(bench_transport(), indent=2))

@@ -20,7 +20,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.what == "controller":
         from harness.bench.controller import bench_controller
 
-        res = bench_controller(steps=args.steps)
+        res = bench_controller(steps=args.steps, idle_steps=args.idle_steps)
     else:
         from harness.bench.transport import bench_transport
 
@@ -45,6 +45,8 @@ def register(sub: Any) -> None:
                        formatter_class=Formatter)
     p.add_argument("what", choices=["controller", "transport", "lockstep"], help="what to measure")
     p.add_argument("--steps", type=int, default=10_000, help="samples per measurement (>= 10000 for p99)")
+    p.add_argument("--idle-steps", type=int, default=200,
+                   help="controller: steps of PD and TARC each after 10 ms asleep (the 100 Hz loop's case; 0: none)")
     p.add_argument("--duration", type=float, default=20.0, help="lockstep: simulated seconds per run")
     p.add_argument("--repeats", type=int, default=3, help="lockstep: runs per case (the best is reported)")
     p.add_argument("--profile", action="store_true", help="lockstep: also show where the time goes, by part of the code")

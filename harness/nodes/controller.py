@@ -261,12 +261,13 @@ class ControllerNode(NodeBase):
             compute_ns = self.now() - c0
             self.used_seq = m.seq
             tel = self.law.telemetry
-            if not np.all(np.isfinite(tau)):
+            values = tau.tolist()
+            if not all(math.isfinite(v) for v in values):
                 counters.count(Counter.LAW_NON_FINITE)  # nothing sent: the plant's watchdog zeroes torque
                 self._telemetry(t_wake, m, tel, ref, compute_ns, stale=False)
             else:
                 self.last_tel, self.last_ref = tel, ref
-                self.held = ([float(x) for x in tau], m)
+                self.held = (values, m)
                 self._send(t_wake, self.held[0], m, tel, ref, compute_ns, stale=False, law_t_start_ns=c0)
         if self.on_sensor:  # the next grid instant after this measurement's
             assert self.grid0 is not None

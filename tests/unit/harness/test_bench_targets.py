@@ -29,3 +29,14 @@ def test_commands_applied_are_counted_against_the_commands_sent() -> None:
     assert 0.0 < t["value"] < 0.2 and t["met"] is False and "3030 commands sent" in t["rule"]
     assert by_name(rows(commands_applied=3028, commands_sent=3030))["1 kHz commands not applied"]["met"] is True
     assert by_name(rows(commands_sent=None))["1 kHz commands not applied"]["met"] is None  # not measured
+
+
+def test_the_inline_round_trip_adds_the_stricter_pair_of_targets() -> None:
+    r = rows()
+    assert len(transport_targets(r)) == 6  # no inline row: the six of the issue
+    r["zenoh_rtt_inline"] = {"p50_us": 190.0}
+    t = by_name(r)
+    assert len(t) == 8
+    path, age = t["100 Hz command path p50 (inline round trip)"], t["100 Hz on_sensor measurement age p50 (inline round trip)"]
+    assert path["limit"] == 285.0 and path["met"] is False  # 300 us > 1.5 x 190 (met against 1.5 x 250)
+    assert age["limit"] == 190.0 and age["met"] is False and t["100 Hz on_sensor measurement age p50"]["met"] is True

@@ -38,13 +38,17 @@ def test_theory_gains_file_and_bad_gains(tmp_path: Path, capsys: pytest.CaptureF
 
 
 def test_bench_controller_json(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["bench", "controller", "--json"]) == 0
+    assert main(["bench", "controller", "--json", "--idle-steps", "20"]) == 0
     res = json.loads(capsys.readouterr().out)
     names = [r["name"] for r in res["rows"]]
-    assert names == ["numpy-pd", "tdc", "ftdc", "tarc", "asmc", "tarc_jittered"]
+    assert names == ["numpy-pd", "tdc", "ftdc", "tarc", "asmc", "tarc_jittered", "numpy-pd_idle10ms", "tarc_idle10ms"]
     for r in res["rows"]:
-        assert r["n"] >= 10_000 and 0.0 < r["p50_us"] <= r["p99_us"]
+        assert r["n"] == (20 if "idle" in r["name"] else 10_000) and 0.0 < r["p50_us"] <= r["p99_us"]
+        assert r["p50_vs_pd"] == pytest.approx(r["p50_us"] / next(b["p50_us"] for b in res["rows"]
+                                                                  if b["name"] == r["baseline"]))
+    assert {r["name"]: r["baseline"] for r in res["rows"]}["tarc_idle10ms"] == "numpy-pd_idle10ms"
     assert main(["bench", "controller", "--steps", "100"]) == 2
+    assert main(["bench", "controller", "--idle-steps", "-1"]) == 2
 
 
 def test_sim_sweep(capsys: pytest.CaptureFixture[str]) -> None:
