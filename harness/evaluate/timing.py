@@ -61,7 +61,7 @@ LOOP_STAGES: tuple[tuple[str, str, str], ...] = (
     ("controller_wakeup", "meas_t_recv_ns", "meas_t_wake_ns"),  # callback → the executor hands it over
     ("sensor_decode", "meas_t_wake_ns", "meas_t_decoded_ns"),  # decode and checks
     ("sample_wait", "meas_t_decoded_ns", "cmd t_sample_ns"),  # timer mode: until the sampling instant
-    ("law_prepare", "sample start", "law_t_start_ns"),  # reference, staleness checks
+    ("law_prepare", "sample start", "law_t_start_ns"),  # staleness checks, the reference (timer mode: ready)
     ("law", "law_t_start_ns", "law end"),  # the law's step (compute_time_ns)
     ("command_build", "law end", "cmd_t_pub_ns"),  # telemetry snapshot, TorqueCommand built
     ("command_encode", "cmd_t_pub_ns", "cmd_t_encoded_ns"),

@@ -89,6 +89,7 @@ class ControllerNode(NodeBase):
         self.guard = SeqGuard()
         self.latest: WheelSensors | None = None
         self.latest_stages: tuple[int, int, int, int] | None = None  # seq, received, woken, decoded (ns)
+        self._prepared: tuple[int, WheelSensors, tuple[float, RefSample, np.ndarray]] | None = None  # _law_inputs
         self.used_seq: int | None = None
         self.held: tuple[list[float], WheelSensors] | None = None
         self.last_tel: LawTelemetry | None = None
@@ -225,8 +226,25 @@ class ControllerNode(NodeBase):
                 counters.count(Counter.SENSORS_SEQ_GAPS, gap)
             self.latest = fresh = m
             self.latest_stages = (m.seq, sample.t_recv_ns, now, self.now())
-        if fresh is not None and self.on_sensor and self.grid0 is not None and self._due(fresh):
-            self._sample(now, fresh)
+        if fresh is None:
+            return
+        if self.on_sensor:
+            if self.grid0 is not None and self._due(fresh):
+                self._sample(now, fresh)
+        elif self.t_start is not None:
+            self._law_inputs(fresh)  # timer mode: ready before the sampling instant, off the command path
+
+    def _law_inputs(self, m: WheelSensors) -> tuple[float, RefSample, np.ndarray]:
+        """(t_s, the reference at t_s, q) of measurement m for the law, computed once per measurement
+        (a pure function of m after start: timer mode prepares it when m arrives)."""
+        prepared = self._prepared
+        if prepared is not None and prepared[0] == m.seq and prepared[1] is m:
+            return prepared[2]
+        assert self.t_start is not None
+        t_s = (m.t_sample_ns + self.clock_offset_ns - self.t_start) / 1e9
+        inputs = (t_s, self.reference.sample(max(t_s, 0.0)), np.asarray(m.q_rad, dtype=float))
+        self._prepared = (m.seq, m, inputs)
+        return inputs
 
     def _due(self, m: WheelSensors) -> bool:
         """on_sensor: m is the first measurement at or after grid instant k (¼ h tolerance)."""
@@ -254,10 +272,9 @@ class ControllerNode(NodeBase):
             if self.held is not None:
                 self._send(t_wake, self.held[0], self.held[1], self.last_tel, self.last_ref, 0, stale=True)
         else:
-            t_s = (m.t_sample_ns + self.clock_offset_ns - self.t_start) / 1e9
-            ref = self.reference.sample(max(t_s, 0.0))
+            t_s, ref, q = self._law_inputs(m)
             c0 = self.now()
-            tau = self.law.step(t_s, np.asarray(m.q_rad, dtype=float), ref)
+            tau = self.law.step(t_s, q, ref)
             compute_ns = self.now() - c0
             self.used_seq = m.seq
             tel = self.law.telemetry
