@@ -313,7 +313,10 @@ class NodeBase:
                 continue
             if ev.kind == EventKind.START:
                 if self.state == LifecycleState.CONFIGURED and self.stop_cause is None:
-                    self.activate(sample.t_recv_ns)
+                    # t0: now, when the node takes the event (its receipt within µs when delivered inline),
+                    # not the sample's receive stamp: node code that ran between the two (a sensing timer)
+                    # has already used a later time, and the plant's time must not go backwards
+                    self.activate(self.now())
                 else:
                     self.counters.count(Counter.DUPLICATE_START)
             elif ev.kind == EventKind.STOP:
@@ -340,7 +343,7 @@ class NodeBase:
                                    f"{self.sc.transport.start_timeout_s:g} s (transport.start_timeout_s)")
 
     def activate(self, t0_ns: int) -> None:
-        """Lifecycle: activate at t0 (the receipt time of ``start``)."""
+        """Lifecycle: activate at t0 (when the node takes the ``start`` event)."""
         self.t0_ns = t0_ns
         self.state = LifecycleState.ACTIVE
         if self._budget is not None:  # the CPU budget judges the run, not the idle wait before it

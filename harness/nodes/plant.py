@@ -27,7 +27,7 @@ the torque commands from the bus, with the same actuator rules; truth and applie
 
 Lifecycle: before ``start`` the plant is frozen at rest on the reference start and publishes
 sensors and truth, so the controller has a first measurement at t0. On ``start`` plant time runs
-from t0 (its receipt of the event), sensing instants are t0 + j/sensing_rate and the node
+from t0 (when it takes the event), sensing instants are t0 + j/sensing_rate and the node
 publishes its ``t0`` event (the controller anchors its sampling grid on it). A valid command
 arriving before ``start`` is held, not rejected (its data age counts from its measurement). On any
 stop the plant integrates up to now, applies zero torque and publishes a last PlantTruth.

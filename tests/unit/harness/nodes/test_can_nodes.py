@@ -18,11 +18,14 @@ from harness.nodes.can_io import NodeCanBus, RxFrame
 from harness.run.lockstep import decode_samples, run_lockstep
 from harness.run.plan import build_plan
 from harness.scenario import Scenario
+from harness.transport.base import Sample
 from harness.transport.executor import SimExecutor
+from harness.wire.codec import encode
 from harness.wire.enums import EventKind
 from harness.wire.messages import (
     CanFrameMessage,
     CanStatus,
+    Event,
     CommandApplied,
     PlantTruth,
     ProcessInfo,
@@ -460,3 +463,19 @@ def test_a_bus_that_cannot_open_stops_the_bridge_with_that_error_and_nothing_els
         node.configure()
     node.shutdown()  # the deactivation has nothing to send and does not hide the error
     node.shutdown()
+
+
+def test_a_start_event_received_before_a_timer_that_ran_first_still_starts_the_plant() -> None:
+    """A start's receive stamp can precede a sensing instant the plant already handled (the sample
+    waits for the node while the timer runs). t0 is when the node takes the event: the robot's time
+    never goes backwards (with t0 = the receive stamp the CAN front raised BusError and the plant died)."""
+    rig = CanRig(scenario(duration_s=1.0), nodes=("plant", "bridge"))
+    plant = rig.node("plant")
+    rig.run_for(0.02)  # sensing instants up to now: the robot's clock is at now
+    stale = rig.now() - 3_000_000  # received 3 ms ago, taken now
+    start = Event(seq=0, t_sample_ns=stale, t_pub_ns=stale, node="orchestrator", kind=EventKind.START)
+    plant._on_events([Sample(f"hil/{rig.rig}/events", encode(start), stale)])
+    assert plant.t0_ns == rig.now() and rig.error("plant") is None
+    rig.run_for(0.05)
+    assert rig.error("plant") is None and plant.state.name == "ACTIVE"
+    rig.stop()
