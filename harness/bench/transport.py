@@ -39,6 +39,8 @@ TransportError instead of hanging.
   bridge between the controller and the plant's CAN front: sensor frames robot → bridge →
   Zenoh → controller, commands controller → Zenoh → bridge → TorqueCmd frame → robot. Measured in
   the same benchmark run, right after the direct 100 Hz row; ``bus`` names the bus used.
+- ``loop_latency_1khz_recorder_can``: the 1 kHz run with every process of a default run: the
+  recorder writing the recording and the bridge on the CAN path (issue 12's 1 kHz case).
 
 Times are ``perf_counter_ns`` around each answered round trip; 200 warm-up round trips are discarded.
 """
@@ -388,14 +390,31 @@ def _target(name: str, value: float | None, limit: float | None, unit: str, rule
     return {"name": name, "value": value, "limit": limit, "unit": unit, "rule": rule, "met": met}
 
 
-def transport_targets(rows: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
-    """Issue 12's targets, each judged on figures of this run (its baseline: the Zenoh round trip measured
-    beside them). ``met`` is None where a figure is missing (a row that measured nothing)."""
-    rtt = rows["zenoh_rtt"]["p50_us"]
-    direct, on_sensor, khz = rows["loop_latency_100hz"], rows["loop_latency_100hz_on_sensor"], rows["loop_latency_1khz"]
+def _khz_targets(label: str, khz: dict[str, Any]) -> list[dict[str, Any]]:
+    """The three 1 kHz targets on one 1 kHz row."""
     expected = round(khz["duration_s"] / khz["h_s"])
     misses = khz["deadline_misses"]
     applied, sent = khz["commands_applied"], khz.get("commands_sent")
+    return [
+        _target(f"{label} deadline misses", None if misses is None else 100.0 * misses / expected, 0.1, "%",
+                f"< 0.1 % of the {expected} samples", strict=True),
+        # of the commands the controller sent (its re-sends of a held torque for a late measurement
+        # included): the sampling grid's instants would count those re-sends as applied samples
+        _target(f"{label} commands not applied",
+                None if applied is None or not sent else max(0.0, 100.0 * (1 - applied / sent)), 0.1, "%",
+                f">= 99.9 % of the {sent if sent else 'unknown number of'} commands sent applied"),
+        _target(f"{label} sampling interval p99", khz.get("sampling_interval_p99_us"), 1200.0, "us", "<= 1.2 ms"),
+    ]
+
+
+def transport_targets(rows: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+    """Issue 12's targets, each judged on figures of this run (its baseline: the Zenoh round trip measured
+    beside them). ``met`` is None where a figure is missing (a row that measured nothing). The 1 kHz
+    targets on the direct row and, where measured, on ``loop_latency_1khz_recorder_can`` (the issue's
+    case: the recorder and the bridge running too); the 100 Hz pair also against ``zenoh_rtt_inline``."""
+    rtt = rows["zenoh_rtt"]["p50_us"]
+    direct, on_sensor = rows["loop_latency_100hz"], rows["loop_latency_100hz_on_sensor"]
+    full = rows.get("loop_latency_1khz_recorder_can")
     inline = rows.get("zenoh_rtt_inline")
     stricter = [] if inline is None else [  # the same two targets against the round trip without thread hand-offs
         _target("100 Hz command path p50 (inline round trip)", direct.get("command_path_p50_us"),
@@ -409,14 +428,8 @@ def transport_targets(rows: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
         _target("100 Hz command path p99", direct.get("command_path_p99_us"), 1000.0, "us", "<= 1 ms"),
         _target("100 Hz on_sensor measurement age p50", on_sensor.get("measurement_age_p50_us"), rtt, "us",
                 "<= the Zenoh round trip p50"),
-        _target("1 kHz deadline misses", None if misses is None else 100.0 * misses / expected, 0.1, "%",
-                f"< 0.1 % of the {expected} samples", strict=True),
-        # of the commands the controller sent (its re-sends of a held torque for a late measurement
-        # included): the sampling grid's instants would count those re-sends as applied samples
-        _target("1 kHz commands not applied",
-                None if applied is None or not sent else max(0.0, 100.0 * (1 - applied / sent)), 0.1, "%",
-                f">= 99.9 % of the {sent if sent else 'unknown number of'} commands sent applied"),
-        _target("1 kHz sampling interval p99", khz.get("sampling_interval_p99_us"), 1200.0, "us", "<= 1.2 ms"),
+        *_khz_targets("1 kHz", rows["loop_latency_1khz"]),
+        *([] if full is None else _khz_targets("1 kHz with recorder and bridge", full)),
         *stricter,
     ]
 
@@ -446,7 +459,8 @@ def bench_transport(samples: int = 10_000, loop_duration_s: float = 3.0) -> dict
                 loop_latency(0.01, loop_duration_s, tmp, 200.0, sampling="on_sensor"),
                 loop_latency(0.01, loop_duration_s, tmp, 200.0, record=True),
                 loop_latency(0.01, loop_duration_s, tmp, 200.0, can="auto"),
-                loop_latency(0.001, loop_duration_s, tmp, 1000.0)]
+                loop_latency(0.001, loop_duration_s, tmp, 1000.0),
+                loop_latency(0.001, loop_duration_s, tmp, 1000.0, record=True, can="auto")]
     zr, ur = rows[0], rows[2]
     return {
         "benchmark": "transport",

@@ -15,7 +15,8 @@ def test_bench_transport_measures_every_row() -> None:
     assert {"zenoh_rtt", "udp_rtt", "loop_latency_100hz", "loop_latency_100hz_can", "loop_latency_1khz"} <= set(rows)
     for name in ("zenoh_rtt", "zenoh_rtt_inline", "udp_rtt"):
         assert rows[name]["n"] + rows[name]["lost"] == 1000 and 0 < rows[name]["p50_us"] <= rows[name]["p99_us"]
-    for name in ("loop_latency_100hz", "loop_latency_100hz_queue", "loop_latency_100hz_can", "loop_latency_1khz"):
+    for name in ("loop_latency_100hz", "loop_latency_100hz_queue", "loop_latency_100hz_can", "loop_latency_1khz",
+                 "loop_latency_1khz_recorder_can"):
         assert rows[name]["n"] > 0 and rows[name]["commands_applied"] > 0
     assert rows["loop_latency_100hz"]["delivery"] == "inline" and rows["loop_latency_100hz_queue"]["delivery"] == "queue"
     assert rows["loop_latency_100hz"]["bus"] is None and rows["loop_latency_100hz_can"]["bus"]
@@ -33,7 +34,8 @@ def test_bench_transport_measures_every_row() -> None:
     assert rows["loop_latency_100hz_on_sensor"]["measurement_age_p50_us"] > 0
     # issue 12's targets judged on this run's figures (met or not: behaviour, not speed)
     targets = {t["name"]: t for t in res["targets"]}
-    assert len(targets) == 8 and all(isinstance(t["met"], bool) for t in targets.values()), targets
+    assert rows["loop_latency_1khz_recorder_can"]["recorder"] and rows["loop_latency_1khz_recorder_can"]["bus"]
+    assert len(targets) == 11 and all(isinstance(t["met"], bool) for t in targets.values()), targets
     assert targets["100 Hz command path p50"]["limit"] == pytest.approx(1.5 * rows["zenoh_rtt"]["p50_us"])
     assert targets["100 Hz command path p50 (inline round trip)"]["limit"] == pytest.approx(
         1.5 * rows["zenoh_rtt_inline"]["p50_us"])

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 from harness.bench.transport import transport_targets
 
 
@@ -40,3 +42,15 @@ def test_the_inline_round_trip_adds_the_stricter_pair_of_targets() -> None:
     path, age = t["100 Hz command path p50 (inline round trip)"], t["100 Hz on_sensor measurement age p50 (inline round trip)"]
     assert path["limit"] == 285.0 and path["met"] is False  # 300 us > 1.5 x 190 (met against 1.5 x 250)
     assert age["limit"] == 190.0 and age["met"] is False and t["100 Hz on_sensor measurement age p50"]["met"] is True
+
+
+def test_the_full_1khz_row_is_judged_on_its_own() -> None:
+    r = rows()
+    r["loop_latency_1khz_recorder_can"] = {"duration_s": 3.0, "h_s": 0.001, "deadline_misses": 5,
+                                           "commands_applied": 3000, "commands_sent": 3000,
+                                           "sampling_interval_p99_us": 1250.0}
+    t = by_name(r)
+    assert t["1 kHz deadline misses"]["met"] is True and t["1 kHz sampling interval p99"]["met"] is True
+    full = "1 kHz with recorder and bridge"
+    assert t[f"{full} deadline misses"]["value"] == pytest.approx(100 * 5 / 3000) and t[f"{full} deadline misses"]["met"] is False
+    assert t[f"{full} sampling interval p99"]["met"] is False and t[f"{full} commands not applied"]["met"] is True
