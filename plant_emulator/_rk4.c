@@ -2,10 +2,11 @@
  *
  * plant_emulator/plant.py holds the reference (``Pioneer3DX._rk4_step``, ``Arm2._rk4_step``,
  * ``_Disturbance.pair``); this file repeats those expressions term for term, so that with IEEE
- * double arithmetic, no contraction into fused multiply-adds (built with -ffp-contract=off) and the
+ * double arithmetic, no contraction into fused multiply-adds (built with -ffp-contract=off), sin and
+ * cos called one by one (-fno-builtin-sin/cos: no merged sincos) and the
  * same libm (Python's math.sin/cos/tanh call it too) the results are bit for bit those of the
  * Python code: tests/unit/plant_emulator/test_plant_core.py checks it. It only speeds up ``advance``: one call
- * integrates all the substeps of an interval (the Python loop costs ~3.5 us per substep here).
+ * integrates all the substeps of an interval (the Python loop paid the interpreter per substep).
  *
  * Both functions take (params, terms, state..., tau0, tau1, t_start_s, h_s, n_sub) and return the
  * new state as a tuple of floats:

@@ -316,7 +316,9 @@ class BridgeNode(NodeBase):
             self._record("rx", rx.frame, rx.t_rx_ns, outcome, detail=detail)
 
     def _publish_sample(self, s: EncoderSample) -> None:
-        first_after_start = self.state == LifecycleState.ACTIVE and not self._t0_sent and not self.has_plant
+        # the first frame received at or after our t0 (one read while start was being taken is older)
+        first_after_start = (self.state == LifecycleState.ACTIVE and not self._t0_sent and not self.has_plant
+                             and self.t0_ns is not None and s.t_rx_ns >= self.t0_ns)
         self.last_sample = s
         t_sample = s.t_rx_ns
         if self.robot_clock is not None and s.robot_time_ns is not None:

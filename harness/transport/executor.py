@@ -94,6 +94,7 @@ class RealtimeExecutor:
         self.inline_deliveries = 0
         """Samples handed over on the transport's thread (``inline``), since construction."""
         self._node_lock = threading.Lock()  # held while node code runs, by whichever thread runs it
+        self._gate = threading.Lock()  # inline deliveries decide (inline or queued) one at a time
         self._running = False
         self._inline_error: BaseException | None = None
         self.on_stop: Callable[[], None] | None = None
@@ -119,8 +120,17 @@ class RealtimeExecutor:
     def deliver(self, handler: SampleHandler, sample: Sample) -> None:
         """Queue a sample for ``handler`` (thread-safe: deque append, one byte to the pipe), or with
         ``inline`` hand it over at once when the executor is idle (class docstring)."""
-        if self.inline and self._running and not self._inbox and self._deliver_inline(handler, sample):
+        if self.inline and self._running:
+            with self._gate:  # the decision in arrival order: a sample queued first is handed over first
+                take = not self._inbox and self._node_lock.acquire(blocking=False)
+                if not take:
+                    self._enqueue(handler, sample)
+                    return
+            self._deliver_inline(handler, sample)
             return
+        self._enqueue(handler, sample)
+
+    def _enqueue(self, handler: SampleHandler, sample: Sample) -> None:
         if len(self._inbox) >= self.MAX_PENDING:
             try:
                 lost_handler, _ = self._inbox.popleft()
@@ -130,15 +140,11 @@ class RealtimeExecutor:
         self._inbox.append((handler, sample))
         self._wake()
 
-    def _deliver_inline(self, handler: SampleHandler, sample: Sample) -> bool:
-        """Run ``handler([sample])`` here if the node lock is free and nothing is queued; False: queue it."""
-        if not self._node_lock.acquire(blocking=False):
-            return False
+    def _deliver_inline(self, handler: SampleHandler, sample: Sample) -> None:
+        """Run ``handler([sample])`` here; the caller took the node lock (released here)."""
         try:
-            if self._inbox or not self._running:  # queued meanwhile (keep the order) or stopping
-                return False
-            if self._stop_requested or self._inline_error is not None:
-                return True  # as a queued sample: not handed over once a stop was asked for
+            if not self._running or self._stop_requested or self._inline_error is not None:
+                return  # stopping or failed: as a queued sample, never handed over
             heap = self._heap
             first = heap[0][0] if heap else None
             self.inline_deliveries += 1
@@ -147,10 +153,9 @@ class RealtimeExecutor:
             except BaseException as exc:  # raised by the executor thread (``_loop``)
                 self._inline_error = exc
                 self._wake()
-                return True
+                return
             if heap and (first is None or heap[0][0] < first):
                 self._wake()  # an earlier timer than the one the executor sleeps towards
-            return True
         finally:
             self._node_lock.release()
 
@@ -211,25 +216,39 @@ class RealtimeExecutor:
         self._running = True
         while not self._stop_requested:
             with lock:  # node code runs on this thread now: no inline delivery meanwhile
-                if self._inline_error is not None:
-                    raise self._inline_error
-                self._drain()
-                while heap and not self._stop_requested:
-                    now = clock.now_ns()
-                    if heap[0][0] > now:
-                        break
-                    timer = heapq.heappop(heap)[2]
-                    if not timer.cancelled:
-                        timer.fn(now)
-                if self._stop_requested:
-                    break
-                timeout = self.MAX_SLEEP_S
-                if heap:
-                    timeout = min(timeout, max(0.0, (heap[0][0] - clock.now_ns()) / 1e9))
-                if self._inbox:
+                try:
+                    timeout = self._turn(clock, heap)
+                except BaseException:
+                    self._running = False  # failed: nothing more is handed over inline before on_stop
+                    raise
+                if timeout is None:
                     continue
             if timeout > 0.0:
                 select.select([self._rfd], [], [], timeout)
+        if self._inline_error is not None:  # failed inline, then a stop came before this thread woke
+            raise self._inline_error
+
+    def _turn(self, clock: Clock, heap: list[tuple[int, int, Timer]]) -> float | None:
+        """One pass of the loop, under the node lock: queued samples, then due timers. Returns the time
+        to sleep (s; 0.0 when a stop was requested) or None to go round again at once (more queued)."""
+        if self._inline_error is not None:
+            raise self._inline_error
+        self._drain()
+        while heap and not self._stop_requested:
+            now = clock.now_ns()
+            if heap[0][0] > now:
+                break
+            timer = heapq.heappop(heap)[2]
+            if not timer.cancelled:
+                timer.fn(now)
+        if self._stop_requested:
+            return 0.0
+        if self._inbox:
+            return None
+        timeout = self.MAX_SLEEP_S
+        if heap:
+            timeout = min(timeout, max(0.0, (heap[0][0] - clock.now_ns()) / 1e9))
+        return timeout
 
     def _finish(self) -> None:
         if self._stopped:
@@ -321,30 +340,6 @@ class SimExecutor:
         self.error: BaseException | None = None
         self._stopped = False
         self._stop_requested = False
-
-    def _deliver_inline(self, handler: SampleHandler, sample: Sample) -> bool:
-        """Run ``handler([sample])`` here if the node lock is free and nothing is queued; False: queue it."""
-        if not self._node_lock.acquire(blocking=False):
-            return False
-        try:
-            if self._inbox or not self._running:  # queued meanwhile (keep the order) or stopping
-                return False
-            if self._stop_requested or self._inline_error is not None:
-                return True  # as a queued sample: not handed over once a stop was asked for
-            heap = self._heap
-            first = heap[0][0] if heap else None
-            self.inline_deliveries += 1
-            try:
-                handler([sample])
-            except BaseException as exc:  # raised by the executor thread (``_loop``)
-                self._inline_error = exc
-                self._wake()
-                return True
-            if heap and (first is None or heap[0][0] < first):
-                self._wake()  # an earlier timer than the one the executor sleeps towards
-            return True
-        finally:
-            self._node_lock.release()
 
     def overflowed(self, handler: SampleHandler) -> int:
         """Deliveries are never queued in simulated time: nothing overflows."""

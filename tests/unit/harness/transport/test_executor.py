@@ -266,3 +266,51 @@ def test_a_timer_an_inline_handler_schedules_wakes_the_sleeping_executor() -> No
     assert fired.wait(30.0)  # without the wake it would fire after the 120 s sleep
     ex.request_stop()
     loop.join(10.0)
+
+
+def test_an_inline_error_followed_at_once_by_a_stop_is_still_raised() -> None:
+    """The handler asks for a stop, then fails: run() raises its error (as on the executor thread)."""
+    ex = RealtimeExecutor(inline=True)
+    raised: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            ex.run()
+        except TransportError as exc:
+            raised.append(exc)
+
+    looping = threading.Event()
+    ex.call_at(ex.clock.now_ns(), lambda t: looping.set())
+    loop = threading.Thread(target=run, daemon=True)
+    loop.start()
+    assert looping.wait(10.0)
+
+    def stop_then_fail(samples: list[Sample]) -> None:
+        ex.request_stop()
+        raise TransportError("failed after asking for a stop")
+
+    ex.deliver(stop_then_fail, Sample("k", b"x", 0))
+    loop.join(10.0)
+    assert [str(e) for e in raised] == ["failed after asking for a stop"] and ex.error is raised[0]
+
+
+def test_after_a_timer_failed_nothing_is_handed_over_inline_before_on_stop() -> None:
+    ran: list[str] = []
+
+    class Probe(RealtimeExecutor):
+        def _finish(self) -> None:  # the window between the failure and on_stop: a sample arrives
+            feeder = threading.Thread(target=lambda: self.deliver(lambda s: ran.append("handler"), Sample("k", b"x", 0)))
+            feeder.start()
+            feeder.join(10.0)
+            super()._finish()
+
+    ex = Probe(inline=True)
+    ex.on_stop = lambda: ran.append("on_stop")
+
+    def boom(t: int) -> None:
+        raise TransportError("timer failed")
+
+    ex.call_at(ex.clock.now_ns(), boom)
+    with pytest.raises(TransportError, match="timer failed"):
+        ex.run()
+    assert ran == ["on_stop"]
