@@ -20,19 +20,26 @@ Core. ``plant_emulator/_rk4.c`` repeats ``_rk4_step`` and ``_Disturbance.pair`` 
 (an optional extension, built by ``pip install`` where a C compiler is found): one call integrates
 every substep of an ``advance``, with results bit for bit those of the Python code (same operations
 in the same order, no fused multiply-adds, the same libm; tests/unit/plant_emulator/test_plant_core.py). A plant
-uses it when it is built, the Python code otherwise; ``TARC_HIL_PLANT_CORE=python`` (or ``c``)
-chooses at construction (``PLANT_CORE_ENV``, ``Plant.core`` says which one a plant runs).
+uses it when it is built and agrees with the Python code bit for bit (checked once per process,
+``_native_agrees``), the Python code otherwise; ``core=`` or ``TARC_HIL_PLANT_CORE=python`` (or
+``c``) chooses at construction (``PLANT_CORE_ENV``; ``Plant.core`` says which one a plant runs). A
+source checkout ahead of the installed package on sys.path uses the installed package's build.
 
 No I/O, no clocks: time only moves by ``advance``.
 """
 
 from __future__ import annotations
 
+import importlib.machinery
+import importlib.util
 import math
 import os
 import struct
+import sys
 from array import array
 from dataclasses import dataclass
+from pathlib import Path
+from types import ModuleType
 from typing import Protocol, Sequence
 
 import numpy as np
@@ -45,27 +52,86 @@ FloatArray = NDArray[np.float64]
 
 _TWO_PI = 2.0 * math.pi
 
+def _native_from_path(paths: Sequence[str], here: Path) -> ModuleType | None:
+    """The build of ``plant_emulator._rk4`` in another ``plant_emulator`` directory on ``paths``: a
+    source checkout ahead of the installed package on sys.path (``python -m`` or the test suite run
+    from the repository) has no build of its own, the installed package has one."""
+    for entry in paths:
+        d = (Path(entry) if entry else Path.cwd()) / "plant_emulator"
+        try:
+            if not d.is_dir() or d.resolve() == here:
+                continue
+        except OSError:
+            continue
+        for suffix in importlib.machinery.EXTENSION_SUFFIXES:
+            f = d / f"_rk4{suffix}"
+            spec = importlib.util.spec_from_file_location("plant_emulator._rk4", f) if f.is_file() else None
+            if spec is not None and spec.loader is not None:
+                mod = importlib.util.module_from_spec(spec)
+                try:
+                    spec.loader.exec_module(mod)
+                except ImportError:
+                    continue
+                return mod
+    return None
+
+
 try:
     import plant_emulator._rk4 as _native
-except ImportError:  # not built (no C compiler at install): the Python substeps
-    _native = None
+except ImportError:  # not built here (no C compiler at install, or a source checkout): look further
+    _native = _native_from_path(sys.path, Path(__file__).resolve().parent)
 
 PLANT_CORE_ENV = "TARC_HIL_PLANT_CORE"
 PLANT_CORES = ("c", "python")
+_native_verdict: bool | None = None
+"""Whether the C core agrees with the Python substeps bit for bit (``_native_agrees``; None: not checked)."""
+
+
+def _native_agrees() -> bool:
+    """Run both cores on the same random holds, both plants, default configs: identical states?
+
+    Checked once per process before the C core is first used, so a build that does not match this
+    Python code (a stale build of an older _rk4.c, another compiler or libm) is never used."""
+    global _native_verdict
+    if _native_verdict is None:
+        rng = np.random.default_rng(20261224)
+        same = True
+        for make in (lambda: Pioneer3DX(Pioneer3DXConfig(), core="python"), lambda: Arm2(Arm2Config(), core="python")):
+            ref, fast = make(), make()
+            fast.core = "c"  # both built the Python way; this one integrates in C from here
+            for p in (ref, fast):
+                p.reset(seed=3, q0=[0.2, -0.3], qdot0=[1.0, -0.5])
+            for _ in range(40):
+                tau, dt = rng.uniform(-8.0, 8.0, 2), float(rng.choice([0.0005, 0.0013, 0.005, 0.01]))
+                ref.advance(tau, dt)
+                fast.advance(tau, dt)
+            a, b = ref.state, fast.state
+            same = same and a.t_s == b.t_s and a.pose == b.pose and all(
+                np.array_equal(x, y) for x, y in ((a.q, b.q), (a.qdot, b.qdot), (a.qddot, b.qddot)))
+        _native_verdict = same
+    return _native_verdict
 
 
 def plant_core(requested: str | None = None) -> str:
     """The RK4 core a plant built now runs: ``requested``, else $TARC_HIL_PLANT_CORE, else "c" where
-    the extension is built, "python" otherwise. Asking for "c" where it is not built is an error."""
+    the extension is built and agrees with the Python substeps (``_native_agrees``), "python"
+    otherwise. Asking for "c" where it is not built or does not agree is an error."""
     name = requested if requested is not None else os.environ.get(PLANT_CORE_ENV, "")
-    if name == "":
-        return "python" if _native is None else "c"
-    if name not in PLANT_CORES:
+    if name not in ("", *PLANT_CORES):
         raise ConfigError(PLANT_CORE_ENV, name, f"must be one of {PLANT_CORES} (or unset: c where built)")
-    if name == "c" and _native is None:
-        raise ConfigError(PLANT_CORE_ENV, name, "the C core plant_emulator._rk4 is not built (no C compiler at "
-                          "install?): unset it or use python")
-    return name
+    if name == "python":
+        return name
+    if _native is None:
+        if name == "c":
+            raise ConfigError(PLANT_CORE_ENV, name, "the C core plant_emulator._rk4 is not built (no C compiler at "
+                              "install?): unset it or use python")
+        return "python"
+    if not _native_agrees():
+        if name == "c":
+            raise ConfigError(PLANT_CORE_ENV, name, f"the C core {_native.__file__} does not give the Python "
+                              "substeps' results bit for bit (a stale or foreign build): reinstall, or use python")
+        return "python"
+    return "c"
 
 __all__ = [
     "Arm2",
@@ -167,7 +233,7 @@ class _TwoAxisPlant:
     kind: str = ""
 
     def __init__(self, friction: FrictionConfig, disturbance: DisturbanceConfig, torque_limit_nm: float,
-                 ticks_per_rev: int, substep_s: float) -> None:
+                 ticks_per_rev: int, substep_s: float, core: str | None = None) -> None:
         self._bv = float(friction.viscous_nms_per_rad)
         self._bc = float(friction.coulomb_nm)
         self._inv_eps = 1.0 / float(friction.smoothing_rad_s)
@@ -185,7 +251,7 @@ class _TwoAxisPlant:
         self._tau1 = 0.0
         self._sat = (False, False)
         self._dist = _Disturbance(disturbance, 2, 0)
-        self.core = plant_core()
+        self.core = plant_core(core)
         """The RK4 core this plant runs: "c" (plant_emulator._rk4) or "python" (module docstring)."""
 
     # ---- inputs --------------------------------------------------------------------------
@@ -402,11 +468,11 @@ class Pioneer3DX(_TwoAxisPlant):
 
     kind = "pioneer3dx"
 
-    def __init__(self, config: Pioneer3DXConfig) -> None:
+    def __init__(self, config: Pioneer3DXConfig, *, core: str | None = None) -> None:
         if not isinstance(config, Pioneer3DXConfig):
             raise ConfigError("config", type(config).__name__, "Pioneer3DX needs a Pioneer3DXConfig")
         super().__init__(config.friction, config.disturbance, config.torque_limit_nm, config.ticks_per_rev,
-                         config.substep_s)
+                         config.substep_s, core)
         self.config = config
         R = config.wheel_radius_m
         L = config.half_track_m
@@ -558,11 +624,11 @@ class Arm2(_TwoAxisPlant):
 
     kind = "arm2"
 
-    def __init__(self, config: Arm2Config) -> None:
+    def __init__(self, config: Arm2Config, *, core: str | None = None) -> None:
         if not isinstance(config, Arm2Config):
             raise ConfigError("config", type(config).__name__, "Arm2 needs an Arm2Config")
         super().__init__(config.friction, config.disturbance, config.torque_limit_nm, config.ticks_per_rev,
-                         config.substep_s)
+                         config.substep_s, core)
         self.config = config
         self._set_params(with_payload=True)
         self.reset()

@@ -1,12 +1,19 @@
 """The orchestrator's collector: every message on hil/<rig>/**, kept raw, decoded off the hot path.
 
-The transport callback only appends (key, bytes, receive time) to a deque; ``drain()`` (on the
-orchestrator's thread) decodes what arrived against the topic registry, counts what does not
-decode, tracks each node's last heartbeat and the liveliness tokens. It is a ``MessageSource``.
+The transport callback only appends (key, bytes, receive time) to a deque and notes a node's
+heartbeat (its NodeStats' receive time); ``drain()`` (on the orchestrator's thread) decodes what
+arrived against the topic registry, counts what does not decode and tracks the liveliness tokens.
+It is a ``MessageSource``.
+
+``drain(budget_s)`` stops decoding once that much wall time is spent (the rest waits in the deque
+for the next call): when messages arrive faster than the orchestrator decodes them (a 1 kHz loop
+on a loaded two-core host), supervision still runs every tick — the run stops on time and its
+nodes' heartbeats are judged on their receipt, not on how far decoding has got.
 """
 
 from __future__ import annotations
 
+import time
 from collections import deque
 from typing import Iterable, Mapping
 
@@ -30,13 +37,28 @@ class Collector:
         self.heartbeat_ns: dict[str, int] = {}
         self.alive: dict[str, bool] = {}
         self.ready_ns: dict[str, int] = {}
+        self._stats_prefix = key(rig, STATS.name.split("/")[0]) + "/"  # hil/<rig>/stats/
         self._handles = [
-            transport.subscribe(key(rig, "**"), self._raw.append),
+            transport.subscribe(key(rig, "**"), self._on_sample),
             transport.watch_tokens(key(rig, f"{ALIVE}/*"), lambda k, up, t: self._tokens.append((k, up, t))),
         ]
 
-    def drain(self) -> list[Received]:
-        """Decode everything received so far; returns the newly decoded messages."""
+    def _on_sample(self, s: Sample) -> None:
+        """The transport's thread: keep the sample; a NodeStats is a heartbeat of its node from now."""
+        self._raw.append(s)
+        if s.key.startswith(self._stats_prefix):
+            self.heartbeat_ns[s.key[len(self._stats_prefix):]] = s.t_recv_ns
+
+    @property
+    def backlog(self) -> int:
+        """Samples received and not decoded yet."""
+        return len(self._raw)
+
+    def drain(self, budget_s: float | None = None) -> list[Received]:
+        """Decode what was received so far — all of it, or until ``budget_s`` of wall time is spent
+        (the rest on the next call); returns the newly decoded messages."""
+        deadline = None if budget_s is None else time.monotonic() + budget_s
+        done = 0
         while self._tokens:
             k, up, t_ns = self._tokens.popleft()
             node = k.rsplit("/", 1)[-1]
@@ -45,14 +67,15 @@ class Collector:
                 self.ready_ns[node] = t_ns
         new: list[Received] = []
         while self._raw:
+            if deadline is not None and done and done % 64 == 0 and time.monotonic() > deadline:
+                break
+            done += 1
             s = self._raw.popleft()
             stream = stream_of(s.key, self.rig)
             topic = topic_of_stream(stream)
             if topic is None:
                 self.ignored[stream] = self.ignored.get(stream, 0) + 1
                 continue
-            if topic is STATS:
-                self.heartbeat_ns[stream[len("stats/"):]] = s.t_recv_ns
             try:
                 msg = decode(topic.model, s.payload)
             except MessageRejected:

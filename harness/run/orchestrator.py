@@ -77,6 +77,8 @@ from harness.wire.plan import RunPlan
 from harness.wire.topics import EVENTS, Qos, alive_key, key
 
 SUPERVISION_PERIOD_S = 0.02
+DRAIN_BUDGET_S = 0.05
+"""Wall time a supervision tick spends decoding at most (``Collector.drain``): the rest waits for the next."""
 TOKEN_LOSS_GRACE_NS = 300_000_000
 """A spawned node whose token vanished is failed for that only if its process has not exited within this."""
 
@@ -257,7 +259,7 @@ class Orchestrator:
 
     def _tick(self) -> None:
         assert self.collector is not None
-        new = self.collector.drain()
+        new = self.collector.drain(DRAIN_BUDGET_S)  # bounded: supervision runs even when decoding lags
         self.live.feed(new)
         if self.t_start_ns is not None:
             reason = self.watch.feed(new)
@@ -434,13 +436,13 @@ class Orchestrator:
         procs = [p for n, p in self.procs.items() if n != Role.RECORDER]
         deadline = time.monotonic() + grace
         while time.monotonic() < deadline and any(p.exit_code() is None for p in procs):
-            col.drain()
+            col.drain(DRAIN_BUDGET_S)
             time.sleep(SUPERVISION_PERIOD_S)
         stop_processes(procs, grace)
         stop_processes(self.burners, grace)
         deadline = time.monotonic() + grace
         while self.external and time.monotonic() < deadline:
-            col.drain()
+            col.drain(DRAIN_BUDGET_S)
             if all(n in col.final_stats_nodes() or n in self.failed_nodes for n in self.external):
                 break
             time.sleep(SUPERVISION_PERIOD_S)

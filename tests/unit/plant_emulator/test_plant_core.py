@@ -74,3 +74,48 @@ def test_core_choice(monkeypatch: pytest.MonkeyPatch) -> None:
         Arm2(Arm2Config())
     monkeypatch.delenv(PLANT_CORE_ENV)
     assert Pioneer3DX(Pioneer3DXConfig(friction=FrictionConfig())).core == "python"  # not built: Python substeps
+
+
+@built
+def test_a_source_checkout_without_a_build_finds_the_installed_one(tmp_path: pytest.TempPathFactory) -> None:
+    """python -m from the repository puts the checkout first on sys.path: its plant_emulator has no
+    build, the installed package's has; that one is found (and a directory without one is passed by)."""
+    import shutil
+    from pathlib import Path
+
+    installed = tmp_path / "site" / "plant_emulator"  # type: ignore[operator]
+    installed.mkdir(parents=True)
+    shutil.copy(plant_mod._native.__file__, installed / Path(plant_mod._native.__file__).name)
+    empty = tmp_path / "checkout"  # type: ignore[operator]
+    (empty / "plant_emulator").mkdir(parents=True)
+    here = (empty / "plant_emulator").resolve()
+    mod = plant_mod._native_from_path([str(empty), str(tmp_path / "nowhere"), str(installed.parent)], here)  # type: ignore[operator]
+    assert mod is not None and Path(mod.__file__).parent == installed
+    assert mod.pioneer_advance is not None
+    assert plant_mod._native_from_path([str(empty)], here) is None
+
+
+@built
+def test_a_build_that_disagrees_with_the_python_substeps_is_not_used(monkeypatch: pytest.MonkeyPatch) -> None:
+    real = plant_mod._native
+
+    class Stale:  # an older build: its results differ in the last bit
+        __file__ = "/stale/_rk4.so"
+
+        @staticmethod
+        def pioneer_advance(*args: object) -> tuple[float, ...]:
+            out = real.pioneer_advance(*args)
+            return (np.nextafter(out[0], np.inf), *out[1:])
+
+        arm2_advance = staticmethod(real.arm2_advance)
+
+    monkeypatch.setattr(plant_mod, "_native", Stale)
+    monkeypatch.setattr(plant_mod, "_native_verdict", None)
+    monkeypatch.delenv(PLANT_CORE_ENV, raising=False)
+    assert plant_core() == "python" and plant_mod._native_verdict is False
+    assert Pioneer3DX(Pioneer3DXConfig()).core == "python"
+    with pytest.raises(ConfigError, match="does not give the Python substeps' results bit for bit"):
+        plant_core("c")
+    monkeypatch.setattr(plant_mod, "_native", real)
+    monkeypatch.setattr(plant_mod, "_native_verdict", None)
+    assert plant_core() == "c" and plant_mod._native_verdict is True
