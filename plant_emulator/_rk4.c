@@ -62,6 +62,19 @@ static int read_doubles(PyObject *const *args, Py_ssize_t n, double *out) {
     return 0;
 }
 
+/* (params, terms, n_doubles floats, n_sub): the arguments both functions take. */
+static int read_args(const char *name, PyObject *const *args, Py_ssize_t nargs, Py_ssize_t n_params,
+                     Py_ssize_t n_doubles, const double **p, Disturbance *d, double *v, long *n_sub) {
+    if (nargs != n_doubles + 3) {
+        PyErr_Format(PyExc_TypeError, "%s takes %zd arguments, got %zd", name, n_doubles + 3, nargs);
+        return -1;
+    }
+    if (read_buffers(args[0], n_params, args[1], p, d) < 0 || read_doubles(args + 2, n_doubles, v) < 0) return -1;
+    *n_sub = PyLong_AsLong(args[nargs - 1]);
+    if (*n_sub == -1 && PyErr_Occurred()) return -1;
+    return 0;
+}
+
 /* ------------------------------------------------------------------ Pioneer-3 DX */
 /* params: mi11, mi12, mi22, cV, kphi, kv, bv, bc, inv_eps */
 enum { P_MI11, P_MI12, P_MI22, P_CV, P_KPHI, P_KV, P_BV, P_BC, P_IE, P_PIONEER };
@@ -77,22 +90,25 @@ static inline void pioneer_acc(const double *p, double wR, double wL, double tR,
     *aL = p[P_MI12] * rR + p[P_MI22] * rL;
 }
 
+/* One RK4 stage at (wR, wL, phi = f): the accelerations and the pose rates (the Python stage's lines). */
+static inline void pioneer_stage(const double *p, double wR, double wL, double f, double tR, double tL, double dR,
+                                 double dL, double *aR, double *aL, double *pd, double *xd, double *yd) {
+    pioneer_acc(p, wR, wL, tR, tL, dR, dL, aR, aL);
+    *pd = p[P_KPHI] * (wR - wL);
+    double v = p[P_KV] * (wR + wL);
+    *xd = v * cos(f);
+    *yd = v * sin(f);
+}
+
 static PyObject *pioneer_advance(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     /* params, terms, q0, q1, w0, w1, x, y, phi, tR, tL, t_start_s, h_s, n_sub */
-    if (nargs != 14) {
-        PyErr_Format(PyExc_TypeError, "pioneer_advance takes 14 arguments, got %zd", nargs);
-        return NULL;
-    }
     const double *p;
     Disturbance dist;
-    if (read_buffers(args[0], P_PIONEER, args[1], &p, &dist) < 0) return NULL;
     double v[11];
-    if (read_doubles(args + 2, 11, v) < 0) return NULL;
-    long n_sub = PyLong_AsLong(args[13]);
-    if (n_sub == -1 && PyErr_Occurred()) return NULL;
+    long n_sub;
+    if (read_args("pioneer_advance", args, nargs, P_PIONEER, 11, &p, &dist, v, &n_sub) < 0) return NULL;
     double q0 = v[0], q1 = v[1], wR = v[2], wL = v[3], x = v[4], y = v[5], phi = v[6];
     double tR = v[7], tL = v[8], t_start = v[9], h = v[10];
-    double kphi = p[P_KPHI], kv = p[P_KV];
     for (long k = 0; k < n_sub; k++) {
         double t_s = t_start + (double)k * h;
         double hh = 0.5 * h;
@@ -100,40 +116,14 @@ static PyObject *pioneer_advance(PyObject *self, PyObject *const *args, Py_ssize
         dist_pair(&dist, t_s, &d0R, &d0L);
         dist_pair(&dist, t_s + hh, &dmR, &dmL);
         dist_pair(&dist, t_s + h, &d1R, &d1L);
-        double a1R, a1L, a2R, a2L, a3R, a3L, a4R, a4L;
-        /* stage 1 */
-        pioneer_acc(p, wR, wL, tR, tL, d0R, d0L, &a1R, &a1L);
-        double p1 = kphi * (wR - wL);
-        double v1 = kv * (wR + wL);
-        double x1 = v1 * cos(phi);
-        double y1 = v1 * sin(phi);
-        /* stage 2 */
-        double w2R = wR + hh * a1R;
-        double w2L = wL + hh * a1L;
-        double f2 = phi + hh * p1;
-        pioneer_acc(p, w2R, w2L, tR, tL, dmR, dmL, &a2R, &a2L);
-        double p2 = kphi * (w2R - w2L);
-        double v2 = kv * (w2R + w2L);
-        double x2 = v2 * cos(f2);
-        double y2 = v2 * sin(f2);
-        /* stage 3 */
-        double w3R = wR + hh * a2R;
-        double w3L = wL + hh * a2L;
-        double f3 = phi + hh * p2;
-        pioneer_acc(p, w3R, w3L, tR, tL, dmR, dmL, &a3R, &a3L);
-        double p3 = kphi * (w3R - w3L);
-        double v3 = kv * (w3R + w3L);
-        double x3 = v3 * cos(f3);
-        double y3 = v3 * sin(f3);
-        /* stage 4 */
-        double w4R = wR + h * a3R;
-        double w4L = wL + h * a3L;
-        double f4 = phi + h * p3;
-        pioneer_acc(p, w4R, w4L, tR, tL, d1R, d1L, &a4R, &a4L);
-        double p4 = kphi * (w4R - w4L);
-        double v4 = kv * (w4R + w4L);
-        double x4 = v4 * cos(f4);
-        double y4 = v4 * sin(f4);
+        double a1R, a1L, p1, x1, y1, a2R, a2L, p2, x2, y2, a3R, a3L, p3, x3, y3, a4R, a4L, p4, x4, y4;
+        pioneer_stage(p, wR, wL, phi, tR, tL, d0R, d0L, &a1R, &a1L, &p1, &x1, &y1);
+        double w2R = wR + hh * a1R, w2L = wL + hh * a1L;
+        pioneer_stage(p, w2R, w2L, phi + hh * p1, tR, tL, dmR, dmL, &a2R, &a2L, &p2, &x2, &y2);
+        double w3R = wR + hh * a2R, w3L = wL + hh * a2L;
+        pioneer_stage(p, w3R, w3L, phi + hh * p2, tR, tL, dmR, dmL, &a3R, &a3L, &p3, &x3, &y3);
+        double w4R = wR + h * a3R, w4L = wL + h * a3L;
+        pioneer_stage(p, w4R, w4L, phi + h * p3, tR, tL, d1R, d1L, &a4R, &a4L, &p4, &x4, &y4);
         double h6 = h / 6.0;
         q0 = q0 + h6 * (wR + 2.0 * (w2R + w3R) + w4R);
         q1 = q1 + h6 * (wL + 2.0 * (w2L + w3L) + w4L);
@@ -175,17 +165,11 @@ static inline void arm_acc(const double *p, double q1, double q2, double w1, dou
 
 static PyObject *arm2_advance(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     /* params, terms, q0, q1, w0, w1, t1, t2, t_start_s, h_s, n_sub */
-    if (nargs != 11) {
-        PyErr_Format(PyExc_TypeError, "arm2_advance takes 11 arguments, got %zd", nargs);
-        return NULL;
-    }
     const double *p;
     Disturbance dist;
-    if (read_buffers(args[0], P_ARM, args[1], &p, &dist) < 0) return NULL;
     double v[8];
-    if (read_doubles(args + 2, 8, v) < 0) return NULL;
-    long n_sub = PyLong_AsLong(args[10]);
-    if (n_sub == -1 && PyErr_Occurred()) return NULL;
+    long n_sub;
+    if (read_args("arm2_advance", args, nargs, P_ARM, 8, &p, &dist, v, &n_sub) < 0) return NULL;
     double q1 = v[0], q2 = v[1], w1 = v[2], w2 = v[3], t1 = v[4], t2 = v[5], t_start = v[6], h = v[7];
     for (long k = 0; k < n_sub; k++) {
         double t_s = t_start + (double)k * h;

@@ -138,6 +138,24 @@ def _start(ex: RealtimeExecutor) -> threading.Thread:
     return t
 
 
+def _start_catching(ex: RealtimeExecutor) -> tuple[threading.Thread, list[BaseException]]:
+    """``_start``, keeping the TransportError ``run`` raises (the list fills when it does)."""
+    raised: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            ex.run()
+        except TransportError as exc:
+            raised.append(exc)
+
+    looping = threading.Event()
+    ex.call_at(ex.clock.now_ns(), lambda t: looping.set())
+    loop = threading.Thread(target=run, daemon=True)
+    loop.start()
+    assert looping.wait(10.0)
+    return loop, raised
+
+
 def test_inline_delivery_runs_on_the_callers_thread_when_idle() -> None:
     ex = RealtimeExecutor(inline=True)
     ex.deliver(lambda s: None, Sample("k", b"before", 0))  # before run: queued, not inline
@@ -228,19 +246,7 @@ def test_an_error_in_an_inline_handler_is_raised_by_run_after_on_stop() -> None:
     ex = RealtimeExecutor(inline=True)
     seen: list[BaseException | None] = []
     ex.on_stop = lambda: seen.append(ex.error)
-    raised: list[BaseException] = []
-
-    def run() -> None:
-        try:
-            ex.run()
-        except TransportError as exc:
-            raised.append(exc)
-
-    looping = threading.Event()
-    ex.call_at(ex.clock.now_ns(), lambda t: looping.set())
-    loop = threading.Thread(target=run, daemon=True)
-    loop.start()
-    assert looping.wait(10.0)
+    loop, raised = _start_catching(ex)
 
     def bad(samples: list[Sample]) -> None:
         raise TransportError("inline boom")
@@ -271,19 +277,7 @@ def test_a_timer_an_inline_handler_schedules_wakes_the_sleeping_executor() -> No
 def test_an_inline_error_followed_at_once_by_a_stop_is_still_raised() -> None:
     """The handler asks for a stop, then fails: run() raises its error (as on the executor thread)."""
     ex = RealtimeExecutor(inline=True)
-    raised: list[BaseException] = []
-
-    def run() -> None:
-        try:
-            ex.run()
-        except TransportError as exc:
-            raised.append(exc)
-
-    looping = threading.Event()
-    ex.call_at(ex.clock.now_ns(), lambda t: looping.set())
-    loop = threading.Thread(target=run, daemon=True)
-    loop.start()
-    assert looping.wait(10.0)
+    loop, raised = _start_catching(ex)
 
     def stop_then_fail(samples: list[Sample]) -> None:
         ex.request_stop()
