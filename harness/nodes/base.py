@@ -255,10 +255,15 @@ class NodeBase:
             self.transport.probe(hears_key(self.rig, name)) for name in self.listeners()]
         poll: list[Periodic] = []
 
+        def done() -> bool:
+            for p in probes:  # their work is over: undeclared, not left until the session closes
+                p.close()
+            return True
+
         def attempt(now: int) -> bool:
             """True when done (announced, or nothing left to announce)."""
             if self.stop_cause is not None or self._deactivated:
-                return True
+                return done()
             unheard = [p.key for p in probes if not p.heard()]
             waiting = bool(unheard) and self.state == LifecycleState.CONFIGURED  # a start that came first ends it
             if waiting and now - first_ns < int(HEARD_WAIT_S * 1e9):
@@ -268,7 +273,7 @@ class NodeBase:
                 self.log.warning("%s: no subscriber of %s known after %g s; announcing readiness anyway", self.name,
                                  ", ".join(unheard), HEARD_WAIT_S)
             self._announce_ready()  # heard, waited long enough, or already started (a start came first)
-            return True
+            return done()
 
         def tick(now: int) -> None:
             if attempt(now) and poll:

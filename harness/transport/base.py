@@ -45,6 +45,10 @@ class Probe(Protocol):
         before that reaches nobody, so a node announces readiness only once it is heard."""
         ...
 
+    def close(self) -> None:
+        """Undeclare the probe (idempotent); ``heard()`` is then False."""
+        ...
+
 
 class Handle(Protocol):
     """A declared subscription or token; ``close()`` undeclares it (idempotent)."""

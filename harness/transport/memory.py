@@ -146,11 +146,15 @@ class _Probe:
     def __init__(self, transport: "MemoryTransport", key: str) -> None:
         self.transport = transport
         self.key = key
+        self.open = True
+
+    def close(self) -> None:
+        self.open = False
 
     def heard(self) -> bool:
         """Any open subscriber of another endpoint matching the key (the bus knows every subscription
         at once)."""
-        return any(sub.open and not sub.owner.closed and sub.owner is not self.transport and key_matches(sub.expr, self.key)
+        return self.open and any(sub.open and not sub.owner.closed and sub.owner is not self.transport and key_matches(sub.expr, self.key)
                    for sub in self.transport.bus._subs)
 
 

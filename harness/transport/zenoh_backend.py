@@ -217,13 +217,23 @@ class _Probe:
 
     def __init__(self, session: zenoh.Session, key: str) -> None:
         self.key = key
-        self._pub = session.declare_publisher(key, allowed_destination=zenoh.Locality.REMOTE)
+        self._pub: zenoh.Publisher | None = session.declare_publisher(key, allowed_destination=zenoh.Locality.REMOTE)
 
     def heard(self) -> bool:
+        if self._pub is None:
+            return False
         try:
             return bool(self._pub.matching_status.matching)
         except zenoh.ZError:
             return False
+
+    def close(self) -> None:
+        pub, self._pub = self._pub, None
+        if pub is not None:
+            try:
+                pub.undeclare()
+            except zenoh.ZError:  # the session closed first: undeclared with it
+                pass
 
 
 class _Handle:

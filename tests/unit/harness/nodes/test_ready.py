@@ -124,3 +124,22 @@ def test_a_stop_while_waiting_never_announces() -> None:
     r.node.request_stop("test")
     r.advance_s(HEARD_WAIT_S + 0.1)
     assert r.alive_ns == []
+
+
+def test_the_readiness_probes_are_closed_once_the_node_announced() -> None:
+    r = Rig(record=True)
+    made = []
+    probe = r.node.transport.probe
+
+    def spy(k: str):  # type: ignore[no-untyped-def]
+        made.append(probe(k))
+        return made[-1]
+
+    r.node.transport.probe = spy  # type: ignore[method-assign]
+    r.collector()
+    r.listener("recorder")
+    r.node.configure()
+    r.node.ready()
+    r.advance_s(0.0)
+    assert len(r.ready_events()) == 1 and len(made) == 2  # stats and the recorder's own key
+    assert all(not p.open for p in made)

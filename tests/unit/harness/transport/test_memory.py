@@ -70,3 +70,7 @@ def test_a_probe_is_heard_while_another_endpoints_subscriber_of_its_key_is_open(
     assert not probe.heard()
     b.subscribe("hil/r/events", lambda s: None)
     assert not probe.heard()  # another key
+    b.subscribe("hil/r/stats/*", lambda s: None)
+    assert probe.heard()
+    probe.close()
+    assert not probe.heard()  # closed: heard by nobody

@@ -173,6 +173,9 @@ def test_a_probe_of_a_fresh_session_is_heard_only_by_a_remote_subscriber_and_the
         node.publisher("hil/unit/stats/n", Qos.LIFECYCLE).put(b"heard")
         assert arrived.wait(5.0) and got == [b"heard"]
         assert not node.probe("hil/unit/nobody").heard()
+        probe.close()
+        probe.close()  # idempotent
+        assert not probe.heard()  # undeclared: its matching status is gone with it
     finally:
         if node is not None:
             node.close()
