@@ -363,6 +363,8 @@ def loop_latency(h_s: float, duration_s: float, tmp: Path, sensing_rate_hz: floa
                            "max_us": None if lat is None else lat.max * 1e6,
                            "deadline_misses": summary.deadline_misses, "commands_applied": summary.commands_applied,
                            "commands_sent": _sent(summary, "cmd/wheel_torque"),
+                           "commands_sampled": summary.commands_sampled,
+                           "commands_not_applied": summary.commands_not_applied,
                            "verdict": summary.verdict, "reasons": summary.reasons, "h_s": h_s, "duration_s": duration_s,
                            "sensing_rate_hz": sensing_rate_hz, "recorder": record, "sampling": sampling,
                            "delivery": delivery,
@@ -394,15 +396,19 @@ def _khz_targets(label: str, khz: dict[str, Any]) -> list[dict[str, Any]]:
     """The three 1 kHz targets on one 1 kHz row."""
     expected = round(khz["duration_s"] / khz["h_s"])
     misses = khz["deadline_misses"]
-    applied, sent = khz["commands_applied"], khz.get("commands_sent")
+    sampled, lost = khz.get("commands_sampled"), khz.get("commands_not_applied")
+    if sampled and lost is not None:
+        # of the commands the controller sampled in the window (its re-sends of a held torque for a late
+        # measurement included), the ones never applied: matched one by one (summary.json commands_*)
+        not_applied, rule = 100.0 * lost / sampled, f">= 99.9 % of the {sampled} commands sampled in the window applied"
+    else:  # counts only (an older row): applied in the window against all the controller sent
+        applied, sent = khz["commands_applied"], khz.get("commands_sent")
+        not_applied = None if applied is None or not sent else max(0.0, 100.0 * (1 - applied / sent))
+        rule = f">= 99.9 % of the {sent if sent else 'unknown number of'} commands sent applied"
     return [
         _target(f"{label} deadline misses", None if misses is None else 100.0 * misses / expected, 0.1, "%",
                 f"< 0.1 % of the {expected} samples", strict=True),
-        # of the commands the controller sent (its re-sends of a held torque for a late measurement
-        # included): the sampling grid's instants would count those re-sends as applied samples
-        _target(f"{label} commands not applied",
-                None if applied is None or not sent else max(0.0, 100.0 * (1 - applied / sent)), 0.1, "%",
-                f">= 99.9 % of the {sent if sent else 'unknown number of'} commands sent applied"),
+        _target(f"{label} commands not applied", not_applied, 0.1, "%", rule),
         _target(f"{label} sampling interval p99", khz.get("sampling_interval_p99_us"), 1200.0, "us", "<= 1.2 ms"),
     ]
 

@@ -14,7 +14,7 @@ import math
 from typing import Any, Literal, Mapping
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, Field
 
 from harness.evaluate.accounting import MessageCounts, message_accounting, rejections
 from harness.evaluate.can import NO_EMULATOR_NOTE, CanSummary, can_command_path, can_summary, no_emulator_reasons
@@ -28,7 +28,8 @@ from harness.evaluate.source import MessageSource
 from harness.evaluate.stall import StallReport, dropped_time_text, stall_report
 from harness.evaluate.stats import Percentiles
 from harness.evaluate.theory_check import TheoryCheck, theory_check, theory_reasons, theory_warnings
-from harness.evaluate.timing import deadline_misses, final_c_hat, loop_stages, node_counters, timing_metrics
+from harness.evaluate.timing import (commands_fate, deadline_misses, final_c_hat, loop_stages, node_counters,
+                                    timing_metrics)
 from harness.evaluate.tracking import NO_TRACKING, Tracking, tracking_metrics
 from harness.evaluate.verdict import non_finite_samples, verdict_reasons, watchdog_trips_in_window
 from harness.scenario import Scenario, build_reference
@@ -105,6 +106,10 @@ class RunSummary(BaseModel):
     final_c_hat: float | None = None
     node_counters: dict[str, dict[str, int]] = {}
     commands_applied: int
+    commands_sampled: int | None = Field(None, description="the controller's commands sampled in the run window "
+                                         "(``harness.evaluate.timing.commands_fate``)")
+    commands_not_applied: int | None = Field(None, description="of those, the ones the plant never applied (at any "
+                                             "time: one still on its way when the window closed is not counted)")
     watchdog_trips: int
     diverged: bool
     rms_tracking_error_rad: float | None
@@ -199,6 +204,8 @@ def summarize(source: MessageSource | RunData, scenario: Scenario | None = None,
     timing = timing_metrics(data, facts.t_start_ns, facts.t_stop_ns)
     applied = [m for m in data.of_type(CommandApplied) if in_window(m.t_sample_ns, facts.t_start_ns, facts.t_stop_ns)]
     commands_applied = len({m.seq for m in applied}) if facts.t_start_ns is not None else 0
+    real_robot = plan.can is not None and not plan.can.emulator  # a real robot: no plant/applied to match against
+    fate = None if real_robot else commands_fate(data, facts.t_start_ns, facts.t_stop_ns, plan.can is not None)
     if facts.t_start_ns is not None:
         t0, t0_source = time_origin(data, reference, facts.t_start_ns)
         tracking = run_tracking(scenario, data, t0, facts.t_stop_ns, reference)
@@ -213,7 +220,6 @@ def summarize(source: MessageSource | RunData, scenario: Scenario | None = None,
     stalls = stall_report(data, scenario, facts.t_start_ns, facts.t_stop_ns, facts.host)
     exact = check.timing.effective_delay_s if check is not None else None
     can = can_summary(data, plan)
-    real_robot = plan.can is not None and not plan.can.emulator
     if plan.can is not None:
         timing["command_path_s"] = can_command_path(data, facts.t_start_ns, facts.t_stop_ns)
     # a real robot has no plant/applied: that rule gives way to what the bus shows (no_emulator_reasons)
@@ -262,6 +268,7 @@ def summarize(source: MessageSource | RunData, scenario: Scenario | None = None,
         final_c_hat=c_hat,
         node_counters=node_counters(data),
         commands_applied=commands_applied,
+        commands_sampled=None if fate is None else fate[0], commands_not_applied=None if fate is None else fate[1],
         watchdog_trips=watchdog,
         diverged=tracking.diverged or non_finite > 0,
         rms_tracking_error_rad=tracking.rms_tracking_error_rad,

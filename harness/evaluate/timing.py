@@ -134,3 +134,27 @@ def final_c_hat(data: RunData) -> float | None:
 def node_counters(data: RunData) -> dict[str, dict[str, int]]:
     """Each node's last NodeStats counters (cumulative since the node started)."""
     return {n: dict(st.counters) for n, st in data.last_stats().items() if isinstance(st, NodeStats)}
+
+
+def commands_fate(data: RunData, t_start_ns: int | None, t_stop_ns: int | None,
+                  over_can: bool) -> tuple[int, int] | None:
+    """(sampled, not applied): the controller's TorqueCommands sampled in the run window (those the
+    collector or the recording holds) and how many of them no CommandApplied answers at any time —
+    a command sampled just before the window closes is applied just after it, and still counts as
+    applied. Matched by ``cmd_seq`` on a direct run; over CAN by ``meas_seq`` (the robot knows the
+    frame, not the controller's seq: a command counts as applied when the robot applied one
+    answering its measurement, as ``harness.evaluate.can.can_command_path`` matches them). None when
+    nothing was sampled in the window or the run never started."""
+    if t_start_ns is None:
+        return None
+    cmds = {c.seq: c for c in data.of_type(TorqueCommand) if in_window(c.t_sample_ns, t_start_ns, t_stop_ns)}
+    if not cmds:
+        return None
+    applied = data.of_type(CommandApplied)
+    if over_can:
+        answered = {a.meas_seq for a in applied}
+        missing = sum(1 for c in cmds.values() if c.meas_seq not in answered)
+    else:
+        done = {a.cmd_seq for a in applied}
+        missing = sum(1 for seq in cmds if seq not in done)
+    return len(cmds), missing

@@ -190,6 +190,8 @@ def summary_table(s: RunSummary) -> str:
         ["rms cross-track (m)", s.rms_cross_track_m],
         ["max cross-track (m)", s.max_cross_track_m],
         ["commands applied", s.commands_applied],
+        ["commands never applied", None if s.commands_not_applied is None
+         else f"{s.commands_not_applied} of {s.commands_sampled}"],
         ["deadline misses", s.deadline_misses],
         ["final c_hat", s.final_c_hat],
         ["watchdog trips (window)", s.watchdog_trips],

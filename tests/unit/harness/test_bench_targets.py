@@ -54,3 +54,14 @@ def test_the_full_1khz_row_is_judged_on_its_own() -> None:
     full = "1 kHz with recorder and bridge"
     assert t[f"{full} deadline misses"]["value"] == pytest.approx(100 * 5 / 3000) and t[f"{full} deadline misses"]["met"] is False
     assert t[f"{full} sampling interval p99"]["met"] is False and t[f"{full} commands not applied"]["met"] is True
+
+
+def test_commands_not_applied_are_matched_one_by_one_where_the_summary_has_them() -> None:
+    """summary.json's commands_sampled / commands_not_applied (each command sampled in the window,
+    applied at any time) replace the counts: a command still on its way when the window closed is
+    not a command lost, and the controller's commands after the window are not in the population."""
+    t = by_name(rows(commands_applied=3054, commands_sent=3058, commands_sampled=3055,
+                     commands_not_applied=1))["1 kHz commands not applied"]
+    assert t["value"] == pytest.approx(100 / 3055) and t["met"] is True and "3055 commands sampled" in t["rule"]
+    t = by_name(rows(commands_sampled=3000, commands_not_applied=4))["1 kHz commands not applied"]
+    assert t["met"] is False

@@ -556,3 +556,32 @@ def test_final_c_hat_is_the_last_telemetry_value() -> None:
     msgs = [("controller/telemetry", tel(0, 0.01)), ("controller/telemetry", tel(2, 0.5)), ("controller/telemetry", tel(1, 0.2))]
     assert final_c_hat(Collected(msgs)) == 0.5
     assert final_c_hat(Collected([])) is None
+
+
+def _command(seq: int, t_ns: int, meas_seq: int) -> TorqueCommand:
+    return TorqueCommand(seq=seq, t_sample_ns=t_ns, t_pub_ns=t_ns, tau_nm=[0.0, 0.0], meas_seq=meas_seq,
+                         meas_t_sample_ns=t_ns - MS)
+
+
+def test_each_command_sampled_in_the_window_is_matched_to_its_application() -> None:
+    from harness.evaluate.timing import commands_fate
+
+    stop = T0 + S
+    msgs = [("cmd/wheel_torque", _command(i, T0 + i * 10 * MS, 100 + i)) for i in range(101)]  # the last at stop
+    msgs.append(("cmd/wheel_torque", _command(101, stop + 3 * MS, 201)))  # after the window: not in the population
+    for i in range(101):
+        if i in (7, 50):
+            continue  # never applied
+        t_app = T0 + i * 10 * MS + 2 * MS  # the last one is applied 2 ms after the window closed
+        msgs.append(("plant/applied", CommandApplied(seq=i, t_sample_ns=t_app, t_pub_ns=t_app, cmd_seq=i,
+                                                     meas_seq=100 + i, meas_t_sample_ns=t_app - 3 * MS,
+                                                     cmd_t_pub_ns=t_app - 2 * MS)))
+    data = Collected(msgs)
+    assert commands_fate(data, T0, stop, over_can=False) == (101, 2)
+    # over CAN the robot's cmd_seq is a frame index: matched by the measurement answered
+    can = Collected([(s, m.model_copy(update={"cmd_seq": m.cmd_seq + 1000}) if isinstance(m, CommandApplied) else m)
+                     for s, m in msgs])
+    assert commands_fate(can, T0, stop, over_can=True) == (101, 2)
+    assert commands_fate(can, T0, stop, over_can=False) == (101, 101)  # frame indices match no seq
+    assert commands_fate(data, None, stop, over_can=False) is None
+    assert commands_fate(Collected([]), T0, stop, over_can=False) is None
