@@ -346,7 +346,11 @@ class _TwoAxisPlant:
 
     def measure(self) -> FloatArray:
         """Quantised positions floor(q·ticks/2π)·2π/ticks, rad (the encoder reading)."""
-        return self.measure_ticks().astype(float) * self._rad_per_tick
+        return self.ticks_to_rad(self.measure_ticks())
+
+    def ticks_to_rad(self, ticks: NDArray[np.int64]) -> FloatArray:
+        """Encoder counts as positions, rad (``measure`` of counts already read)."""
+        return ticks.astype(float) * self._rad_per_tick
 
     def _pose(self) -> tuple[float, float, float] | None:
         return None

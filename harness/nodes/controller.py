@@ -89,7 +89,7 @@ class ControllerNode(NodeBase):
         self.guard = SeqGuard()
         self.latest: WheelSensors | None = None
         self.latest_stages: tuple[int, int, int, int] | None = None  # seq, received, woken, decoded (ns)
-        self._prepared: tuple[int, WheelSensors, tuple[float, RefSample, np.ndarray]] | None = None  # _law_inputs
+        self._prepared: tuple[WheelSensors, tuple[float, RefSample, np.ndarray]] | None = None  # _law_inputs
         self.used_seq: int | None = None
         self.held: tuple[list[float], WheelSensors] | None = None
         self.last_tel: LawTelemetry | None = None
@@ -238,12 +238,12 @@ class ControllerNode(NodeBase):
         """(t_s, the reference at t_s, q) of measurement m for the law, computed once per measurement
         (a pure function of m after start: timer mode prepares it when m arrives)."""
         prepared = self._prepared
-        if prepared is not None and prepared[0] == m.seq and prepared[1] is m:
-            return prepared[2]
+        if prepared is not None and prepared[0] is m:
+            return prepared[1]
         assert self.t_start is not None
         t_s = (m.t_sample_ns + self.clock_offset_ns - self.t_start) / 1e9
         inputs = (t_s, self.reference.sample(max(t_s, 0.0)), np.asarray(m.q_rad, dtype=float))
-        self._prepared = (m.seq, m, inputs)
+        self._prepared = (m, inputs)
         return inputs
 
     def _due(self, m: WheelSensors) -> bool:

@@ -176,7 +176,7 @@ class PlantNode(NodeBase):
         seq = self.next_seq(self.s_sensors)
         ticks = p.measure_ticks()
         sensors = WheelSensors(seq=seq, t_sample_ns=now, t_pub_ns=self.now(),
-                               q_rad=(ticks.astype(float) * p.rad_per_tick).tolist(), ticks=ticks.tolist())
+                               q_rad=p.ticks_to_rad(ticks).tolist(), ticks=ticks.tolist())
         self.actuator.record_sample(seq, now)
         self.put(self.s_sensors, sensors)
         self._publish_truth(now)
