@@ -181,8 +181,18 @@ def _ping_pong(send: Any, poll: Any, samples: int, what: str) -> tuple[np.ndarra
                 if i >= 0:
                     lost += 1
                 break
-        if lost > max(1, int(MAX_LOST_FRACTION * samples)):
-            raise TransportError(f"{what}: {lost} of {i + 1} round trips lost (no answer within {TRIP_TIMEOUT_S:g} s)")
+        _check_lost(what, lost, i + 1, samples)
+    return _answered(what, out, n, lost)
+
+
+def _check_lost(what: str, lost: int, trips: int, samples: int) -> None:
+    """TransportError once more than MAX_LOST_FRACTION of the samples (at least 1) were lost."""
+    if lost > max(1, int(MAX_LOST_FRACTION * samples)):
+        raise TransportError(f"{what}: {lost} of {trips} round trips lost (no answer within {TRIP_TIMEOUT_S:g} s)")
+
+
+def _answered(what: str, out: np.ndarray, n: int, lost: int) -> tuple[np.ndarray, int]:
+    """(the n measured round trips, lost); TransportError when none was answered."""
     if n == 0:
         raise TransportError(f"{what}: no round trip answered")
     return out[:n], lost
@@ -237,14 +247,13 @@ class _CallbackChain:
                     continue
                 if self.i >= 0:
                     self.lost += 1
-                if self.lost > max(1, int(MAX_LOST_FRACTION * self.samples)):
-                    self.done.set()
-                    raise TransportError(f"{self.what}: {self.lost} of {self.i + 1} round trips lost (no answer "
-                                         f"within {TRIP_TIMEOUT_S:g} s)")
+                try:
+                    _check_lost(self.what, self.lost, self.i + 1, self.samples)
+                except TransportError:
+                    self.done.set()  # no callback sends another trip
+                    raise
                 self._next()
-        if self.n == 0:
-            raise TransportError(f"{self.what}: no round trip answered")
-        return self.out[:self.n], self.lost
+        return _answered(self.what, self.out, self.n, self.lost)
 
 
 def zenoh_round_trip(samples: int, tmp: Path, inline: bool = False) -> dict[str, Any]:
