@@ -37,6 +37,13 @@ static void dist_pair(const Disturbance *d, double t, double *d0, double *d1) {
     *d1 = s1;
 }
 
+/* d at the three RK4 stage times t, t + h/2, t + h (axis 0 then 1 at each), as _rk4_step evaluates them. */
+static void dist_stages(const Disturbance *dist, double t_s, double hh, double h, double d[6]) {
+    dist_pair(dist, t_s, &d[0], &d[1]);
+    dist_pair(dist, t_s + hh, &d[2], &d[3]);
+    dist_pair(dist, t_s + h, &d[4], &d[5]);
+}
+
 static int read_buffers(PyObject *params, Py_ssize_t n_params, PyObject *terms, const double **p, Disturbance *d) {
     if (!PyBytes_Check(params) || PyBytes_GET_SIZE(params) != n_params * (Py_ssize_t)sizeof(double)) {
         PyErr_Format(PyExc_ValueError, "params must be bytes of %zd float64", n_params);
@@ -112,18 +119,16 @@ static PyObject *pioneer_advance(PyObject *self, PyObject *const *args, Py_ssize
     for (long k = 0; k < n_sub; k++) {
         double t_s = t_start + (double)k * h;
         double hh = 0.5 * h;
-        double d0R, d0L, dmR, dmL, d1R, d1L;
-        dist_pair(&dist, t_s, &d0R, &d0L);
-        dist_pair(&dist, t_s + hh, &dmR, &dmL);
-        dist_pair(&dist, t_s + h, &d1R, &d1L);
+        double d[6];
+        dist_stages(&dist, t_s, hh, h, d);
         double a1R, a1L, p1, x1, y1, a2R, a2L, p2, x2, y2, a3R, a3L, p3, x3, y3, a4R, a4L, p4, x4, y4;
-        pioneer_stage(p, wR, wL, phi, tR, tL, d0R, d0L, &a1R, &a1L, &p1, &x1, &y1);
+        pioneer_stage(p, wR, wL, phi, tR, tL, d[0], d[1], &a1R, &a1L, &p1, &x1, &y1);
         double w2R = wR + hh * a1R, w2L = wL + hh * a1L;
-        pioneer_stage(p, w2R, w2L, phi + hh * p1, tR, tL, dmR, dmL, &a2R, &a2L, &p2, &x2, &y2);
+        pioneer_stage(p, w2R, w2L, phi + hh * p1, tR, tL, d[2], d[3], &a2R, &a2L, &p2, &x2, &y2);
         double w3R = wR + hh * a2R, w3L = wL + hh * a2L;
-        pioneer_stage(p, w3R, w3L, phi + hh * p2, tR, tL, dmR, dmL, &a3R, &a3L, &p3, &x3, &y3);
+        pioneer_stage(p, w3R, w3L, phi + hh * p2, tR, tL, d[2], d[3], &a3R, &a3L, &p3, &x3, &y3);
         double w4R = wR + h * a3R, w4L = wL + h * a3L;
-        pioneer_stage(p, w4R, w4L, phi + h * p3, tR, tL, d1R, d1L, &a4R, &a4L, &p4, &x4, &y4);
+        pioneer_stage(p, w4R, w4L, phi + h * p3, tR, tL, d[4], d[5], &a4R, &a4L, &p4, &x4, &y4);
         double h6 = h / 6.0;
         q0 = q0 + h6 * (wR + 2.0 * (w2R + w3R) + w4R);
         q1 = q1 + h6 * (wL + 2.0 * (w2L + w3L) + w4L);
@@ -174,27 +179,25 @@ static PyObject *arm2_advance(PyObject *self, PyObject *const *args, Py_ssize_t 
     for (long k = 0; k < n_sub; k++) {
         double t_s = t_start + (double)k * h;
         double hh = 0.5 * h;
-        double d01, d02, dm1, dm2, d11, d12;
-        dist_pair(&dist, t_s, &d01, &d02);
-        dist_pair(&dist, t_s + hh, &dm1, &dm2);
-        dist_pair(&dist, t_s + h, &d11, &d12);
+        double d[6];
+        dist_stages(&dist, t_s, hh, h, d);
         double a11, a12, a21, a22, a31, a32, a41, a42;
-        arm_acc(p, q1, q2, w1, w2, t1, t2, d01, d02, &a11, &a12);
+        arm_acc(p, q1, q2, w1, w2, t1, t2, d[0], d[1], &a11, &a12);
         double q21 = q1 + hh * w1;
         double q22 = q2 + hh * w2;
         double w21 = w1 + hh * a11;
         double w22 = w2 + hh * a12;
-        arm_acc(p, q21, q22, w21, w22, t1, t2, dm1, dm2, &a21, &a22);
+        arm_acc(p, q21, q22, w21, w22, t1, t2, d[2], d[3], &a21, &a22);
         double q31 = q1 + hh * w21;
         double q32 = q2 + hh * w22;
         double w31 = w1 + hh * a21;
         double w32 = w2 + hh * a22;
-        arm_acc(p, q31, q32, w31, w32, t1, t2, dm1, dm2, &a31, &a32);
+        arm_acc(p, q31, q32, w31, w32, t1, t2, d[2], d[3], &a31, &a32);
         double q41 = q1 + h * w31;
         double q42 = q2 + h * w32;
         double w41 = w1 + h * a31;
         double w42 = w2 + h * a32;
-        arm_acc(p, q41, q42, w41, w42, t1, t2, d11, d12, &a41, &a42);
+        arm_acc(p, q41, q42, w41, w42, t1, t2, d[4], d[5], &a41, &a42);
         double h6 = h / 6.0;
         double n_q1 = q1 + h6 * (w1 + 2.0 * (w21 + w31) + w41);
         double n_q2 = q2 + h6 * (w2 + 2.0 * (w22 + w32) + w42);
