@@ -225,8 +225,9 @@ class RealtimeExecutor:
                     continue
             if timeout > 0.0:
                 select.select([self._rfd], [], [], timeout)
-        if self._inline_error is not None:  # failed inline, then a stop came before this thread woke
-            raise self._inline_error
+        with lock:  # an inline handler still running (it asked for the stop, then failed) finishes first
+            if self._inline_error is not None:  # failed inline, then a stop came before this thread woke
+                raise self._inline_error
 
     def _turn(self, clock: Clock, heap: list[tuple[int, int, Timer]]) -> float | None:
         """One pass of the loop, under the node lock: queued samples, then due timers. Returns the time
