@@ -87,10 +87,15 @@ def message_accounting(data: RunData, plan: RunPlan, t_start_ns: int | None = No
     base = data.baseline_stats(t_start_ns)
     finals = data.final_stats_nodes()
 
+    publishers: dict[str, str] = {}
+
     def publisher_of(stream: str, m: Header) -> str:
         if isinstance(m, (Event, NodeStats)):
             return m.node
-        return plan.publisher_of(stream) or "?"
+        pub = publishers.get(stream)
+        if pub is None:
+            pub = publishers[stream] = plan.publisher_of(stream) or "?"
+        return pub
 
     # per (publisher, stream): the (t_pub_ns, seq) of every collected message, to place counts in time
     seen: dict[tuple[str, str], list[tuple[int, int]]] = {}

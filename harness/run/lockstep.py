@@ -26,8 +26,12 @@ that instant with a failure naming the value and the time, as the real orchestra
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import logging
+import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Literal, Mapping
 
@@ -51,7 +55,7 @@ from harness.wire.codec import MessageRejected, decode, encode
 from harness.wire.enums import EventKind, Role
 from harness.wire.messages import ControllerTelemetry, Event, PlantTruth, ProcessInfo, RunInfo
 from harness.wire.plan import RunPlan, standard_plan
-from harness.wire.topics import EVENTS, TELEMETRY, TRUTH, Qos, alive_key, key, stream_of, topic_of_stream
+from harness.wire.topics import EVENTS, Qos, alive_key, key, stream_of, topic_of_stream
 
 STOP_AFTER_NS = 1_000
 """The ``stop`` event follows the end of the run window by 1 µs (the real orchestrator records the
@@ -71,39 +75,73 @@ class LockstepResult:
 
 def decode_samples(rig: str, samples: list[Sample]) -> tuple[list[Received], dict[str, int]]:
     """Raw samples of hil/<rig>/** decoded against the topic registry (undecodable ones counted)."""
-    items: list[Received] = []
-    bad: dict[str, int] = {}
+    collector = _Collector(rig)
     for s in samples:
-        stream = stream_of(s.key, rig)
+        collector.on_sample(s)
+    return collector.items, collector.undecodable
+
+
+class _Collector:
+    """Every message on hil/<rig>/**, decoded at its arrival against the topic registry (the
+    undecodable ones counted by stream); the truth, the non-finite telemetry and the t0 events feed
+    the divergence watch. Decoding at arrival, not after the run: a node decoding the same payload
+    gets the codec's kept message (``harness.wire.codec.decode``)."""
+
+    def __init__(self, rig: str, watch: DivergenceWatch | None = None) -> None:
+        self.rig = rig
+        self.watch = watch
+        self.items: list[Received] = []
+        self.undecodable: dict[str, int] = {}
+        self._streams: dict[str, str] = {}
+
+    def on_sample(self, s: Sample) -> None:
+        stream = self._streams.get(s.key)
+        if stream is None:
+            stream = self._streams[s.key] = stream_of(s.key, self.rig)
         topic = topic_of_stream(stream)
         if topic is None:
-            continue
-        try:
-            items.append(Received(stream, decode(topic.model, s.payload), s.t_recv_ns))
-        except MessageRejected:
-            bad[stream] = bad.get(stream, 0) + 1
-    return items, bad
-
-
-def _collector(rig: str, raw: list[Sample], watch: DivergenceWatch):  # type: ignore[no-untyped-def]
-    """Keep every sample; feed the watch with the truth, the non-finite telemetry and the t0 events."""
-    truth, telemetry, events = key(rig, TRUTH.name), key(rig, TELEMETRY.name), key(rig, EVENTS.name)
-
-    def on_sample(s: Sample) -> None:
-        raw.append(s)
-        if watch.reason is not None:
             return
         try:
-            if s.key == truth:
-                watch.feed_truth(decode(PlantTruth, s.payload))
-            elif s.key == telemetry and b'"non_finite":true' in s.payload:
-                watch.feed([Received(TELEMETRY.name, decode(ControllerTelemetry, s.payload), s.t_recv_ns)])
-            elif s.key == events and b'"kind":"t0"' in s.payload:
-                watch.feed([Received(EVENTS.name, decode(Event, s.payload), s.t_recv_ns)])
+            msg = decode(topic.model, s.payload)
         except MessageRejected:
+            self.undecodable[stream] = self.undecodable.get(stream, 0) + 1
             return
+        item = Received(stream, msg, s.t_recv_ns)
+        self.items.append(item)
+        watch = self.watch
+        if watch is None or watch.reason is not None:
+            return
+        if isinstance(msg, PlantTruth):
+            watch.feed_truth(msg)
+        elif (isinstance(msg, ControllerTelemetry) and msg.non_finite) or (isinstance(msg, Event) and msg.kind == EventKind.T0):
+            watch.feed([item])
 
-    return on_sample
+
+_gc_lock = threading.Lock()
+_gc_pausers = 0
+_gc_was_enabled = False
+
+
+@contextlib.contextmanager
+def cyclic_gc_paused() -> Iterator[None]:
+    """The cyclic garbage collector off while a lockstep run runs (on again, if it was, after the last of
+    concurrent runs): the run's objects — bus, nodes, every message kept for the evaluation — hold one
+    another until it returns, so a collection during the run frees nothing of it, yet each one walks
+    every message kept so far (~15 % of a default run's time here). Reference counting frees the rest
+    as usual."""
+    global _gc_pausers, _gc_was_enabled
+    with _gc_lock:
+        if _gc_pausers == 0:
+            _gc_was_enabled = gc.isenabled()
+            gc.disable()
+        _gc_pausers += 1
+    try:
+        yield
+    finally:
+        with _gc_lock:
+            _gc_pausers -= 1
+            if _gc_pausers == 0 and _gc_was_enabled:
+                gc.enable()
 
 
 class _Orchestrator:
@@ -132,6 +170,12 @@ def run_lockstep(scenario: Scenario, *, delay: DelayHook | None = None, plan: Ru
 
     clock_shift_ns: node name -> a constant added to that node's clock (``harness.transport.skew``),
     as a node on another host would read CLOCK_MONOTONIC."""
+    with cyclic_gc_paused():
+        return _run_lockstep(scenario, delay, plan, run_id, settle_s, grace_s, links, clock_shift_ns)
+
+
+def _run_lockstep(scenario: Scenario, delay: DelayHook | None, plan: RunPlan | None, run_id: str, settle_s: float,
+                  grace_s: float, links: Literal["node", "hook"], clock_shift_ns: Mapping[str, int] | None) -> LockstepResult:
     wall0 = time.perf_counter()
     sc = scenario.resolved()
     rig = sc.rig
@@ -148,9 +192,9 @@ def run_lockstep(scenario: Scenario, *, delay: DelayHook | None = None, plan: Ru
     plan = plan or build_plan(sc)
     bus = MemoryBus(sched, delay)
     orch = _Orchestrator(bus, rig)
-    raw: list[Sample] = []
     watch = DivergenceWatch(sc, build_reference(sc))
-    orch.transport.subscribe(key(rig, "**"), _collector(rig, raw, watch))
+    collector = _Collector(rig, watch)
+    orch.transport.subscribe(key(rig, "**"), collector.on_sample)
     token = orch.transport.declare_token(alive_key(rig, Role.ORCHESTRATOR))
     quiet = logging.getLogger("tarc-hil.lockstep")
     quiet.setLevel(logging.WARNING)
@@ -174,7 +218,7 @@ def run_lockstep(scenario: Scenario, *, delay: DelayHook | None = None, plan: Ru
     watch.start(t_start)
     t_stop = t_start + int(round(sc.duration_s * 1e9))
     failures: list[str] = []
-    sched.run_until(t_stop, stop=lambda: watch.reason is not None or any(ex.error is not None for _, ex in nodes.values()))
+    sched.run_until(t_stop, stop=lambda: watch.reason is not None or sched.failed > 0)
     for name, (_, ex) in nodes.items():
         if ex.error is not None:
             failures.append(f"node {name} failed: {ex.error}")
@@ -197,8 +241,7 @@ def run_lockstep(scenario: Scenario, *, delay: DelayHook | None = None, plan: Ru
     orch.event(EventKind.RUN_END, end=facts.run_end())
     sched.run_until(sched.clock.now_ns())
     token.close()
-    items, bad = decode_samples(rig, raw)
-    source = ListSource(rig, items, bad)
+    source = ListSource(rig, collector.items, collector.undecodable)
     summary = summarize(source, scenario=sc, plan=plan, facts=facts)
     if hook is not None:
         summary = summary.model_copy(update={"links": hook.summaries(t_end + STOP_AFTER_NS)})

@@ -295,6 +295,8 @@ class SimScheduler:
         self._seq = itertools.count()
         self._ranks = itertools.count()
         self.events = 0
+        self.failed = 0
+        """Executors of this scheduler whose node failed (``SimExecutor.error`` set)."""
 
     def call_at(self, t_ns: int, fn: TimerFn, delivery: bool = False, rank: int = 0) -> Timer:
         if t_ns < self.clock.now_ns():
@@ -361,9 +363,14 @@ class SimExecutor:
         return run
 
     def _fail(self, exc: Exception) -> None:
+        self._set_error(exc)
+        self.request_stop()
+
+    def _set_error(self, exc: BaseException) -> None:
+        """The node's first error (the scheduler counts the executors that have one)."""
         if self.error is None:
             self.error = exc
-        self.request_stop()
+            self.scheduler.failed += 1
 
     def deliver(self, handler: SampleHandler, sample: Sample) -> None:
         """Called by the memory transport at the sample's arrival time: hand it over at once."""
@@ -386,8 +393,7 @@ class SimExecutor:
             if self.on_stop is not None:
                 self.on_stop()
         except Exception as exc:
-            if self.error is None:
-                self.error = exc
+            self._set_error(exc)
         finally:
             self._stopped = True
 

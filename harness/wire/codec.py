@@ -7,6 +7,7 @@ a payload.
 
 from __future__ import annotations
 
+import functools
 import json
 from typing import Any, TypeVar
 
@@ -40,6 +41,10 @@ _VECTOR_FIELDS: dict[str, tuple[str, ...]] = {
 """Vector fields whose length must equal the plant dimension n (checked when n is given)."""
 
 
+DECODE_MEMO = 1024
+"""Payloads whose decoded message is kept (least recently used first out): see ``decode``."""
+
+
 def decode(model: type[M], payload: bytes | bytearray | memoryview, n: int | None = None) -> M:
     """Parse and validate a payload; raise MessageRejected(reason, detail) on any problem.
 
@@ -48,18 +53,27 @@ def decode(model: type[M], payload: bytes | bytearray | memoryview, n: int | Non
     The valid payload takes the fast path (pydantic-core parses and validates the JSON in one
     pass); anything it refuses is parsed again the slow way (``json.loads``, then validation), only
     to name the reason — so the outcome and the reason are those of the slow path alone.
+
+    The same bytes decoded as the same model again give the same message object (the last
+    ``DECODE_MEMO`` valid payloads are kept; a rejected one is parsed again each time): in one
+    process every subscriber of a put gets its one payload (the in-memory transport of lockstep
+    runs: the collector and each node). Messages are frozen; their lists are shared and read-only.
     """
-    raw = bytes(payload)
-    try:
-        msg = model.model_validate_json(raw)
-    except ValueError:  # ValidationError (and anything else the fast parser refuses): classify below
-        msg = _decode_slow(model, raw)
+    msg = _parse(model, bytes(payload))
     if n is not None:
         for name in _VECTOR_FIELDS.get(model.__name__, ()):
             v = getattr(msg, name)
             if v is not None and len(v) != n:
                 raise MessageRejected(RejectReason.DIMENSION, f"{name} has {len(v)} entries, expected {n}")
     return msg
+
+
+@functools.lru_cache(maxsize=DECODE_MEMO)
+def _parse(model: type[M], raw: bytes) -> M:
+    try:
+        return model.model_validate_json(raw)
+    except ValueError:  # ValidationError (and anything else the fast parser refuses): classify below
+        return _decode_slow(model, raw)
 
 
 def _decode_slow(model: type[M], raw: bytes) -> M:
