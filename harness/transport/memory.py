@@ -87,6 +87,7 @@ class MemoryBus:
         self._subs: list[_Sub] = []
         self._watches: list[_Watch] = []
         self._tokens: dict[str, int] = {}
+        self._matching: dict[str, list[_Sub]] = {}  # key -> the subscriptions matching it (open or not)
         self._names = itertools.count()
         self.puts = 0
         self.deliveries = 0
@@ -98,19 +99,23 @@ class MemoryBus:
     def _put(self, origin: "MemoryTransport", key: str, payload: bytes) -> None:
         self.puts += 1
         now = self.scheduler.clock.now_ns()
-        targets = [s for s in self._subs if s.open and key_matches(s.expr, key)]
+        matching = self._matching.get(key)
+        if matching is None:
+            matching = self._matching[key] = [s for s in self._subs if key_matches(s.expr, key)]
+        targets = [s for s in matching if s.open]
         if not targets:
             return
         times = [now] if self.delay is None else self.delay(origin.name, key, now, len(payload))
-        for t in times:
-            for sub in targets:
-                self.scheduler.call_at(max(int(t), now), self._deliverer(sub, key, payload), delivery=True)
+        for t in times:  # one event per copy: its subscribers in order (as one event each, back to back)
+            self.scheduler.call_at(max(int(t), now), self._deliverer(targets, key, payload), delivery=True)
 
-    def _deliverer(self, sub: _Sub, key: str, payload: bytes) -> Callable[[int], None]:
+    def _deliverer(self, targets: list[_Sub], key: str, payload: bytes) -> Callable[[int], None]:
         def deliver(now: int) -> None:
-            if sub.open and not sub.owner.closed:
-                self.deliveries += 1
-                sub.callback(Sample(key, payload, now))
+            sample = Sample(key, payload, now)
+            for sub in targets:
+                if sub.open and not sub.owner.closed:
+                    self.deliveries += 1
+                    sub.callback(sample)
 
         return deliver
 
@@ -176,6 +181,7 @@ class MemoryTransport:
     def subscribe(self, key_expr: str, callback: SampleCallback) -> _Sub:
         sub = _Sub(key_expr, callback, self)
         self.bus._subs.append(sub)
+        self.bus._matching.clear()
         self._handles.append(sub)
         return sub
 
