@@ -64,10 +64,10 @@ def _vector(v: np.ndarray | None) -> tuple[list[float] | None, bool]:
     """(list, finite): None stays None; a vector holding a non-finite value becomes None."""
     if v is None:
         return None, True
-    arr = np.asarray(v, dtype=float).ravel()
-    if not np.all(np.isfinite(arr)):
+    values: list[float] = np.asarray(v, dtype=float).ravel().tolist()
+    if not all(map(math.isfinite, values)):
         return None, False
-    return [float(x) for x in arr], True
+    return values, True
 
 
 class ControllerNode(NodeBase):
@@ -327,7 +327,7 @@ class ControllerNode(NodeBase):
         for name, v in (("e_rad", tel.e), ("edot_hat_rad_s", tel.edot_hat), ("qdot_hat_rad_s", tel.qdot_hat),
                         ("qddot_hat_rad_s2", tel.qddot_hat), ("s", tel.s), ("du", tel.du),
                         ("tau_nm", tau if tau is not None else tel.tau_nm)):
-            fields[name], ok = _vector(None if v is None else np.asarray(v))
+            fields[name], ok = _vector(v)
             finite = finite and ok
         q_ref, ok = _vector(ref.q)
         c_hat = tel.c_hat
