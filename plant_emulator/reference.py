@@ -53,6 +53,28 @@ __all__ = [
 _TWO_PI = 2.0 * math.pi
 
 
+class _SampleMemo:
+    """The last ``size`` samples of a reference by time: every consumer in one process (the nodes and
+    the evaluation of a lockstep run share one reference, ``make_reference``) samples the same
+    instants. The arrays are read-only: a sample is shared."""
+
+    def __init__(self, size: int = 16384) -> None:
+        self.size = size
+        self._by_t: dict[float, RefSample] = {}
+
+    def get(self, t_s: float) -> RefSample | None:
+        return self._by_t.get(t_s)
+
+    def put(self, t_s: float, q: list[float], qd: list[float], qdd: list[float]) -> RefSample:
+        arrays = np.array((q, qd, qdd), dtype=float)
+        arrays.setflags(write=False)
+        sample = RefSample(q=arrays[0], qd=arrays[1], qdd=arrays[2])
+        if len(self._by_t) >= self.size:
+            self._by_t.clear()
+        self._by_t[t_s] = sample
+        return sample
+
+
 def smoothstep5(tau: float) -> tuple[float, float, float]:
     """Quintic smoothstep S(τ) = 10τ³ − 15τ⁴ + 6τ⁵ on [0, 1] (0 before, 1 after) and S', S''."""
     if tau <= 0.0:
@@ -172,6 +194,7 @@ class WheelPathReference:
         self.path = path
         self.R = float(wheel_radius_m)
         self.L = float(half_track_m)
+        self._memo = _SampleMemo()
         self._s_table: _HermiteTable | None = None
         self._phi_table: _HermiteTable | None = None
         if path.kind == "figure8":
@@ -227,8 +250,12 @@ class WheelPathReference:
 
     # ---- Reference protocol ---------------------------------------------------------------
     def sample(self, t_s: float) -> RefSample:
-        """q^d, q̇^d, q̈^d at t_s (wheel angles [θ_R, θ_L], rad, rad/s, rad/s²)."""
-        u, ud, udd = self.time_law(float(t_s))
+        """q^d, q̇^d, q̈^d at t_s (wheel angles [θ_R, θ_L], rad, rad/s, rad/s²; read-only arrays)."""
+        t_s = float(t_s)
+        kept = self._memo.get(t_s)
+        if kept is not None:
+            return kept
+        u, ud, udd = self.time_law(t_s)
         sp, kap, dsp, dkap = _speed_curv(self.path, u, math)
         R, L = self.R, self.L
         g1p = (sp + L * kap) / R
@@ -237,11 +264,7 @@ class WheelPathReference:
         g2m = (dsp - L * dkap) / R
         thR, thL = self.wheel_angles(u)
         ud2 = ud * ud
-        return RefSample(
-            q=np.array([thR, thL]),
-            qd=np.array([g1p * ud, g1m * ud]),
-            qdd=np.array([g2p * ud2 + g1p * udd, g2m * ud2 + g1m * udd]),
-        )
+        return self._memo.put(t_s, [thR, thL], [g1p * ud, g1m * ud], [g2p * ud2 + g1p * udd, g2m * ud2 + g1m * udd])
 
     def unicycle(self, t_s: float) -> tuple[float, float]:
         """Desired (v_mps, omega_rad_s) of the axle midpoint at t_s."""
@@ -355,10 +378,14 @@ class JointSineReference:
         self._q0 = [float(v) for v in config.q0_rad]
         self._amp = [float(v) for v in config.amplitude_rad]
         self._w = [_TWO_PI * float(v) for v in config.frequency_hz]
+        self._memo = _SampleMemo()
 
     def sample(self, t_s: float) -> RefSample:
-        """q^d, q̇^d, q̈^d at t_s (rad, rad/s, rad/s²)."""
+        """q^d, q̇^d, q̈^d at t_s (rad, rad/s, rad/s²; read-only arrays)."""
         t = float(t_s)
+        kept = self._memo.get(t)
+        if kept is not None:
+            return kept
         T = self.config.ramp_s
         S, dS, ddS = smoothstep5(t / T)
         s1 = dS / T
@@ -370,12 +397,33 @@ class JointSineReference:
             q.append(q0 + S * sn)
             qd.append(s1 * sn + S * cs)
             qdd.append(s2 * sn + 2.0 * s1 * cs - S * w * w * sn)
-        return RefSample(q=np.array(q), qd=np.array(qd), qdd=np.array(qdd))
+        return self._memo.put(t, q, qd, qdd)
+
+
+_REFERENCES: dict[tuple[str, ...], Reference] = {}
+_REFERENCES_KEPT = 32
 
 
 def make_reference(plant_kind: str, plant_config: Pioneer3DXConfig | Arm2Config,
                    reference_config: PathConfig | ArmTrajectoryConfig) -> Reference:
-    """WheelPathReference for "pioneer3dx" (PathConfig), JointSineReference for "arm2"."""
+    """WheelPathReference for "pioneer3dx" (PathConfig), JointSineReference for "arm2".
+
+    One object per distinct configuration in a process (references are pure: a sample depends on
+    its time alone): the figure eight's tables are built once, and the nodes and the evaluation of
+    a lockstep run share samples (``_SampleMemo``)."""
+    key = (plant_kind, type(plant_config).__name__, plant_config.model_dump_json(),
+           type(reference_config).__name__, reference_config.model_dump_json())
+    ref = _REFERENCES.get(key)
+    if ref is None:
+        ref = _build_reference(plant_kind, plant_config, reference_config)
+        if len(_REFERENCES) >= _REFERENCES_KEPT:
+            _REFERENCES.clear()
+        _REFERENCES[key] = ref
+    return ref
+
+
+def _build_reference(plant_kind: str, plant_config: Pioneer3DXConfig | Arm2Config,
+                     reference_config: PathConfig | ArmTrajectoryConfig) -> Reference:
     if plant_kind == "pioneer3dx":
         if not isinstance(plant_config, Pioneer3DXConfig) or not isinstance(reference_config, PathConfig):
             raise ConfigError("reference", type(reference_config).__name__,
