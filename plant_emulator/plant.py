@@ -355,6 +355,14 @@ class _TwoAxisPlant:
     def _pose(self) -> tuple[float, float, float] | None:
         return None
 
+    def truth_lists(self) -> tuple[list[float], list[float], list[float], list[bool], list[float] | None]:
+        """(q, q̇, τ applied, saturated, pose) now, as lists: ``state``'s values without the
+        accelerations and disturbance it derives (the plant node's truth at every sensing instant)."""
+        pose = self._pose()
+        return ([float(self._q0), float(self._q1)], [float(self._w0), float(self._w1)],
+                [float(self._tau0), float(self._tau1)], [bool(b) for b in self._sat],
+                None if pose is None else [float(v) for v in pose])
+
     @property
     def state(self) -> PlantState:
         a0, a1 = self._accel(self._t)

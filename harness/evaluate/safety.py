@@ -79,7 +79,8 @@ class DivergenceWatch:
         if t0 is None or not self.t0_reported or m.t_sample_ns < t0:
             return False
         t_s = (m.t_sample_ns - t0) / 1e9
-        e = float(np.linalg.norm(np.asarray(m.q_rad, dtype=float) - self.reference.sample(t_s).q))
+        d = np.asarray(m.q_rad, dtype=float) - self.reference.sample(t_s).q
+        e = math.sqrt(d.dot(d))  # np.linalg.norm(d) (its 1-D 2-norm: sqrt of the dot), without its checks
         if math.isfinite(e) and e <= self.limit_rad:
             self.max_error_rad = max(self.max_error_rad, e)
             return False

@@ -182,13 +182,11 @@ class PlantNode(NodeBase):
         self._publish_truth(now)
 
     def _publish_truth(self, now: int) -> None:
-        st = self.plant.state
+        q, qdot, tau, saturated, pose = self.plant.truth_lists()
         held = self.actuator.acting
         truth = PlantTruth(
             seq=self.next_seq(self.s_truth), t_sample_ns=now, t_pub_ns=self.now(),
-            q_rad=st.q.tolist(), qdot_rad_s=st.qdot.tolist(),
-            pose=None if st.pose is None else [float(v) for v in st.pose],
-            tau_applied_nm=st.tau_applied_nm.tolist(), saturated=[bool(b) for b in st.saturated],
+            q_rad=q, qdot_rad_s=qdot, pose=pose, tau_applied_nm=tau, saturated=saturated,
             held_cmd_seq=-1 if held is None else held.cmd_id,
             held_meas_t_sample_ns=-1 if held is None else held.meas_t_sample_ns,
             watchdog_tripped=self.actuator.tripped,
