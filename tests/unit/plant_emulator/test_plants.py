@@ -283,3 +283,17 @@ def test_make_plant() -> None:
         make_plant("tricycle", Arm2Config())
     with pytest.raises(ConfigError):
         make_plant("arm2", Pioneer3DXConfig())
+
+
+def test_truth_lists_are_the_states_values() -> None:
+    """What the plant node publishes as truth (``truth_lists``) is ``state``'s q, q̇, τ, saturation, pose."""
+    for plant in (Pioneer3DX(Pioneer3DXConfig()), Arm2(Arm2Config())):
+        lim = plant.config.torque_limit_nm
+        plant.advance(np.array([lim * 2, 0.3 * lim]), 0.05)
+        q, qdot, tau, sat, pose = plant.truth_lists()
+        s = plant.state
+        assert q == s.q.tolist() and qdot == s.qdot.tolist() and tau == s.tau_applied_nm.tolist()
+        assert sat == [True, False] == s.saturated.tolist()
+        assert pose == (None if s.pose is None else list(s.pose))
+        assert all(type(v) is float for v in q + qdot + tau + (pose or [])) and all(type(b) is bool for b in sat)
+    assert pose is None and Pioneer3DX(Pioneer3DXConfig()).truth_lists()[4] == [0.0, 0.0, 0.0]

@@ -86,3 +86,39 @@ def test_lockstep_with_the_default_phase_equals_the_sim_with_that_input_latency(
     worst = max(float(np.max(np.abs(np.asarray(truths[t0 + k * h_ns].q_rad) - (sim.trace.e_rad[k] + ref.sample(float(t)).q))))
                 for k, t in enumerate(sim.trace.t_s))
     assert worst < 1e-9, worst
+
+
+def test_the_cyclic_collector_is_off_during_a_lockstep_run_and_restored_after(monkeypatch) -> None:
+    """Off while the nodes run (nested runs too), back to what it was after, even when the run raises."""
+    import gc
+
+    from harness.nodes import controller as ctl
+    from harness.run.lockstep import cyclic_gc_paused
+
+    seen: list[bool] = []
+    on_timer = ctl.ControllerNode._on_timer
+
+    def spy(self, now):
+        seen.append(gc.isenabled())
+        return on_timer(self, now)
+
+    monkeypatch.setattr(ctl.ControllerNode, "_on_timer", spy)
+    assert gc.isenabled()
+    run_lockstep(Scenario(duration_s=0.2))
+    assert seen and not any(seen) and gc.isenabled()
+    with cyclic_gc_paused():
+        with cyclic_gc_paused():
+            assert not gc.isenabled()
+        assert not gc.isenabled()
+    assert gc.isenabled()
+    gc.disable()
+    try:
+        with cyclic_gc_paused():
+            pass
+        assert not gc.isenabled()  # it was off: it stays off
+    finally:
+        gc.enable()
+    with pytest.raises(RuntimeError):
+        with cyclic_gc_paused():
+            raise RuntimeError("a run that fails")
+    assert gc.isenabled()

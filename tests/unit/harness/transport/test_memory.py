@@ -74,3 +74,30 @@ def test_a_probe_is_heard_while_another_endpoints_subscriber_of_its_key_is_open(
     assert probe.heard()
     probe.close()
     assert not probe.heard()  # closed: heard by nobody
+
+
+def test_subscribers_of_a_put_get_it_in_subscription_order_before_later_puts_and_timers() -> None:
+    """One put, several subscribers: each gets it once, in the order they subscribed, before a put made
+    while delivering it and before a timer at that instant; a subscription closed before the delivery
+    gets nothing; one made after the put does not get it."""
+    sched = SimScheduler()
+    bus = MemoryBus(sched)
+    a, b, c = bus.transport("a"), bus.transport("b"), bus.transport("c")
+    got: list[tuple[str, bytes]] = []
+    pub = a.publisher("hil/r/x", Qos.CONTROL)
+
+    def on_a(s) -> None:
+        got.append(("a", s.payload))
+        if s.payload == b"1":
+            pub.put(b"2")  # during the first delivery: after every subscriber of "1"
+
+    a.subscribe("hil/r/**", on_a)
+    b.subscribe("hil/r/x", lambda s: got.append(("b", s.payload)))
+    closed = c.subscribe("hil/r/x", lambda s: got.append(("c", s.payload)))
+    now = sched.clock.now_ns()
+    sched.call_at(now, lambda t: got.append(("timer", b"")))
+    pub.put(b"1")
+    closed.close()
+    c.subscribe("hil/r/*", lambda s: got.append(("c2", s.payload)))
+    sched.run_until(now)
+    assert got == [("a", b"1"), ("b", b"1"), ("a", b"2"), ("b", b"2"), ("c2", b"2"), ("timer", b"")]

@@ -191,3 +191,24 @@ def test_fuzz_near_schema_accepts_only_valid(obj: dict) -> None:
         assert exc.reason in {"invalid_json", "schema", "non_finite", "dimension"}
         return
     assert msg.seq >= 0 and len(msg.q_rad) == 2 and all(math.isfinite(x) for x in msg.q_rad)
+
+
+def test_decode_keeps_the_message_of_equal_bytes_and_still_checks_each_call() -> None:
+    """The same bytes decoded as the same model give the same (frozen) message object; the dimension
+    check runs on every call, a rejected payload is rejected every time, another model parses anew."""
+    from harness.wire.messages import PlantTruth
+
+    data = encode(TorqueCommand.model_validate(cmd(seq=123456)))
+    a = decode(TorqueCommand, data, 2)
+    b = decode(TorqueCommand, bytes(bytearray(data)), 2)  # equal bytes, another object
+    assert a is b and a.tau_nm == [0.5, -0.25]
+    with pytest.raises(MessageRejected) as exc:
+        decode(TorqueCommand, data, 3)
+    assert exc.value.reason == "dimension"
+    bad = json.dumps(cmd(seq=123457, tau_nm=["x", 0.0])).encode()
+    for _ in range(2):
+        with pytest.raises(MessageRejected) as exc:
+            decode(TorqueCommand, bad)
+        assert exc.value.reason == "schema"
+    with pytest.raises(MessageRejected):
+        decode(PlantTruth, data)  # the kept TorqueCommand is no PlantTruth
