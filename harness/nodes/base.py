@@ -102,7 +102,8 @@ class NodeBase:
         self.t0_ns: int | None = None
         self.peer_t0_ns: dict[str, int] = {}
         self.stop_cause: str | None = None
-        self._pubs: dict[str, Publisher] = {}
+        self._pubs: dict[tuple[str, Qos], Publisher] = {}
+        self._stream_qos: dict[str, Qos] = {}  # stream -> its topic's QoS (put's default)
         self._seq: dict[str, int] = {}
         self._handles: list[Handle] = []
         self._token: Handle | None = None
@@ -152,7 +153,9 @@ class NodeBase:
     def put(self, stream: str, msg: Header, qos: Qos | None = None) -> None:
         """Publish ``msg`` (built with ``next_seq(stream)``) and count it; ``last_put_ns`` = (encoded,
         put returned), the stage times of this put."""
-        q = qos if qos is not None else (topic_of_stream(stream) or EVENTS).qos
+        q = qos if qos is not None else self._stream_qos.get(stream)
+        if q is None:
+            q = self._stream_qos[stream] = (topic_of_stream(stream) or EVENTS).qos
         pub = self._publisher(stream, q)
         data = encode(msg)
         t_encoded = self.now()
@@ -163,9 +166,9 @@ class NodeBase:
             self.counters.sent(stream, msg.seq)
 
     def _publisher(self, stream: str, qos: Qos) -> Publisher:
-        pub = self._pubs.get(f"{stream}|{qos}")
+        pub = self._pubs.get((stream, qos))
         if pub is None:
-            pub = self._pubs[f"{stream}|{qos}"] = self.transport.publisher(self.plan.key(stream), qos)
+            pub = self._pubs[(stream, qos)] = self.transport.publisher(self.plan.key(stream), qos)
         return pub
 
     def event(self, kind: EventKind, detail: str = "", t0_ns: int | None = None, reliable: bool = False,

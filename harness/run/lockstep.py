@@ -55,7 +55,7 @@ from harness.wire.codec import MessageRejected, decode, encode
 from harness.wire.enums import EventKind, Role
 from harness.wire.messages import ControllerTelemetry, Event, PlantTruth, ProcessInfo, RunInfo
 from harness.wire.plan import RunPlan, standard_plan
-from harness.wire.topics import EVENTS, Qos, alive_key, key, stream_of, topic_of_stream
+from harness.wire.topics import EVENTS, Qos, Topic, alive_key, key, stream_of, topic_of_stream
 
 STOP_AFTER_NS = 1_000
 """The ``stop`` event follows the end of the run window by 1 µs (the real orchestrator records the
@@ -92,13 +92,14 @@ class _Collector:
         self.watch = watch
         self.items: list[Received] = []
         self.undecodable: dict[str, int] = {}
-        self._streams: dict[str, str] = {}
+        self._streams: dict[str, tuple[str, Topic | None]] = {}  # key -> (stream, its topic)
 
     def on_sample(self, s: Sample) -> None:
-        stream = self._streams.get(s.key)
-        if stream is None:
-            stream = self._streams[s.key] = stream_of(s.key, self.rig)
-        topic = topic_of_stream(stream)
+        known = self._streams.get(s.key)
+        if known is None:
+            stream = stream_of(s.key, self.rig)
+            known = self._streams[s.key] = (stream, topic_of_stream(stream))
+        stream, topic = known
         if topic is None:
             return
         try:
