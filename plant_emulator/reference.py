@@ -422,6 +422,12 @@ def make_reference(plant_kind: str, plant_config: Pioneer3DXConfig | Arm2Config,
     return ref
 
 
+def forget_references() -> None:
+    """Drop the references ``make_reference`` keeps, and with them their kept samples (a benchmark's
+    runs each start cold, as a run in a fresh process does)."""
+    _REFERENCES.clear()
+
+
 def _build_reference(plant_kind: str, plant_config: Pioneer3DXConfig | Arm2Config,
                      reference_config: PathConfig | ArmTrajectoryConfig) -> Reference:
     if plant_kind == "pioneer3dx":

@@ -31,7 +31,9 @@ from typing import Any
 
 from controller.errors import ConfigError
 from harness.scenario import Scenario
+from harness.wire.codec import forget_decoded
 from plant_emulator.plant import PLANT_CORE_ENV, plant_core
+from plant_emulator.reference import forget_references
 
 GOAL_SPEED = 100.0
 """The goal (issue 9): lockstep at >= 100 simulated seconds per second of one core."""
@@ -73,9 +75,17 @@ def _core(name: str | None) -> Iterator[None]:
             os.environ[PLANT_CORE_ENV] = before
 
 
+def _cold() -> None:
+    """What a run in a fresh process would not find: the kept references (and their samples) and the
+    kept decoded messages of the runs before."""
+    forget_references()
+    forget_decoded()
+
+
 def _timed(fn: Callable[[], Any], repeats: int) -> tuple[float, float, Any]:
     best_wall, best_cpu, out = float("inf"), float("inf"), None
     for _ in range(repeats):
+        _cold()
         w0, c0 = time.perf_counter(), time.process_time()
         out = fn()
         best_wall = min(best_wall, time.perf_counter() - w0)
@@ -86,6 +96,7 @@ def _timed(fn: Callable[[], Any], repeats: int) -> tuple[float, float, Any]:
 def time_parts(fn: Callable[[], Any]) -> list[dict[str, Any]]:
     """Self time of ``fn``'s functions by part of the code (module docstring), largest first."""
     prof = cProfile.Profile()
+    _cold()
     prof.runcall(fn)
     stats = pstats.Stats(prof)
     totals: dict[str, float] = {}

@@ -68,6 +68,11 @@ def decode(model: type[M], payload: bytes | bytearray | memoryview, n: int | Non
     return msg
 
 
+def forget_decoded() -> None:
+    """Drop the kept decoded messages (``decode``)."""
+    _parse.cache_clear()
+
+
 @functools.lru_cache(maxsize=DECODE_MEMO)
 def _parse(model: type[M], raw: bytes) -> M:
     try:
