@@ -99,7 +99,8 @@ def message_accounting(data: RunData, plan: RunPlan, t_start_ns: int | None = No
 
     # per (publisher, stream): the (t_pub_ns, seq) of every collected message, to place counts in time
     seen: dict[tuple[str, str], list[tuple[int, int]]] = {}
-    for stream, m in data.messages:
+    messages = data.messages
+    for stream, m in messages:
         seen.setdefault((publisher_of(stream, m), stream), []).append((m.t_pub_ns, m.seq))
 
     def max_seq_by(pub: str, stream: str, until_ns: int | None) -> int:
@@ -149,13 +150,21 @@ def message_accounting(data: RunData, plan: RunPlan, t_start_ns: int | None = No
 
     before_start = t_start_ns - 1 if t_start_ns is not None else None
     got: dict[str, int] = {}
-    for stream, m in data.messages:
+    # per (publisher, stream), where its window starts: after a seq (it reports seqs) or after a time
+    starts: dict[tuple[str, str], tuple[bool, int | None]] = {}
+    for stream, m in messages:
         pub = publisher_of(stream, m)
-        if (pub, stream) in counted and knows_seqs(base.get(pub)):
-            inside = m.seq > p_boundary(pub, stream)
+        start = starts.get((pub, stream))
+        if start is None:
+            if (pub, stream) in counted and knows_seqs(base.get(pub)):
+                start = starts[(pub, stream)] = (True, p_boundary(pub, stream))
+            else:
+                start = starts[(pub, stream)] = (False, base_t(pub) if (pub, stream) in counted else before_start)
+        by_seq, after = start
+        if by_seq:
+            inside = m.seq > after  # type: ignore[operator]
         else:
-            since = base_t(pub) if (pub, stream) in counted else before_start
-            inside = since is None or m.t_pub_ns > since
+            inside = after is None or m.t_pub_ns > after
         if inside:
             got[stream] = got.get(stream, 0) + 1
 
