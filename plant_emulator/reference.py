@@ -58,7 +58,7 @@ class _SampleMemo:
     the evaluation of a lockstep run share one reference, ``make_reference``) samples the same
     instants. The arrays are read-only: a sample is shared."""
 
-    def __init__(self, size: int = 16384) -> None:
+    def __init__(self, size: int = 8192) -> None:
         self.size = size
         self._by_t: dict[float, RefSample] = {}
 
@@ -400,8 +400,9 @@ class JointSineReference:
         return self._memo.put(t, q, qd, qdd)
 
 
-_REFERENCES: dict[tuple[str, ...], Reference] = {}
-_REFERENCES_KEPT = 32
+_REFERENCES: dict[tuple[object, ...], Reference] = {}
+_REFERENCES_KEPT = 8
+"""References kept (each with up to 8192 samples, ~5 MB): the oldest goes first."""
 
 
 def make_reference(plant_kind: str, plant_config: Pioneer3DXConfig | Arm2Config,
@@ -411,15 +412,7 @@ def make_reference(plant_kind: str, plant_config: Pioneer3DXConfig | Arm2Config,
     One object per distinct configuration in a process (references are pure: a sample depends on
     its time alone): the figure eight's tables are built once, and the nodes and the evaluation of
     a lockstep run share samples (``_SampleMemo``)."""
-    key = (plant_kind, type(plant_config).__name__, plant_config.model_dump_json(),
-           type(reference_config).__name__, reference_config.model_dump_json())
-    ref = _REFERENCES.get(key)
-    if ref is None:
-        ref = _build_reference(plant_kind, plant_config, reference_config)
-        if len(_REFERENCES) >= _REFERENCES_KEPT:
-            _REFERENCES.clear()
-        _REFERENCES[key] = ref
-    return ref
+    return _build_reference(plant_kind, plant_config, reference_config, _REFERENCES)
 
 
 def forget_references() -> None:
@@ -429,14 +422,31 @@ def forget_references() -> None:
 
 
 def _build_reference(plant_kind: str, plant_config: Pioneer3DXConfig | Arm2Config,
-                     reference_config: PathConfig | ArmTrajectoryConfig) -> Reference:
+                     reference_config: PathConfig | ArmTrajectoryConfig,
+                     kept: dict[tuple[object, ...], Reference]) -> Reference:
+    """The reference, from ``kept`` when one of the same definition is there (keyed by what defines it:
+    the wheel geometry and the path, or the arm trajectory)."""
+    key: tuple[object, ...]
     if plant_kind == "pioneer3dx":
         if not isinstance(plant_config, Pioneer3DXConfig) or not isinstance(reference_config, PathConfig):
             raise ConfigError("reference", type(reference_config).__name__,
                               "pioneer3dx needs a Pioneer3DXConfig and a PathConfig")
-        return WheelPathReference(reference_config, plant_config.wheel_radius_m, plant_config.half_track_m)
-    if plant_kind == "arm2":
+        key = (plant_kind, float(plant_config.wheel_radius_m), float(plant_config.half_track_m),
+               reference_config.model_dump_json())
+        ref = kept.get(key)
+        if ref is None:
+            ref = WheelPathReference(reference_config, plant_config.wheel_radius_m, plant_config.half_track_m)
+    elif plant_kind == "arm2":
         if not isinstance(reference_config, ArmTrajectoryConfig):
             raise ConfigError("reference", type(reference_config).__name__, "arm2 needs an ArmTrajectoryConfig")
-        return JointSineReference(reference_config)
-    raise ConfigError("plant.kind", plant_kind, "must be one of ('pioneer3dx', 'arm2')")
+        key = (plant_kind, reference_config.model_dump_json())
+        ref = kept.get(key)
+        if ref is None:
+            ref = JointSineReference(reference_config)
+    else:
+        raise ConfigError("plant.kind", plant_kind, "must be one of ('pioneer3dx', 'arm2')")
+    kept.pop(key, None)
+    while len(kept) >= _REFERENCES_KEPT:
+        kept.pop(next(iter(kept)))
+    kept[key] = ref  # most recently used last
+    return ref

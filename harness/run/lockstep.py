@@ -129,7 +129,8 @@ def cyclic_gc_paused() -> Iterator[None]:
     concurrent runs): the run's objects — bus, nodes, every message kept for the evaluation — hold one
     another until it returns, so a collection during the run frees nothing of it, yet each one walks
     every message kept so far (~15 % of a default run's time here). Reference counting frees the rest
-    as usual."""
+    as usual. A run that ends while others still run (threads: a Dask worker's cells) collects once
+    on its way out: its objects are garbage then, and the collector may stay off for a whole sweep."""
     global _gc_pausers, _gc_was_enabled
     with _gc_lock:
         if _gc_pausers == 0:
@@ -141,8 +142,11 @@ def cyclic_gc_paused() -> Iterator[None]:
     finally:
         with _gc_lock:
             _gc_pausers -= 1
-            if _gc_pausers == 0 and _gc_was_enabled:
+            others = _gc_pausers > 0
+            if not others and _gc_was_enabled:
                 gc.enable()
+        if others and _gc_was_enabled:
+            gc.collect()
 
 
 class _Orchestrator:

@@ -106,16 +106,15 @@ class MemoryBus:
         if not targets:
             return
         times = [now] if self.delay is None else self.delay(origin.name, key, now, len(payload))
-        for t in times:  # one event per copy: its subscribers in order (as one event each, back to back)
-            self.scheduler.call_at(max(int(t), now), self._deliverer(targets, key, payload), delivery=True)
-
-    def _deliverer(self, targets: list[_Sub], key: str, payload: bytes) -> Callable[[int], None]:
-        def deliver(now: int) -> None:
-            sample = Sample(key, payload, now)
+        for t in times:  # an event per subscriber (the scheduler's stop check runs between them)
             for sub in targets:
-                if sub.open and not sub.owner.closed:
-                    self.deliveries += 1
-                    sub.callback(sample)
+                self.scheduler.call_at(max(int(t), now), self._deliverer(sub, key, payload), delivery=True)
+
+    def _deliverer(self, sub: _Sub, key: str, payload: bytes) -> Callable[[int], None]:
+        def deliver(now: int) -> None:
+            if sub.open and not sub.owner.closed:
+                self.deliveries += 1
+                sub.callback(Sample(key, payload, now))
 
         return deliver
 

@@ -233,3 +233,21 @@ def test_make_reference_shares_one_reference_per_configuration_and_its_samples_a
             getattr(s, name)[0] = 0.0
     arm = make_reference("arm2", Arm2Config(), ArmTrajectoryConfig())
     assert arm.sample(0.5) is arm.sample(0.5) and not arm.sample(0.5).q.flags.writeable
+
+
+def test_the_kept_reference_is_keyed_by_what_defines_it_and_the_oldest_goes_first() -> None:
+    """A plant's payload or friction does not change its reference; its wheel geometry does. At most
+    ``_REFERENCES_KEPT`` are kept, the least recently used dropped first."""
+    from plant_emulator import reference as refmod
+
+    base = Pioneer3DXConfig()
+    a = make_reference("pioneer3dx", base, PathConfig(kind="circle"))
+    heavier = base.model_copy(update={"payload_kg": base.payload_kg + 5.0})
+    assert make_reference("pioneer3dx", heavier, PathConfig(kind="circle")) is a
+    wider = base.model_copy(update={"half_track_m": base.half_track_m + 0.01})
+    assert make_reference("pioneer3dx", wider, PathConfig(kind="circle")) is not a
+    for i in range(refmod._REFERENCES_KEPT + 2):
+        make_reference("pioneer3dx", base, PathConfig(kind="circle", speed_mps=0.1 + 0.01 * i))
+        make_reference("pioneer3dx", base, PathConfig(kind="circle"))  # used again: kept
+    assert len(refmod._REFERENCES) == refmod._REFERENCES_KEPT
+    assert make_reference("pioneer3dx", base, PathConfig(kind="circle")) is a

@@ -122,3 +122,19 @@ def test_the_cyclic_collector_is_off_during_a_lockstep_run_and_restored_after(mo
         with cyclic_gc_paused():
             raise RuntimeError("a run that fails")
     assert gc.isenabled()
+
+
+def test_a_lockstep_run_that_ends_beside_another_collects_its_garbage(monkeypatch) -> None:
+    """Runs in threads may keep the collector off for a whole sweep: one that ends while another still
+    runs collects once on its way out (its objects are cyclic garbage then)."""
+    import gc
+
+    from harness.run import lockstep as ls
+
+    collected: list[bool] = []
+    monkeypatch.setattr(ls.gc, "collect", lambda *a: collected.append(gc.isenabled()) or 0)
+    with ls.cyclic_gc_paused():
+        with ls.cyclic_gc_paused():
+            pass
+        assert collected == [False]  # the inner run ended beside the outer one
+    assert collected == [False] and gc.isenabled()  # the last one re-enables, no forced collection

@@ -101,3 +101,26 @@ def test_subscribers_of_a_put_get_it_in_subscription_order_before_later_puts_and
     c.subscribe("hil/r/*", lambda s: got.append(("c2", s.payload)))
     sched.run_until(now)
     assert got == [("a", b"1"), ("b", b"1"), ("a", b"2"), ("b", b"2"), ("c2", b"2"), ("timer", b"")]
+
+
+def test_a_stop_between_the_subscribers_of_one_put_holds_the_rest_back() -> None:
+    """The scheduler's stop check runs between the subscribers of one put (the lockstep run stops at a
+    node's failure before the next subscriber's handler runs), and the rest follow when it resumes."""
+    sched = SimScheduler()
+    bus = MemoryBus(sched, delay=lambda origin, key, t, size: [t, t])  # two copies, one instant
+    a, b = bus.transport("a"), bus.transport("b")
+    got: list[str] = []
+    failed: list[bool] = []
+
+    def first(s) -> None:
+        got.append("a")
+        failed.append(True)
+
+    a.subscribe("hil/r/x", first)
+    b.subscribe("hil/r/x", lambda s: got.append("b"))
+    a.publisher("hil/r/x", Qos.CONTROL).put(b"1")
+    now = sched.clock.now_ns()
+    sched.run_until(now, stop=lambda: bool(failed))
+    assert got == ["a"]
+    sched.run_until(now)
+    assert got == ["a", "b", "a", "b"]
