@@ -4,7 +4,9 @@
 ``transport.clock_sync_interval_s`` from configure on, stamps t4 on each ``ClockEcho`` (its receipt
 time in the transport's callback) and stops once ``transport.clock_sync_rounds`` rounds are
 answered — or when the node activates, whatever it has by then: the exchange never runs beside the
-control loop. While more probes than rounds are unanswered (the server is not up yet) the interval
+control loop. Echoes after that (a server that came up late answers a burst of outstanding probes)
+are counted (``clock_echoes_late``) and not used: the estimate reported to the server stays the one
+the controller uses. While more probes than rounds are unanswered (the server is not up yet) the interval
 doubles, up to 20 ms (a server that comes up just before start, like the bridge of a CAN run
 with the controller ready first, must still see probes in its short window). When done it sends one last probe marked ``final`` carrying the estimate, so
 the server learns the offset too. Probes and echoes are LIFECYCLE QoS (drop, never block).
@@ -113,6 +115,10 @@ class ClockSyncClient:
                 if echo.server != self.server or t1 is None or t1 != echo.t1_ns:
                     raise MessageRejected(RejectReason.UNKNOWN_PROBE, f"echo of probe {echo.probe_seq} from "
                                           f"{echo.server!r}: no such probe outstanding to {self.server!r}")
+                if self.done or self.stopped:  # the estimate is final (reported to the server, or in use)
+                    del self._outstanding[echo.probe_seq]
+                    counters.count(Counter.CLOCK_ECHOES_LATE)
+                    continue
                 if not self.estimator.add(t1, echo.t_sample_ns, echo.t_pub_ns, sample.t_recv_ns):
                     raise MessageRejected(RejectReason.UNKNOWN_PROBE, "time stamps give a negative round trip")
             except MessageRejected as exc:
@@ -122,8 +128,8 @@ class ClockSyncClient:
             counters.count(Counter.CLOCK_SYNC_ROUNDS)
             if self.on_round is not None:
                 self.on_round()
-        if not self.done and not self.stopped and self.answered >= self.rounds_wanted:
-            self._finish()
+            if self.answered >= self.rounds_wanted:
+                self._finish()
 
     def _finish(self) -> None:
         self.done = True

@@ -69,6 +69,7 @@ class Counter(StrEnum):
     ANCHOR_FALLBACK = "anchor_fallback"
     CLOCK_SYNC_ROUNDS = "clock_sync_rounds"  # answered rounds of the clock exchange
     CLOCK_SYNC_MISSING = "clock_sync_missing"  # clock_offset_ns = "auto" but no round answered by start
+    CLOCK_ECHOES_LATE = "clock_echoes_late"  # echoes after the exchange ended (rounds reached, or start): not used
     SENSORS_SEQ_GAPS = "sensors_seq_gaps"
     # plant
     OVERRUNS = "overruns"

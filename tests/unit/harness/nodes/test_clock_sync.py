@@ -131,3 +131,27 @@ def test_the_number_of_rounds_is_the_scenarios(rounds: int) -> None:
         assert not any(s.startswith("clock/") for s in r.summary.rejections)
     else:
         assert r.summary.clock_sync is not None and r.summary.clock_sync.rounds == 3
+
+
+def test_a_late_server_answering_a_burst_gives_the_wanted_rounds_and_the_reported_estimate() -> None:
+    """The server hears nothing for 15 ms, then answers every outstanding probe at once (10 of them):
+    the client takes its 8 rounds, reports that estimate in its final probe, and neither uses nor
+    counts the 2 echoes after (``clock_echoes_late``): controller and plant use one offset."""
+    first: list[int] = []
+
+    def late_server(origin: str, key: str, t_ns: int, size: int) -> list[int]:
+        if "/clock/probe/" in key:
+            first[:] = first or [t_ns]
+            return [max(t_ns + PROBE_NS, first[0] + 15_000_000)]  # held, then all at once (in order)
+        return delays(origin, key, t_ns, size)
+
+    sc = scenario(**{"transport.clock_offset_ns": "auto", "transport.clock_sync_interval_s": 0.001})
+    r = run_lockstep(sc, delay=late_server, clock_shift_ns={"plant": SHIFT_NS})
+    sync = r.summary.clock_sync
+    probes = RunData.of(r.source).of_type(ClockProbe)
+    assert sync is not None and sync.rounds == 8 and sync.probes > 8 and sync.used
+    final = [p for p in probes if p.final]
+    assert len(final) == 1 and final[0].offset_ns == sync.offset_ns == sync.applied_offset_ns
+    late = r.summary.node_counters["controller"].get("clock_echoes_late", 0)
+    assert late == sync.probes - 8 > 0
+    assert r.summary.verdict == "pass", r.summary.reasons
