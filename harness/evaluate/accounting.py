@@ -99,9 +99,9 @@ def message_accounting(data: RunData, plan: RunPlan, t_start_ns: int | None = No
 
     # per (publisher, stream): the (t_pub_ns, seq) of every collected message, to place counts in time
     seen: dict[tuple[str, str], list[tuple[int, int]]] = {}
-    messages = data.messages
-    for stream, m in messages:
-        seen.setdefault((publisher_of(stream, m), stream), []).append((m.t_pub_ns, m.seq))
+    rows = [(publisher_of(r.stream, r.msg), r.stream, r.msg) for r in data.items]  # (publisher, stream, message)
+    for pub, stream, m in rows:
+        seen.setdefault((pub, stream), []).append((m.t_pub_ns, m.seq))
 
     def max_seq_by(pub: str, stream: str, until_ns: int | None) -> int:
         if until_ns is None:
@@ -152,8 +152,7 @@ def message_accounting(data: RunData, plan: RunPlan, t_start_ns: int | None = No
     got: dict[str, int] = {}
     # per (publisher, stream), where its window starts: after a seq (it reports seqs) or after a time
     starts: dict[tuple[str, str], tuple[bool, int | None]] = {}
-    for stream, m in messages:
-        pub = publisher_of(stream, m)
+    for pub, stream, m in rows:
         start = starts.get((pub, stream))
         if start is None:
             if (pub, stream) in counted and knows_seqs(base.get(pub)):
