@@ -25,6 +25,7 @@ Arm (``JointSineReference``): q^d = q₀ + s(t) A sin(2πft), s the quintic smoo
 from __future__ import annotations
 
 import math
+import threading
 from types import ModuleType
 from typing import TYPE_CHECKING, Any
 
@@ -403,6 +404,7 @@ class JointSineReference:
 _REFERENCES: dict[tuple[object, ...], Reference] = {}
 _REFERENCES_KEPT = 8
 """References kept (each with up to 8192 samples, ~5 MB): the oldest goes first."""
+_REFERENCES_LOCK = threading.Lock()  # runs in threads (a Dask worker's sweep cells) share the cache
 
 
 def make_reference(plant_kind: str, plant_config: Pioneer3DXConfig | Arm2Config,
@@ -412,13 +414,15 @@ def make_reference(plant_kind: str, plant_config: Pioneer3DXConfig | Arm2Config,
     One object per distinct configuration in a process (references are pure: a sample depends on
     its time alone): the figure eight's tables are built once, and the nodes and the evaluation of
     a lockstep run share samples (``_SampleMemo``)."""
-    return _build_reference(plant_kind, plant_config, reference_config, _REFERENCES)
+    with _REFERENCES_LOCK:
+        return _build_reference(plant_kind, plant_config, reference_config, _REFERENCES)
 
 
 def forget_references() -> None:
     """Drop the references ``make_reference`` keeps, and with them their kept samples (a benchmark's
     runs each start cold, as a run in a fresh process does)."""
-    _REFERENCES.clear()
+    with _REFERENCES_LOCK:
+        _REFERENCES.clear()
 
 
 def _build_reference(plant_kind: str, plant_config: Pioneer3DXConfig | Arm2Config,

@@ -251,3 +251,31 @@ def test_the_kept_reference_is_keyed_by_what_defines_it_and_the_oldest_goes_firs
         make_reference("pioneer3dx", base, PathConfig(kind="circle"))  # used again: kept
     assert len(refmod._REFERENCES) == refmod._REFERENCES_KEPT
     assert make_reference("pioneer3dx", base, PathConfig(kind="circle")) is a
+
+
+def test_make_reference_from_many_threads_keeps_one_per_configuration() -> None:
+    """Threads (a Dask worker's sweep cells) building and evicting references at once, more
+    configurations than are kept: no error, and no more than ``_REFERENCES_KEPT`` kept."""
+    import threading
+
+    from plant_emulator import reference as refmod
+
+    errors: list[BaseException] = []
+    barrier = threading.Barrier(8)
+
+    def work(i: int) -> None:
+        try:
+            barrier.wait()
+            for k in range(3 * refmod._REFERENCES_KEPT):
+                ref = make_reference("pioneer3dx", Pioneer3DXConfig(), PathConfig(kind="circle", speed_mps=0.1 + 0.01 * k))
+                ref.sample(0.5 + 0.001 * i)
+        except BaseException as exc:  # noqa: BLE001 - collected for the assertion
+            errors.append(exc)
+
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=60)
+    assert not errors and all(not t.is_alive() for t in threads)
+    assert len(refmod._REFERENCES) <= refmod._REFERENCES_KEPT
