@@ -5,8 +5,10 @@
 time in the transport's callback) and stops once ``transport.clock_sync_rounds`` rounds are
 answered — or when the node activates, whatever it has by then: the exchange never runs beside the
 control loop. Echoes after that (a server that came up late answers a burst of outstanding probes)
-are counted (``clock_echoes_late``) and not used: the estimate reported to the server stays the one
-the controller uses. While more probes than rounds are unanswered (the server is not up yet) the interval
+are counted (``clock_echoes_late``) and not used: once the rounds are answered, the estimate the
+final probe reports to the server stays the one the controller uses. The price, in such a burst:
+the rounds taken are those of the oldest probes, which waited for the server (their round trips, and
+so the bound |θ − Δ| ≤ δ/2, are wider than later ones' would be). While more probes than rounds are unanswered (the server is not up yet) the interval
 doubles, up to 20 ms (a server that comes up just before start, like the bridge of a CAN run
 with the controller ready first, must still see probes in its short window). When done it sends one last probe marked ``final`` carrying the estimate, so
 the server learns the offset too. Probes and echoes are LIFECYCLE QoS (drop, never block).
@@ -28,7 +30,7 @@ from typing import TYPE_CHECKING, Callable
 from harness.transport.base import Sample
 from harness.transport.executor import Timer
 from harness.transport.lifecycle import LifecycleState
-from harness.wire.clock_sync import ClockEstimator, echo_stream, probe_stream
+from harness.wire.clock_sync import ClockEstimator, ClockRound, echo_stream, probe_stream
 from harness.wire.codec import MessageRejected, decode
 from harness.wire.enums import Counter, RejectReason
 from harness.wire.messages import ClockEcho, ClockProbe, ClockSyncResult
@@ -116,6 +118,8 @@ class ClockSyncClient:
                     raise MessageRejected(RejectReason.UNKNOWN_PROBE, f"echo of probe {echo.probe_seq} from "
                                           f"{echo.server!r}: no such probe outstanding to {self.server!r}")
                 if self.done or self.stopped:  # the estimate is final (reported to the server, or in use)
+                    if not ClockRound(t1, echo.t_sample_ns, echo.t_pub_ns, sample.t_recv_ns).honest:
+                        raise MessageRejected(RejectReason.UNKNOWN_PROBE, "time stamps give a negative round trip")
                     del self._outstanding[echo.probe_seq]
                     counters.count(Counter.CLOCK_ECHOES_LATE)
                     continue

@@ -51,6 +51,12 @@ class ClockRound:
         """δ = (t4 − t1) − (t3 − t2): time on the wire, both ways."""
         return (self.t4_ns - self.t1_ns) - (self.t3_ns - self.t2_ns)
 
+    @property
+    def honest(self) -> bool:
+        """False for what honest clocks cannot give: a negative round trip, a server that answered
+        before it was asked (t3 < t2), an echo before its probe (t4 < t1)."""
+        return self.round_trip_ns >= 0 and self.t3_ns >= self.t2_ns and self.t4_ns >= self.t1_ns
+
 
 @dataclass
 class ClockEstimator:
@@ -65,7 +71,7 @@ class ClockEstimator:
 
     def add(self, t1_ns: int, t2_ns: int, t3_ns: int, t4_ns: int) -> bool:
         r = ClockRound(int(t1_ns), int(t2_ns), int(t3_ns), int(t4_ns))
-        if r.round_trip_ns < 0 or r.t3_ns < r.t2_ns or r.t4_ns < r.t1_ns:
+        if not r.honest:
             self.discarded += 1
             return False
         self.rounds.append(r)

@@ -253,29 +253,38 @@ def test_the_kept_reference_is_keyed_by_what_defines_it_and_the_oldest_goes_firs
     assert make_reference("pioneer3dx", base, PathConfig(kind="circle")) is a
 
 
-def test_make_reference_from_many_threads_keeps_one_per_configuration() -> None:
+def test_make_reference_from_many_threads_builds_and_evicts_without_error() -> None:
     """Threads (a Dask worker's sweep cells) building and evicting references at once, more
-    configurations than are kept: no error, and no more than ``_REFERENCES_KEPT`` kept."""
+    configurations than are kept, switching every µs: no error, and no more than
+    ``_REFERENCES_KEPT`` kept (without the lock an eviction met a key another thread had removed)."""
+    import sys
     import threading
 
     from plant_emulator import reference as refmod
 
     errors: list[BaseException] = []
     barrier = threading.Barrier(8)
+    paths = [PathConfig(kind="circle", speed_mps=0.1 + 0.01 * k) for k in range(3 * refmod._REFERENCES_KEPT)]
+    plant = Pioneer3DXConfig()
 
     def work(i: int) -> None:
         try:
             barrier.wait()
-            for k in range(3 * refmod._REFERENCES_KEPT):
-                ref = make_reference("pioneer3dx", Pioneer3DXConfig(), PathConfig(kind="circle", speed_mps=0.1 + 0.01 * k))
-                ref.sample(0.5 + 0.001 * i)
+            for k in range(400):
+                make_reference("pioneer3dx", plant, paths[(k * (i + 1)) % len(paths)])
         except BaseException as exc:  # noqa: BLE001 - collected for the assertion
             errors.append(exc)
 
-    threads = [threading.Thread(target=work, args=(i,)) for i in range(8)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join(timeout=60)
-    assert not errors and all(not t.is_alive() for t in threads)
+    before = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)
+    try:
+        threads = [threading.Thread(target=work, args=(i,)) for i in range(8)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(timeout=120)
+    finally:
+        sys.setswitchinterval(before)
+    assert not errors, errors[:3]
+    assert all(not t.is_alive() for t in threads)
     assert len(refmod._REFERENCES) <= refmod._REFERENCES_KEPT

@@ -135,8 +135,8 @@ def test_the_number_of_rounds_is_the_scenarios(rounds: int) -> None:
 
 def test_a_late_server_answering_a_burst_gives_the_wanted_rounds_and_the_reported_estimate() -> None:
     """The server hears nothing for 15 ms, then answers every outstanding probe at once (10 of them):
-    the client takes its 8 rounds, reports that estimate in its final probe, and neither uses nor
-    counts the 2 echoes after (``clock_echoes_late``): controller and plant use one offset."""
+    the client takes its 8 rounds, reports that estimate in its final probe, and does not use the 2
+    echoes after (counted ``clock_echoes_late``, not as rounds): controller and plant use one offset."""
     first: list[int] = []
 
     def late_server(origin: str, key: str, t_ns: int, size: int) -> list[int]:

@@ -50,6 +50,11 @@ def test_the_round_with_the_smallest_round_trip_wins_and_bad_rounds_are_discarde
     assert not est.add(5_000_000, 10, 2_000_000, 5_100_000)  # δ = 0.1 ms − 2 ms < 0
     assert est.discarded == 2 and len(est.rounds) == 3
     assert est.round_trip_ns == 140_000
+    # the rule on its own (the client also applies it to echoes after its exchange ended)
+    assert round_for(delta, 1_000_000, 60_000, 10_000, 80_000).honest
+    assert not ClockRound(5_000_000, 10, 5, 5_100_000).honest
+    assert not ClockRound(5_000_000, 10, 2_000_000, 5_100_000).honest
+    assert not ClockRound(5_000_000, 10, 10, 4_999_999).honest  # the echo before its probe
 
 
 def test_the_pair_is_the_sensor_consumer_and_its_publisher() -> None:
