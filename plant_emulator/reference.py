@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 import threading
 from types import ModuleType
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -414,8 +414,15 @@ def make_reference(plant_kind: str, plant_config: Pioneer3DXConfig | Arm2Config,
     One object per distinct configuration in a process (references are pure: a sample depends on
     its time alone): the figure eight's tables are built once, and the nodes and the evaluation of
     a lockstep run share samples (``_SampleMemo``)."""
+    key, build = _definition(plant_kind, plant_config, reference_config)
     with _REFERENCES_LOCK:
-        return _build_reference(plant_kind, plant_config, reference_config, _REFERENCES)
+        ref = _REFERENCES.pop(key, None)
+        if ref is None:
+            ref = build()
+        while len(_REFERENCES) >= _REFERENCES_KEPT:
+            _REFERENCES.pop(next(iter(_REFERENCES)))
+        _REFERENCES[key] = ref  # most recently used last
+        return ref
 
 
 def forget_references() -> None:
@@ -425,32 +432,20 @@ def forget_references() -> None:
         _REFERENCES.clear()
 
 
-def _build_reference(plant_kind: str, plant_config: Pioneer3DXConfig | Arm2Config,
-                     reference_config: PathConfig | ArmTrajectoryConfig,
-                     kept: dict[tuple[object, ...], Reference]) -> Reference:
-    """The reference, from ``kept`` when one of the same definition is there (keyed by what defines it:
-    the wheel geometry and the path, or the arm trajectory)."""
-    key: tuple[object, ...]
+def _definition(plant_kind: str, plant_config: Pioneer3DXConfig | Arm2Config,
+                reference_config: PathConfig | ArmTrajectoryConfig) -> tuple[tuple[object, ...], Callable[[], Reference]]:
+    """(what defines the reference — the wheel geometry and the path, or the arm trajectory —, how to
+    build it); ConfigError for a plant and reference that do not go together."""
     if plant_kind == "pioneer3dx":
         if not isinstance(plant_config, Pioneer3DXConfig) or not isinstance(reference_config, PathConfig):
             raise ConfigError("reference", type(reference_config).__name__,
                               "pioneer3dx needs a Pioneer3DXConfig and a PathConfig")
-        key = (plant_kind, float(plant_config.wheel_radius_m), float(plant_config.half_track_m),
-               reference_config.model_dump_json())
-        ref = kept.get(key)
-        if ref is None:
-            ref = WheelPathReference(reference_config, plant_config.wheel_radius_m, plant_config.half_track_m)
-    elif plant_kind == "arm2":
+        path, radius_m, half_track_m = reference_config, plant_config.wheel_radius_m, plant_config.half_track_m
+        return ((plant_kind, float(radius_m), float(half_track_m), path.model_dump_json()),
+                lambda: WheelPathReference(path, radius_m, half_track_m))
+    if plant_kind == "arm2":
         if not isinstance(reference_config, ArmTrajectoryConfig):
             raise ConfigError("reference", type(reference_config).__name__, "arm2 needs an ArmTrajectoryConfig")
-        key = (plant_kind, reference_config.model_dump_json())
-        ref = kept.get(key)
-        if ref is None:
-            ref = JointSineReference(reference_config)
-    else:
-        raise ConfigError("plant.kind", plant_kind, "must be one of ('pioneer3dx', 'arm2')")
-    kept.pop(key, None)
-    while len(kept) >= _REFERENCES_KEPT:
-        kept.pop(next(iter(kept)))
-    kept[key] = ref  # most recently used last
-    return ref
+        trajectory = reference_config
+        return (plant_kind, trajectory.model_dump_json()), lambda: JointSineReference(trajectory)
+    raise ConfigError("plant.kind", plant_kind, "must be one of ('pioneer3dx', 'arm2')")
