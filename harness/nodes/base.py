@@ -94,6 +94,7 @@ class NodeBase:
         self.name = ctx.name
         self.rig = ctx.scenario.rig
         self.transport = ctx.transport
+        self._keep_sent = getattr(ctx.transport, "in_process", False) is True  # decode gets our message back
         self.executor = ctx.executor
         self.clock = ctx.executor.clock
         self.log = ctx.log
@@ -157,7 +158,7 @@ class NodeBase:
         if q is None:
             q = self._stream_qos[stream] = (topic_of_stream(stream) or EVENTS).qos
         pub = self._publisher(stream, q)
-        data = encode(msg)
+        data = encode(msg, self._keep_sent)
         t_encoded = self.now()
         pub.put(data)
         self.last_put_ns = (t_encoded, self.now())

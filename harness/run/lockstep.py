@@ -163,7 +163,7 @@ class _Orchestrator:
         ev = Event(seq=self.seq, t_sample_ns=now, t_pub_ns=now, node=str(Role.ORCHESTRATOR), kind=kind, detail=detail,
                    **fields)  # type: ignore[arg-type]
         self.seq += 1
-        self.pub.put(encode(ev))
+        self.pub.put(encode(ev, keep=True))
         return now
 
 

@@ -66,7 +66,12 @@ class Transport(Protocol):
 
     Key expressions: ``*`` matches one chunk, ``**`` any number of chunks. A session receives its
     own publications when it subscribes to them (Zenoh's default). ``close()`` is idempotent.
+
+    ``in_process``: every receiver of a put is in this process (the in-memory bus), so a publisher may
+    let the codec keep the message for its bytes (``harness.wire.codec.encode(keep=True)``).
     """
+
+    in_process: bool
 
     def publisher(self, key: str, qos: Qos) -> Publisher: ...
 

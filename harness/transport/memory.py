@@ -165,6 +165,8 @@ class _Probe:
 class MemoryTransport:
     """One endpoint of a MemoryBus (implements ``harness.transport.base.Transport``)."""
 
+    in_process = True
+
     def __init__(self, bus: MemoryBus, name: str) -> None:
         self.bus = bus
         self.name = name

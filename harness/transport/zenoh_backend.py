@@ -269,6 +269,8 @@ def security_of(conf: zenoh.Config) -> str:
 class ZenohTransport:
     """A Zenoh session as a ``Transport`` (context manager; ``close()`` is idempotent)."""
 
+    in_process = False
+
     def __init__(self, args: ZenohArgs) -> None:
         self.args = args
         conf = zenoh_config(args)

@@ -27,10 +27,21 @@ class MessageRejected(TransportError):
         super().__init__(f"{self.reason}: {detail}")
 
 
-def encode(msg: BaseModel) -> bytes:
+def encode(msg: BaseModel, keep: bool = False) -> bytes:
     """JSON bytes of a message; a field that is None is omitted, never ``null`` (its default is None:
-    ``harness.wire.schema`` says why — the wire's JSON Schema then has one type per field)."""
-    return msg.model_dump_json(exclude_none=True).encode("utf-8")
+    ``harness.wire.schema`` says why — the wire's JSON Schema then has one type per field).
+
+    keep: the receivers are in this process (the in-memory bus of lockstep runs): ``decode`` of
+    these bytes as the message's own model gives ``msg`` itself, not parsed again. Sound because a
+    message is validated when it is built, by the same schema that validates its JSON, and is
+    frozen; the JSON of a validated message validates back to an equal one, field types included
+    (a test holds every message of lockstep runs to it)."""
+    raw = msg.model_dump_json(exclude_none=True).encode("utf-8")
+    if keep:
+        if len(_SENT) >= DECODE_MEMO:
+            _SENT.clear()
+        _SENT[(type(msg), raw)] = msg
+    return raw
 
 
 _VECTOR_FIELDS: dict[str, tuple[str, ...]] = {
@@ -57,7 +68,8 @@ def decode(model: type[M], payload: bytes | bytearray | memoryview, n: int | Non
     The same bytes decoded as the same model again give the same message object (the last
     ``DECODE_MEMO`` valid payloads are kept; a rejected one is parsed again each time): in one
     process every subscriber of a put gets its one payload (the in-memory transport of lockstep
-    runs: the collector and each node). Messages are frozen; their lists are shared and read-only.
+    runs: the collector and each node), and bytes encoded with ``keep`` give the sender's message
+    without a parse. Messages are frozen; their lists are shared and read-only.
     """
     msg = _parse(model, bytes(payload))
     if n is not None:
@@ -71,10 +83,20 @@ def decode(model: type[M], payload: bytes | bytearray | memoryview, n: int | Non
 def forget_decoded() -> None:
     """Drop the kept decoded messages (``decode``)."""
     _parse.cache_clear()
+    _SENT.clear()
+
+
+_SENT: dict[tuple[type[BaseModel], bytes], BaseModel] = {}
+"""Messages encoded with ``keep`` and not decoded yet, by (model, payload): the first decode takes
+its message from here (then ``_parse`` keeps it). Emptied when it outgrows ``DECODE_MEMO`` (puts
+nobody decoded, e.g. lost in a link): those payloads are then parsed, as without ``keep``."""
 
 
 @functools.lru_cache(maxsize=DECODE_MEMO)
 def _parse(model: type[M], raw: bytes) -> M:
+    sent = _SENT.pop((model, raw), None)
+    if sent is not None:
+        return sent  # type: ignore[return-value]
     try:
         return model.model_validate_json(raw)
     except ValueError:  # ValidationError (and anything else the fast parser refuses): classify below

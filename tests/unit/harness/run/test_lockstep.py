@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from pydantic import BaseModel
 
 from harness.run.lockstep import run_lockstep
 from harness.scenario import Scenario, build_reference
@@ -138,3 +139,47 @@ def test_a_lockstep_run_that_ends_beside_another_collects_its_garbage(monkeypatc
             pass
         assert collected == [False]  # the inner run ended beside the outer one
     assert collected == [False] and gc.isenabled()  # the last one re-enables, no forced collection
+
+
+def _typed(v: object) -> object:
+    """A value with the type of every part kept (1 and 1.0 differ, a list of np.float64 is no list of float)."""
+    if isinstance(v, BaseModel):
+        return (type(v), tuple((name, _typed(getattr(v, name))) for name in type(v).model_fields))
+    if isinstance(v, dict):
+        return (dict, tuple(sorted((k, _typed(x)) for k, x in v.items())))
+    if isinstance(v, (list, tuple)):
+        return (type(v), tuple(_typed(x) for x in v))
+    return (type(v), v)
+
+
+@pytest.mark.parametrize("variant", ["default", "arm2-asmc", "links", "can"])
+def test_every_message_a_lockstep_node_puts_validates_back_from_its_json_to_itself(monkeypatch, variant: str) -> None:
+    """The in-memory bus hands the receivers the sender's message for its bytes
+    (``codec.encode(keep=True)``): sound only if parsing those bytes, as taken at the put, gives an
+    equal message with the same types in every field, still at the end of the run (nothing
+    mutated after the put). Every message of four kinds of run is held to it."""
+    from harness.nodes import base
+    from harness.run.plan import build_plan
+    from harness.wire import codec
+
+    sent: list[tuple[BaseModel, bytes]] = []
+
+    def encode(msg: BaseModel, keep: bool = False) -> bytes:
+        raw = codec.encode(msg, keep)
+        sent.append((msg, raw))
+        return raw
+
+    monkeypatch.setattr(base, "encode", encode)
+    links = [{"name": "l", "direction": "both", "delay_s": 0.004, "jitter_s": 0.002, "jitter_dist": "pareto",
+              "loss_pct": 2, "duplicate_pct": 5, "reorder_pct": 5}]
+    sc = {"default": Scenario(duration_s=1.0),
+          "arm2-asmc": Scenario(duration_s=1.0, plant="arm2", controller={"kind": "asmc"}),
+          "links": Scenario(duration_s=1.0, links=links),
+          "can": Scenario(duration_s=1.0)}[variant]
+    r = run_lockstep(sc, plan=build_plan(sc, "virtual", in_process=True) if variant == "can" else None)
+    assert r.node_errors == {} and len(sent) > 300
+    kinds = set()
+    for msg, raw in sent:
+        assert _typed(type(msg).model_validate_json(raw)) == _typed(msg), (type(msg).__name__, raw[:200])
+        kinds.add(type(msg).__name__)
+    assert {"NodeStats", "Event"} <= kinds and len(kinds) >= 5, kinds

@@ -212,3 +212,28 @@ def test_decode_keeps_the_message_of_equal_bytes_and_still_checks_each_call() ->
         assert exc.value.reason == "schema"
     with pytest.raises(MessageRejected):
         decode(PlantTruth, data)  # the kept TorqueCommand is no PlantTruth
+
+
+def test_encode_with_keep_hands_decode_the_senders_message_and_stays_bounded() -> None:
+    """keep: decode of those bytes as the message's own model is the sender's message, unparsed (the
+    dimension check still runs); as another model it is parsed (and rejected) as ever; messages kept
+    and never decoded do not pile up beyond DECODE_MEMO."""
+    from harness.wire import codec
+    from harness.wire.messages import PlantTruth
+
+    codec.forget_decoded()
+    sent = TorqueCommand.model_validate(cmd(seq=223456))
+    data = encode(sent, keep=True)
+    assert decode(TorqueCommand, data, 2) is sent and decode(TorqueCommand, data) is sent
+    with pytest.raises(MessageRejected) as exc:
+        decode(TorqueCommand, data, 3)
+    assert exc.value.reason == "dimension"
+    with pytest.raises(MessageRejected):
+        decode(PlantTruth, data)
+    plain = TorqueCommand.model_validate(cmd(seq=223457))
+    assert decode(TorqueCommand, encode(plain)) is not plain  # without keep: parsed
+    for seq in range(codec.DECODE_MEMO + 10):
+        encode(TorqueCommand.model_validate(cmd(seq=300000 + seq)), keep=True)
+    assert len(codec._SENT) <= codec.DECODE_MEMO
+    codec.forget_decoded()
+    assert not codec._SENT
