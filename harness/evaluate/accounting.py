@@ -170,9 +170,10 @@ def message_accounting(data: RunData, plan: RunPlan, t_start_ns: int | None = No
     streams = {s for _, s in seen} | {s for _, s in counted} | set(data.undecodable) | {p.stream for p in plan.ports}
     out: dict[str, MessageCounts] = {}
     for stream in sorted(streams):
-        if stream in _RECORDER_OWN:
+        if stream in _RECORDER_OWN:  # its publisher is the plan's: a recording holds its frames, not its messages
+            own = plan.publisher_of(stream)
             out[stream] = MessageCounts(sent=None, received=None, rejected=None, lost=None,
-                                        consumer=plan.consumer_of(stream), publishers=sorted({p for p, s in seen if s == stream}),
+                                        consumer=plan.consumer_of(stream), publishers=[own] if own else [],
                                         note="not counted per message: the recorder writes each as a CAN frame record "
                                              "(summary can.frames_tx / frames_rx count them)")
             continue

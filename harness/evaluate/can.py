@@ -19,9 +19,10 @@ side) and ``can/frames`` (``CanFrameMessage``: every frame the bridge sent or re
 
 Counts are differences of cumulative counters: last status minus the node's start snapshot (the
 whole cumulative count when it never activated). ``can_command_path`` joins the robot's applied
-commands to the controller's by the measurement they answer (over CAN the robot knows the frame,
-not the controller's seq). Nothing here reads ``can/frames``: the recorder writes that stream in
-its own record type, and a summary rebuilt from a recording must equal the live one.
+commands to the controller's through the frame that carried them (over CAN the robot knows the
+frame, not the controller's seq): ``RunData.frame_commands``, which the bridge's ``can/frames``
+messages give live and the recording's CAN frame records give a rebuilt summary (the same map,
+so the same figures).
 """
 
 from __future__ import annotations
@@ -123,18 +124,25 @@ def can_summary(data: RunData, plan: RunPlan) -> CanSummary | None:
 def can_command_path(data: RunData, t_start_ns: int | None, t_stop_ns: int | None) -> Percentiles | None:
     """command_path_s over CAN: the robot's CommandApplied.t_sample_ns − the t_sample_ns of the
     controller's TorqueCommand it carried. Over CAN the robot knows the frame, not the controller's
-    seq (CommandApplied.cmd_seq is the frame's index), so the command is found by what both carry:
-    the latest TorqueCommand answering the same measurement (meas_seq) published no later than the
-    application. Exact while the controller sends one command per measurement; when it re-sends
-    the held torque for one measurement (``stale_measurement``), the latest one before the
-    application is taken. Reads the recorded streams only (plant/applied, cmd/wheel_torque): a
-    summary rebuilt from a recording gives the same figure."""
+    seq (CommandApplied.cmd_seq is the frame's index): the command is the one the bridge sent in
+    that frame (``RunData.frame_commands``). For a frame the map does not know (a recording made
+    before it was recorded) it is found by what both carry: the latest TorqueCommand answering the
+    same measurement (meas_seq) published no later than the application — exact while the
+    controller sends one command per measurement; when it re-sends the held torque for one
+    measurement (``stale_measurement``), the latest one before the application is taken."""
+    frames = data.frame_commands
+    by_seq: dict[int, TorqueCommand] = {}
     by_meas: dict[int, list[TorqueCommand]] = {}
     for c in data.of_type(TorqueCommand):
+        by_seq[c.seq] = c
         by_meas.setdefault(c.meas_seq, []).append(c)
     path = []
     for m in data.of_type(CommandApplied):
         if not in_window(m.t_sample_ns, t_start_ns, t_stop_ns):
+            continue
+        sent = by_seq.get(frames[m.cmd_seq]) if m.cmd_seq in frames else None
+        if sent is not None:
+            path.append((m.t_sample_ns - sent.t_sample_ns) / 1e9)
             continue
         cands = by_meas.get(m.meas_seq)
         if not cands:

@@ -107,7 +107,7 @@ def to_client_clock(data: RunData, plan: RunPlan, server: str | None, offset_ns:
         if isinstance(msg, Event) and msg.kind == EventKind.T0 and msg.t0_ns is not None:
             msg = msg.model_copy(update={"t0_ns": msg.t0_ns + offset_ns})
         items.append(Received(r.stream, msg, r.t_recv_ns) if msg is not r.msg else r)
-    return RunData(data.rig, items, data.undecodable)
+    return RunData(data.rig, items, data.undecodable, data.frame_commands)
 
 
 class ClockSyncSummary(ClockSyncResult):

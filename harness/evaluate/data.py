@@ -11,7 +11,7 @@ from collections import defaultdict
 from typing import Any, Iterable, Mapping, TypeVar
 
 from harness.evaluate.source import MessageSource, Received
-from harness.wire.messages import Header, NodeStats
+from harness.wire.messages import CanFrameMessage, Header, NodeStats
 
 M = TypeVar("M", bound=Header)
 
@@ -25,9 +25,15 @@ def in_window(t_ns: int, t_start_ns: int | None, t_stop_ns: int | None) -> bool:
 
 
 class RunData:
-    """Decoded messages of one run in arrival order, indexed (see the module docstring)."""
+    """Decoded messages of one run in arrival order, indexed (see the module docstring).
 
-    def __init__(self, rig: str, items: Iterable[Received], undecodable: Mapping[str, int] | None = None) -> None:
+    frame_commands: over CAN, TorqueCmd frame index -> the seq of the TorqueCommand the bridge sent
+    in it (the robot's ``CommandApplied.cmd_seq`` is the frame index): from the bridge's
+    ``can/frames`` messages among ``items`` unless given (a recording keeps them as CAN frame
+    records: ``Recording.frame_commands``). Empty for a direct run."""
+
+    def __init__(self, rig: str, items: Iterable[Received], undecodable: Mapping[str, int] | None = None,
+                 frame_commands: Mapping[int, int] | None = None) -> None:
         self.rig = rig
         self.items: list[Received] = list(items)
         self.undecodable: dict[str, int] = dict(undecodable or {})
@@ -36,10 +42,15 @@ class RunData:
         for r in self.items:
             self._by_type[type(r.msg)].append(r.msg)
             self._by_type_stream[(type(r.msg), r.stream)].append(r.msg)
+        if frame_commands is None:
+            frame_commands = {m.frame_index: m.cmd_seq for m in self._by_type.get(CanFrameMessage, ())
+                              if m.direction == "tx" and m.frame_index is not None and m.cmd_seq is not None}
+        self.frame_commands: dict[int, int] = dict(frame_commands)
 
     @classmethod
     def of(cls, source: MessageSource) -> "RunData":
-        return cls(source.rig, source.messages(), source.undecodable)
+        frames = getattr(source, "frame_commands", None)
+        return cls(source.rig, source.messages(), source.undecodable, frames() if callable(frames) else None)
 
     @property
     def messages(self) -> list[tuple[str, Header]]:

@@ -141,10 +141,11 @@ def commands_fate(data: RunData, t_start_ns: int | None, t_stop_ns: int | None,
     """(sampled, not applied): the controller's TorqueCommands sampled in the run window (those the
     collector or the recording holds) and how many of them no CommandApplied answers at any time —
     a command sampled just before the window closes is applied just after it, and still counts as
-    applied. Matched by ``cmd_seq`` on a direct run; over CAN by ``meas_seq`` (the robot knows the
-    frame, not the controller's seq: a command counts as applied when the robot applied one
-    answering its measurement, as ``harness.evaluate.can.can_command_path`` matches them). None when
-    nothing was sampled in the window or the run never started."""
+    applied. Matched by ``cmd_seq`` on a direct run; over CAN the robot's cmd_seq is the TorqueCmd
+    frame's index, mapped to the command the bridge sent in it (``RunData.frame_commands``, from its
+    ``can/frames``); an application whose frame is not in that map (a recording made before the
+    map was recorded, a frame message lost) counts every command answering the same measurement
+    (``meas_seq``) as applied. None when nothing was sampled in the window or the run never started."""
     if t_start_ns is None:
         return None
     cmds = {c.seq: c for c in data.of_type(TorqueCommand) if in_window(c.t_sample_ns, t_start_ns, t_stop_ns)}
@@ -152,8 +153,16 @@ def commands_fate(data: RunData, t_start_ns: int | None, t_stop_ns: int | None,
         return None
     applied = data.of_type(CommandApplied)
     if over_can:
-        answered = {a.meas_seq for a in applied}
-        missing = sum(1 for c in cmds.values() if c.meas_seq not in answered)
+        frames = data.frame_commands
+        done: set[int] = set()
+        answered: set[int] = set()  # measurements answered by frames the map does not know
+        for a in applied:
+            seq = frames.get(a.cmd_seq)
+            if seq is None:
+                answered.add(a.meas_seq)
+            else:
+                done.add(seq)
+        missing = sum(1 for c in cmds.values() if c.seq not in done and c.meas_seq not in answered)
     else:
         done = {a.cmd_seq for a in applied}
         missing = sum(1 for seq in cmds if seq not in done)

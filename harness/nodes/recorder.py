@@ -113,6 +113,12 @@ def can_frame_fields(payload: bytes) -> dict[str, Any]:
             if not isinstance(obj[name], kind) or (kind is int and isinstance(obj[name], bool)):
                 raise ValueError(f"{name}={obj[name]!r}: must be {kind.__name__}")
             out[name] = obj[name]
+    for name in ("frame_index", "cmd_seq"):  # a TorqueCmd frame the bridge sent: which command it carried
+        v = obj.get(name)
+        if v is not None:
+            if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+                raise ValueError(f"{name}={v!r}: must be an integer >= 0 (or absent)")
+            out[name] = v
     return out
 
 

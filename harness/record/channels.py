@@ -76,6 +76,11 @@ class CanFrameRecord(BaseModel):
     ``t_bus_ns``: the bus timestamp (the interface's, ns) or the receive time where the interface
     gives none; ``message``/``signals``: the decoder's result ("" / [] without a decoder or for
     an id it does not know); ``decode_error``: why decoding failed ("" if it did not).
+    ``frame_index``/``cmd_seq``: a TorqueCmd frame the bridge sent, its index among those frames
+    (from 0: the robot's ``CommandApplied.cmd_seq``) and the seq of the TorqueCommand it carried
+    (absent for the bridge's own zero-torque frames, for other frames and in recordings made before
+    these fields): the evaluation joins the robot's applications to the controller's commands by
+    them (``RunData.frame_commands``).
     """
 
     model_config = _STRICT
@@ -91,6 +96,8 @@ class CanFrameRecord(BaseModel):
     message: str = ""
     signals: list[CanSignal] = Field(default_factory=list)
     decode_error: str = ""
+    frame_index: int | None = Field(None, ge=0, description="a TorqueCmd frame sent by the bridge: its index (from 0)")
+    cmd_seq: int | None = Field(None, ge=0, description="the seq of the TorqueCommand that frame carried")
 
 
 @dataclass(frozen=True)

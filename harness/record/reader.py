@@ -173,6 +173,16 @@ class Recording:
         for raw in self.raw_messages([CAN_FRAMES]):
             yield RecordedCanFrame(CanFrameRecord.model_validate_json(raw.data), raw.log_time_ns)
 
+    def frame_commands(self) -> dict[int, int]:
+        """TorqueCmd frame index -> the TorqueCommand seq it carried, from the bridge's sent frames
+        recorded with both (``CanFrameRecord.frame_index``/``cmd_seq``; empty for recordings without)."""
+        out: dict[int, int] = {}
+        for f in self.can_frames():
+            r = f.frame
+            if r.direction == "tx" and r.frame_index is not None and r.cmd_seq is not None:
+                out[r.frame_index] = r.cmd_seq
+        return out
+
     def undecodable_payloads(self) -> Iterator[RecordedUndecodable]:
         for raw in self.raw_messages([UNDECODABLE]):
             u = UndecodablePayload.model_validate_json(raw.data)

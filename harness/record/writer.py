@@ -278,7 +278,7 @@ class RecordingWriter:
     def add_can_frame(self, *, arbitration_id: int, data: bytes | bytearray, is_extended_id: bool,
                       direction: Literal["rx", "tx"], t_recv_ns: int, t_bus_ns: int | None = None,
                       dlc: int | None = None, is_fd: bool = False, is_remote_frame: bool = False,
-                      channel: str = "") -> CanFrameRecord:
+                      channel: str = "", frame_index: int | None = None, cmd_seq: int | None = None) -> CanFrameRecord:
         """Record a CAN frame on ``can/frames`` (decoded with the decoder, if any). Returns the record.
 
         A frame that breaks the record's rules (id out of range, more than 64 bytes, …) raises
@@ -290,7 +290,8 @@ class RecordingWriter:
             record = CanFrameRecord(
                 t_bus_ns=t_recv_ns if t_bus_ns is None else t_bus_ns, arbitration_id=arbitration_id,
                 is_extended_id=is_extended_id, is_fd=is_fd, is_remote_frame=is_remote_frame,
-                dlc=len(raw) if dlc is None else dlc, data=list(raw), direction=direction, channel=channel)
+                dlc=len(raw) if dlc is None else dlc, data=list(raw), direction=direction, channel=channel,
+                frame_index=frame_index, cmd_seq=cmd_seq)
         except ValueError as exc:
             raise RecordingError(f"CAN frame id={arbitration_id:#x} data={raw.hex()}: {exc}") from None
         if self._can_decoder is not None:
@@ -305,7 +306,8 @@ class RecordingWriter:
                 record = record.model_copy(update={"decode_error": f"{type(exc).__name__}: {exc}"[:200]})
                 self.stats.can_decode_errors += 1
         sequence = self._next_seq(CAN_FRAMES)
-        self._write(CAN_FRAMES, CanFrameRecord, record.model_dump_json().encode(), t_recv_ns, record.t_bus_ns, sequence)
+        self._write(CAN_FRAMES, CanFrameRecord, record.model_dump_json(exclude_none=True).encode(), t_recv_ns, record.t_bus_ns,
+                    sequence)
         self.stats.can_frames += 1
         self._maybe_flush()
         return record

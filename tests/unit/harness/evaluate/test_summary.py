@@ -585,3 +585,45 @@ def test_each_command_sampled_in_the_window_is_matched_to_its_application() -> N
     assert commands_fate(can, T0, stop, over_can=False) == (101, 101)  # frame indices match no seq
     assert commands_fate(data, None, stop, over_can=False) is None
     assert commands_fate(Collected([]), T0, stop, over_can=False) is None
+
+
+def test_over_can_the_bridges_frames_say_which_command_each_application_carried() -> None:
+    """Commands 1 and 2 answer the same (held) measurement; only command 1 went out (frame 1), the
+    re-send 2 did not. With the bridge's can/frames map command 2 counts as not applied and frame
+    1's command path is command 1's; with no map (an old recording) both count as applied by the
+    measurement they answer, and the path is taken from the latest of them; a frame the map does not
+    know falls back to the measurement for that application alone."""
+    from harness.evaluate.data import RunData
+    from harness.evaluate.source import Received
+    from harness.evaluate.timing import commands_fate
+    from harness.wire.messages import CanFrameMessage
+
+    def frame(index: int, cmd_seq: int, t: int) -> CanFrameMessage:
+        return CanFrameMessage(seq=index, t_sample_ns=t, t_pub_ns=t, node="bridge", direction="tx",
+                               arbitration_id=0x110, dlc=8, data="00" * 8, outcome="sent", frame_index=index,
+                               cmd_seq=cmd_seq)
+
+    def applied(k: int, frame_index: int, meas_seq: int, t: int) -> CommandApplied:
+        return CommandApplied(seq=k, t_sample_ns=t, t_pub_ns=t, cmd_seq=frame_index, meas_seq=meas_seq,
+                              meas_t_sample_ns=t - 3 * MS, cmd_t_pub_ns=t - MS)
+
+    cmds = [_command(0, T0, 10), _command(1, T0 + 10 * MS, 11), _command(2, T0 + 20 * MS, 11), _command(3, T0 + 30 * MS, 12)]
+    items = [("cmd/wheel_torque", c) for c in cmds] + [
+        ("can/frames", frame(0, 0, T0 + MS)), ("can/frames", frame(1, 1, T0 + 11 * MS)), ("can/frames", frame(2, 3, T0 + 31 * MS)),
+        ("plant/applied", applied(0, 0, 10, T0 + 2 * MS)), ("plant/applied", applied(1, 1, 11, T0 + 22 * MS)),
+        ("plant/applied", applied(2, 2, 12, T0 + 32 * MS))]
+    received = [Received(s, m, i) for i, (s, m) in enumerate(items)]
+    stop = T0 + S
+    live = RunData("r", received)
+    assert live.frame_commands == {0: 0, 1: 1, 2: 3}
+    assert commands_fate(live, T0, stop, over_can=True) == (4, 1)  # command 2 never left the bridge
+    no_frames = RunData("r", [r for r in received if r.stream != "can/frames"])
+    assert no_frames.frame_commands == {} and commands_fate(no_frames, T0, stop, over_can=True) == (4, 0)
+    partial = RunData("r", [r for r in received if r.stream != "can/frames"], frame_commands={0: 0, 2: 3})
+    assert commands_fate(partial, T0, stop, over_can=True) == (4, 0)  # frame 1 unknown: measurement 11 answered
+    from harness.evaluate.can import can_command_path
+
+    path = can_command_path(live, None, None)
+    assert path is not None and path.n == 3 and path.max == pytest.approx(12e-3)  # frame 1: command 1, 12 ms before
+    guessed = can_command_path(no_frames, None, None)
+    assert guessed is not None and guessed.max == pytest.approx(2e-3)  # the latest answer to measurement 11

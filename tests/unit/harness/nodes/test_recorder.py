@@ -81,7 +81,12 @@ def test_can_frame_payloads() -> None:
     assert ok == {"arbitration_id": 0x2E, "data": b"\x01\x02\xff", "direction": "tx", "is_extended_id": False,
                   "t_bus_ns": 5, "channel": "vcan0"}
     assert can_frame_fields(b'{"arbitration_id": 1, "data": [1, 2]}')["data"] == b"\x01\x02"
-    for bad, rule in ((b"[1]", "JSON object"), (b'{"arbitration_id": "x", "data": []}', "arbitration_id"),
+    sent = can_frame_fields(b'{"arbitration_id": 272, "data": "00", "direction": "tx", "frame_index": 4, "cmd_seq": 9}')
+    assert (sent["frame_index"], sent["cmd_seq"]) == (4, 9)
+    assert "frame_index" not in can_frame_fields(b'{"arbitration_id": 1, "data": [], "frame_index": null}')
+    for bad, rule in ((b'{"arbitration_id": 1, "data": [], "frame_index": -1}', "frame_index=-1"),
+                      (b'{"arbitration_id": 1, "data": [], "cmd_seq": true}', "cmd_seq=True"),
+                      (b"[1]", "JSON object"), (b'{"arbitration_id": "x", "data": []}', "arbitration_id"),
                       (b'{"arbitration_id": 1, "data": [256]}', "data="), (b'{"arbitration_id": 1, "data": "zz"}', "hex"),
                       (b'{"arbitration_id": 1, "data": [], "direction": "up"}', "direction"), (b"\xff", "not JSON")):
         with pytest.raises(ValueError, match=rule):

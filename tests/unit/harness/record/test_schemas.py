@@ -32,6 +32,8 @@ RIG = "rig0"
 OWN_MODELS = (CanFrameRecord, UndecodablePayload, PoseInFrame, PosesInFrame, FrameTransform)
 OWN_SAMPLES = (
     CanFrameRecord(t_bus_ns=1, arbitration_id=5, is_extended_id=False, dlc=1, data=[7], direction="rx"),
+    CanFrameRecord(t_bus_ns=2, arbitration_id=0x110, is_extended_id=False, dlc=1, data=[0], direction="tx",
+                   frame_index=3, cmd_seq=8),
     UndecodablePayload(stream="s", reason="schema", detail="d", size_bytes=1, payload_b64="AA=="),
     pose_in_frame([1.0, 2.0, 0.5], 3), poses_in_frame([(0.0, 0.0, 0.0)], 4), frame_transform([1.0, 2.0, 0.5], 5),
 )
@@ -85,7 +87,7 @@ def test_inlining_refs_keeps_the_meaning(model) -> None:  # type: ignore[no-unty
     inlined = json_schema_of(model)
     assert "$ref" not in json.dumps(inlined) and "$defs" not in inlined
     samples = [json.loads(s.payload) for s in steady_run(12) if type(s.msg) is model]
-    samples += [json.loads(m.model_dump_json()) for m in OWN_SAMPLES if type(m) is model]
+    samples += [json.loads(m.model_dump_json(exclude_none=True)) for m in OWN_SAMPLES if type(m) is model]  # as written
     assert samples
     for doc in samples:
         assert jsonschema.Draft202012Validator(original).is_valid(doc)

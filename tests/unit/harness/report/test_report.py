@@ -36,6 +36,25 @@ def test_the_summary_from_the_recording_is_the_runs(run) -> None:  # type: ignor
     assert json.loads(rep.summary_path.read_text()) == rep.summary.to_json()
 
 
+def test_over_can_the_summary_from_the_recording_is_the_runs_with_the_frames_commands(tmp_path: Path) -> None:
+    """The recording keeps which command each TorqueCmd frame carried (CAN frame records' frame_index,
+    cmd_seq): the rebuilt summary joins the robot's applications to the same commands as the live one."""
+    from harness.record import open_recording
+    from harness.run.plan import build_plan
+    from harness.scenario import Scenario
+
+    sc = Scenario(rig="rep1", duration_s=1.0)
+    res, path = lockstep_recording(tmp_path / "run.mcap", sc, build_plan(sc, "virtual", in_process=True))
+    live = {m.frame_index: m.cmd_seq for m in (r.msg for r in res.source.items if r.stream == "can/frames")
+            if m.direction == "tx" and m.frame_index is not None and m.cmd_seq is not None}
+    assert len(live) >= 99 and open_recording(path).frame_commands() == live
+    rep = build_report(path, tmp_path / "out", theory=False)
+    ours, theirs = rep.summary.to_json(), res.summary.to_json()
+    ours.pop("artifacts"), theirs.pop("artifacts")
+    assert ours == theirs
+    assert theirs["commands_not_applied"] == 0 and theirs["command_path_s"]["n"] == len(live)
+
+
 def test_plots_and_html(run, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
     _, path = run
     rep = build_report(path, tmp_path / "out", theory=True)
