@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import functools
 import json
-from typing import Any, TypeVar
+import types
+import typing
+from typing import Any, Literal, TypeVar, Union
 
 from pydantic import BaseModel, ValidationError
 
@@ -32,16 +34,53 @@ def encode(msg: BaseModel, keep: bool = False) -> bytes:
     ``harness.wire.schema`` says why — the wire's JSON Schema then has one type per field).
 
     keep: the receivers are in this process (the in-memory bus of lockstep runs): ``decode`` of
-    these bytes as the message's own model gives ``msg`` itself, not parsed again. Sound because a
+    these bytes as the message's own model gives ``msg`` itself, not parsed again — for models
+    whose JSON validates back to an equal message, field types included (``round_trips``): a
     message is validated when it is built, by the same schema that validates its JSON, and is
-    frozen; the JSON of a validated message validates back to an equal one, field types included
-    (a test holds every message of lockstep runs to it)."""
+    frozen (a test holds every message of lockstep runs to it). Others (an Event carrying the
+    scenario as free-form JSON, where a NaN would come back as null) are parsed as ever."""
     raw = msg.model_dump_json(exclude_none=True).encode("utf-8")
-    if keep:
+    if keep and round_trips(type(msg)):
         if len(_SENT) >= DECODE_MEMO:
             _SENT.clear()
         _SENT[(type(msg), raw)] = msg
     return raw
+
+
+@functools.cache
+def round_trips(model: type[BaseModel]) -> bool:
+    """Whether every valid message of ``model`` validates back from its JSON to an equal one with the
+    same types: no free-form field (``object``/``Any``, whose values JSON can change: NaN -> null,
+    tuples -> lists), and floats only in models that refuse NaN and ±inf (``allow_inf_nan=False``:
+    JSON has no such numbers), nested models included."""
+    return _round_trips(model, set())
+
+
+def _round_trips(model: type[BaseModel], seen: set[type]) -> bool:
+    if model in seen:
+        return True
+    seen.add(model)
+    finite = model.model_config.get("allow_inf_nan", True) is False
+    return all(_exact(f.annotation, finite, seen) for f in model.model_fields.values())
+
+
+def _exact(tp: Any, finite: bool, seen: set[type]) -> bool:
+    if tp is Any or tp is object:
+        return False
+    if tp is float:
+        return finite
+    if isinstance(tp, type) and issubclass(tp, BaseModel):
+        return _round_trips(tp, seen)
+    origin = typing.get_origin(tp)
+    if origin is Literal:
+        return True
+    if origin is None:
+        return isinstance(tp, type) or tp is None  # int, str, bool, enums, NoneType
+    if origin in (list, tuple, dict, Union, types.UnionType, typing.Annotated):
+        args = typing.get_args(tp)
+        return all(_exact(a, finite, seen) for a in (args[:1] if origin is typing.Annotated else args)
+                   if a is not Ellipsis)
+    return False
 
 
 _VECTOR_FIELDS: dict[str, tuple[str, ...]] = {

@@ -155,10 +155,12 @@ def _typed(v: object) -> object:
 @pytest.mark.parametrize("variant", ["default", "arm2-asmc", "links", "can"])
 def test_every_message_a_lockstep_node_puts_validates_back_from_its_json_to_itself(monkeypatch, variant: str) -> None:
     """The in-memory bus hands the receivers the sender's message for its bytes
-    (``codec.encode(keep=True)``): sound only if parsing those bytes, as taken at the put, gives an
-    equal message with the same types in every field, still at the end of the run (nothing
-    mutated after the put). Every message of four kinds of run is held to it."""
+    (``codec.encode(keep=True)``) where its model round-trips: sound only if parsing those bytes,
+    as taken at the put, gives an equal message with the same types in every field, still at the
+    end of the run (nothing mutated after the put). Every such message of four kinds of run (the
+    nodes' and the run's own events) is held to it."""
     from harness.nodes import base
+    from harness.run import lockstep
     from harness.run.plan import build_plan
     from harness.wire import codec
 
@@ -170,6 +172,7 @@ def test_every_message_a_lockstep_node_puts_validates_back_from_its_json_to_itse
         return raw
 
     monkeypatch.setattr(base, "encode", encode)
+    monkeypatch.setattr(lockstep, "encode", encode)
     links = [{"name": "l", "direction": "both", "delay_s": 0.004, "jitter_s": 0.002, "jitter_dist": "pareto",
               "loss_pct": 2, "duplicate_pct": 5, "reorder_pct": 5}]
     sc = {"default": Scenario(duration_s=1.0),
@@ -180,6 +183,28 @@ def test_every_message_a_lockstep_node_puts_validates_back_from_its_json_to_itse
     assert r.node_errors == {} and len(sent) > 300
     kinds = set()
     for msg, raw in sent:
-        assert _typed(type(msg).model_validate_json(raw)) == _typed(msg), (type(msg).__name__, raw[:200])
-        kinds.add(type(msg).__name__)
-    assert {"NodeStats", "Event"} <= kinds and len(kinds) >= 5, kinds
+        if codec.round_trips(type(msg)):
+            assert _typed(type(msg).model_validate_json(raw)) == _typed(msg), (type(msg).__name__, raw[:200])
+            kinds.add(type(msg).__name__)
+    assert {"NodeStats", "WheelSensors", "PlantTruth", "TorqueCommand", "ControllerTelemetry"} <= kinds, kinds
+    assert any(type(m).__name__ == "Event" for m, _ in sent)
+
+
+def test_a_message_whose_json_does_not_round_trip_reaches_the_receivers_parsed() -> None:
+    """A NaN in the scenario's delay trace (a lost message) is null in the run_info event's JSON: the
+    collector gets the parsed event, as a recording would, so the scenario rebuilt from the events
+    is refused the same way (an Event carries free-form JSON: never handed over unparsed)."""
+    import math
+
+    from controller.errors import ConfigError
+    from harness.evaluate.summary import summarize
+    from harness.wire import codec
+    from harness.wire.messages import Event, RunInfo
+
+    assert not codec.round_trips(Event) and not codec.round_trips(RunInfo) and codec.round_trips(PlantTruth)
+    links = [{"name": "l", "direction": "commands", "trace": {"delays_s": [0.002, math.nan, 0.003]}}]
+    r = run_lockstep(Scenario(duration_s=0.5, links=links))
+    info = [m.msg for m in r.source.items if m.stream == "events" and m.msg.kind == "run_info"]
+    assert len(info) == 1 and None in info[0].run.scenario["links"][0]["trace"]["delays_s"]
+    with pytest.raises(ConfigError):
+        summarize(r.source)

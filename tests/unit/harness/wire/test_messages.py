@@ -237,3 +237,40 @@ def test_encode_with_keep_hands_decode_the_senders_message_and_stays_bounded() -
     assert len(codec._SENT) <= codec.DECODE_MEMO
     codec.forget_decoded()
     assert not codec._SENT
+
+
+def test_round_trips_names_the_models_whose_json_validates_back_to_the_same_message() -> None:
+    from typing import Any
+
+    from pydantic import BaseModel, ConfigDict
+
+    from harness.wire import codec
+
+    strict = ConfigDict(frozen=True, allow_inf_nan=False)
+
+    class Finite(BaseModel):
+        model_config = strict
+        x: list[float]
+        k: dict[str, int] | None = None
+
+    class Loose(BaseModel):  # NaN would be dumped as null
+        model_config = ConfigDict(frozen=True)
+        x: float
+
+    class Free(BaseModel):
+        model_config = strict
+        d: dict[str, object]
+
+    class Anything(BaseModel):
+        model_config = strict
+        a: Any
+
+    class Nested(BaseModel):
+        model_config = strict
+        inner: Loose | None = None
+
+    assert codec.round_trips(Finite) and codec.round_trips(TorqueCommand)
+    assert not any(codec.round_trips(m) for m in (Loose, Free, Anything, Nested))
+    codec.forget_decoded()
+    data = encode(Loose(x=1.0), keep=True)
+    assert not codec._SENT and decode(Loose, data) == Loose(x=1.0)  # kept only where it round-trips
