@@ -31,6 +31,7 @@ from pydantic import BaseModel, ConfigDict
 
 from harness.evaluate.data import RunData, in_window
 from harness.evaluate.stats import Percentiles, percentiles
+from harness.evaluate.timing import can_frame_command
 from harness.wire.messages import CanStatus, CommandApplied, TorqueCommand
 from harness.wire.plan import RunPlan
 
@@ -125,12 +126,12 @@ def can_command_path(data: RunData, t_start_ns: int | None, t_stop_ns: int | Non
     """command_path_s over CAN: the robot's CommandApplied.t_sample_ns − the t_sample_ns of the
     controller's TorqueCommand it carried. Over CAN the robot knows the frame, not the controller's
     seq (CommandApplied.cmd_seq is the frame's index): the command is the one the bridge sent in
-    that frame (``RunData.frame_commands``). For a frame the map does not know (a recording made
-    before it was recorded) it is found by what both carry: the latest TorqueCommand answering the
-    same measurement (meas_seq) published no later than the application — exact while the
-    controller sends one command per measurement; when it re-sends the held torque for one
-    measurement (``stale_measurement``), the latest one before the application is taken."""
-    frames = data.frame_commands
+    that frame (``harness.evaluate.timing.can_frame_command``); the bridge's own zero-torque frames
+    answer no command and are left out. Where the map cannot tell (a recording made before it was
+    recorded) the command is found by what both carry: the latest TorqueCommand answering the same
+    measurement (meas_seq) published no later than the application — exact while the controller
+    sends one command per measurement; when it re-sends the held torque for one measurement
+    (``stale_measurement``), the latest one before the application is taken."""
     by_seq: dict[int, TorqueCommand] = {}
     by_meas: dict[int, list[TorqueCommand]] = {}
     for c in data.of_type(TorqueCommand):
@@ -140,9 +141,11 @@ def can_command_path(data: RunData, t_start_ns: int | None, t_stop_ns: int | Non
     for m in data.of_type(CommandApplied):
         if not in_window(m.t_sample_ns, t_start_ns, t_stop_ns):
             continue
-        sent = by_seq.get(frames[m.cmd_seq]) if m.cmd_seq in frames else None
-        if sent is not None:
-            path.append((m.t_sample_ns - sent.t_sample_ns) / 1e9)
+        joined = can_frame_command(data.frame_commands, by_seq, m)
+        if isinstance(joined, TorqueCommand):
+            path.append((m.t_sample_ns - joined.t_sample_ns) / 1e9)
+            continue
+        if joined == "zero_torque":
             continue
         cands = by_meas.get(m.meas_seq)
         if not cands:

@@ -28,12 +28,12 @@ class RunData:
     """Decoded messages of one run in arrival order, indexed (see the module docstring).
 
     frame_commands: over CAN, TorqueCmd frame index -> the seq of the TorqueCommand the bridge sent
-    in it (the robot's ``CommandApplied.cmd_seq`` is the frame index): from the bridge's
-    ``can/frames`` messages among ``items`` unless given (a recording keeps them as CAN frame
-    records: ``Recording.frame_commands``). Empty for a direct run."""
+    in it, None for its own zero-torque frames (the robot's ``CommandApplied.cmd_seq`` is the frame
+    index): from the bridge's ``can/frames`` messages among ``items`` unless given (a recording
+    keeps them as CAN frame records: ``Recording.frame_commands``). Empty for a direct run."""
 
     def __init__(self, rig: str, items: Iterable[Received], undecodable: Mapping[str, int] | None = None,
-                 frame_commands: Mapping[int, int] | None = None) -> None:
+                 frame_commands: Mapping[int, int | None] | None = None) -> None:
         self.rig = rig
         self.items: list[Received] = list(items)
         self.undecodable: dict[str, int] = dict(undecodable or {})
@@ -44,8 +44,8 @@ class RunData:
             self._by_type_stream[(type(r.msg), r.stream)].append(r.msg)
         if frame_commands is None:
             frame_commands = {m.frame_index: m.cmd_seq for m in self._by_type.get(CanFrameMessage, ())
-                              if m.direction == "tx" and m.frame_index is not None and m.cmd_seq is not None}
-        self.frame_commands: dict[int, int] = dict(frame_commands)
+                              if m.direction == "tx" and m.frame_index is not None}
+        self.frame_commands: dict[int, int | None] = dict(frame_commands)
 
     @classmethod
     def of(cls, source: MessageSource) -> "RunData":

@@ -33,8 +33,9 @@ class MessageSource(Protocol):
     rig: the run's rig; messages(): every decoded message, oldest arrival first (iterable more
     than once); undecodable: per stream, payloads that failed to decode (counted, never lost
     silently). A source whose CAN frames are not among its messages (a recording keeps them as
-    CAN frame records) also has ``frame_commands()``: TorqueCmd frame index -> command seq, what the
-    bridge's ``can/frames`` messages say (``RunData.frame_commands``).
+    CAN frame records) also has ``frame_commands()``: TorqueCmd frame index -> command seq (None:
+    the bridge's zero-torque frame), what the bridge's ``can/frames`` messages say
+    (``RunData.frame_commands``).
     """
 
     rig: str

@@ -22,6 +22,8 @@ Each as ``{p50, p99, max, n}`` over the run window [t_start_ns, t_stop_ns].
 
 from __future__ import annotations
 
+from typing import Literal
+
 import numpy as np
 
 from harness.evaluate.data import RunData, in_window
@@ -136,16 +138,34 @@ def node_counters(data: RunData) -> dict[str, dict[str, int]]:
     return {n: dict(st.counters) for n, st in data.last_stats().items() if isinstance(st, NodeStats)}
 
 
+def can_frame_command(frames: dict[int, int | None], by_seq: dict[int, TorqueCommand],
+                      applied: CommandApplied) -> TorqueCommand | Literal["zero_torque"] | None:
+    """Over CAN, the TorqueCommand the robot applied in ``applied`` (whose cmd_seq is the TorqueCmd
+    frame's index): the one the bridge sent in that frame (``RunData.frame_commands``) when it
+    answers the same measurement; ``"zero_torque"`` for the bridge's own zero-torque frames;
+    None when the map cannot tell (a frame it does not hold; a command answering another
+    measurement: the robot's frame index, unwrapped from a 4-bit counter, is off after 16 frames
+    lost in a row or a reordered pair)."""
+    if applied.cmd_seq not in frames:
+        return None
+    seq = frames[applied.cmd_seq]
+    if seq is None:
+        return "zero_torque"
+    cmd = by_seq.get(seq)
+    return cmd if cmd is not None and cmd.meas_seq == applied.meas_seq else None
+
+
 def commands_fate(data: RunData, t_start_ns: int | None, t_stop_ns: int | None,
                   over_can: bool) -> tuple[int, int] | None:
     """(sampled, not applied): the controller's TorqueCommands sampled in the run window (those the
     collector or the recording holds) and how many of them no CommandApplied answers at any time —
     a command sampled just before the window closes is applied just after it, and still counts as
     applied. Matched by ``cmd_seq`` on a direct run; over CAN the robot's cmd_seq is the TorqueCmd
-    frame's index, mapped to the command the bridge sent in it (``RunData.frame_commands``, from its
-    ``can/frames``); an application whose frame is not in that map (a recording made before the
-    map was recorded, a frame message lost) counts every command answering the same measurement
-    (``meas_seq``) as applied. None when nothing was sampled in the window or the run never started."""
+    frame's index, mapped to the command the bridge sent in it (``can_frame_command``); an
+    application whose frame gives no command answering its measurement (a frame not in the map, an
+    index off after 16 lost frames) counts every command answering the same measurement
+    (``meas_seq``) as applied; one of the bridge's zero-torque frames applies none. None when
+    nothing was sampled in the window or the run never started."""
     if t_start_ns is None:
         return None
     cmds = {c.seq: c for c in data.of_type(TorqueCommand) if in_window(c.t_sample_ns, t_start_ns, t_stop_ns)}
@@ -153,15 +173,15 @@ def commands_fate(data: RunData, t_start_ns: int | None, t_stop_ns: int | None,
         return None
     applied = data.of_type(CommandApplied)
     if over_can:
-        frames = data.frame_commands
+        by_seq = {c.seq: c for c in data.of_type(TorqueCommand)}
         done: set[int] = set()
-        answered: set[int] = set()  # measurements answered by frames the map does not know
+        answered: set[int] = set()  # measurements answered by frames the map cannot tell
         for a in applied:
-            seq = frames.get(a.cmd_seq)
-            if seq is None:
+            joined = can_frame_command(data.frame_commands, by_seq, a)
+            if joined is None:
                 answered.add(a.meas_seq)
-            else:
-                done.add(seq)
+            elif isinstance(joined, TorqueCommand):  # (a zero-torque frame applied no command)
+                done.add(joined.seq)
         missing = sum(1 for c in cmds.values() if c.seq not in done and c.meas_seq not in answered)
     else:
         done = {a.cmd_seq for a in applied}

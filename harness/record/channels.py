@@ -23,7 +23,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-FORMAT = "tarc-hil-recording/1"
+FORMAT = "tarc-hil-recording/2"
 """Value of ``format`` in the ``tarc_hil.recording`` metadata record (bumped on a breaking change)."""
 
 SCHEMA_PREFIX = "tarc_hil."
@@ -78,9 +78,9 @@ class CanFrameRecord(BaseModel):
     an id it does not know); ``decode_error``: why decoding failed ("" if it did not).
     ``frame_index``/``cmd_seq``: a TorqueCmd frame the bridge sent, its index among those frames
     (from 0: the robot's ``CommandApplied.cmd_seq``) and the seq of the TorqueCommand it carried
-    (absent for the bridge's own zero-torque frames, for other frames and in recordings made before
-    these fields): the evaluation joins the robot's applications to the controller's commands by
-    them (``RunData.frame_commands``).
+    (``cmd_seq`` absent for the bridge's own zero-torque frames; both absent for other frames and in
+    recordings of format /1): the evaluation joins the robot's applications to the controller's
+    commands by them (``RunData.frame_commands``).
     """
 
     model_config = _STRICT

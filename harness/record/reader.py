@@ -173,13 +173,14 @@ class Recording:
         for raw in self.raw_messages([CAN_FRAMES]):
             yield RecordedCanFrame(CanFrameRecord.model_validate_json(raw.data), raw.log_time_ns)
 
-    def frame_commands(self) -> dict[int, int]:
-        """TorqueCmd frame index -> the TorqueCommand seq it carried, from the bridge's sent frames
-        recorded with both (``CanFrameRecord.frame_index``/``cmd_seq``; empty for recordings without)."""
-        out: dict[int, int] = {}
+    def frame_commands(self) -> dict[int, int | None]:
+        """TorqueCmd frame index -> the TorqueCommand seq it carried (None: the bridge's own zero-torque
+        frame), from the bridge's sent frames (``CanFrameRecord.frame_index``/``cmd_seq``; empty for
+        recordings made before those fields: ``RunData.frame_commands``)."""
+        out: dict[int, int | None] = {}
         for f in self.can_frames():
             r = f.frame
-            if r.direction == "tx" and r.frame_index is not None and r.cmd_seq is not None:
+            if r.direction == "tx" and r.frame_index is not None:
                 out[r.frame_index] = r.cmd_seq
         return out
 

@@ -598,7 +598,7 @@ def test_over_can_the_bridges_frames_say_which_command_each_application_carried(
     from harness.evaluate.timing import commands_fate
     from harness.wire.messages import CanFrameMessage
 
-    def frame(index: int, cmd_seq: int, t: int) -> CanFrameMessage:
+    def frame(index: int, cmd_seq: int | None, t: int) -> CanFrameMessage:
         return CanFrameMessage(seq=index, t_sample_ns=t, t_pub_ns=t, node="bridge", direction="tx",
                                arbitration_id=0x110, dlc=8, data="00" * 8, outcome="sent", frame_index=index,
                                cmd_seq=cmd_seq)
@@ -627,3 +627,39 @@ def test_over_can_the_bridges_frames_say_which_command_each_application_carried(
     assert path is not None and path.n == 3 and path.max == pytest.approx(12e-3)  # frame 1: command 1, 12 ms before
     guessed = can_command_path(no_frames, None, None)
     assert guessed is not None and guessed.max == pytest.approx(2e-3)  # the latest answer to measurement 11
+    # the robot's index 16 frames off (16 lost in a row: a 4-bit counter): the map names commands that
+    # answer other measurements, so each application falls back to its measurement
+    shifted = RunData("r", [r for r in received if r.stream != "can/frames"], frame_commands={16: 0, 17: 1, 18: 3})
+    moved = [("plant/applied", applied(k, k + 16, meas, t)) for k, meas, t in ((0, 11, T0 + 22 * MS), (1, 12, T0 + 32 * MS))]
+    off = RunData("r", [r for r in received if r.stream == "cmd/wheel_torque"] + [Received(s_, m, 100 + i) for i, (s_, m)
+                                                                                  in enumerate(moved)],
+                  frame_commands=shifted.frame_commands)
+    assert commands_fate(off, T0, stop, over_can=True) == (4, 1)  # command 0 (measurement 10): no application
+
+
+def test_over_can_a_zero_torque_frame_of_the_bridge_applies_no_command() -> None:
+    """After an e-stop the bridge drops the controller's command for the last sample and sends its own
+    zero-torque frame answering that sample: the robot's application of it applies no command."""
+    from harness.evaluate.can import can_command_path
+    from harness.evaluate.data import RunData
+    from harness.evaluate.source import Received
+    from harness.evaluate.timing import commands_fate
+    from harness.wire.messages import CanFrameMessage
+
+    def frame(index: int, cmd_seq: int | None, t: int) -> CanFrameMessage:
+        return CanFrameMessage(seq=index, t_sample_ns=t, t_pub_ns=t, node="bridge", direction="tx",
+                               arbitration_id=0x110, dlc=8, data="00" * 8, outcome="sent", frame_index=index,
+                               cmd_seq=cmd_seq)
+
+    def applied(k: int, frame_index: int, meas_seq: int, t: int) -> CommandApplied:
+        return CommandApplied(seq=k, t_sample_ns=t, t_pub_ns=t, cmd_seq=frame_index, meas_seq=meas_seq,
+                              meas_t_sample_ns=t - 3 * MS, cmd_t_pub_ns=t - MS)
+
+    items = [("cmd/wheel_torque", _command(0, T0, 10)), ("cmd/wheel_torque", _command(1, T0 + 10 * MS, 11)),
+             ("can/frames", frame(0, 0, T0 + MS)), ("can/frames", frame(1, None, T0 + 9 * MS)),
+             ("plant/applied", applied(0, 0, 10, T0 + 2 * MS)), ("plant/applied", applied(1, 1, 11, T0 + 9 * MS))]
+    d = RunData("r", [Received(s, m, i) for i, (s, m) in enumerate(items)])
+    assert d.frame_commands == {0: 0, 1: None}
+    assert commands_fate(d, T0, T0 + S, over_can=True) == (2, 1)
+    path = can_command_path(d, None, None)
+    assert path is not None and path.n == 1  # the zero-torque frame answers no command

@@ -46,13 +46,14 @@ def test_over_can_the_summary_from_the_recording_is_the_runs_with_the_frames_com
     sc = Scenario(rig="rep1", duration_s=1.0)
     res, path = lockstep_recording(tmp_path / "run.mcap", sc, build_plan(sc, "virtual", in_process=True))
     live = {m.frame_index: m.cmd_seq for m in (r.msg for r in res.source.items if r.stream == "can/frames")
-            if m.direction == "tx" and m.frame_index is not None and m.cmd_seq is not None}
-    assert len(live) >= 99 and open_recording(path).frame_commands() == live
+            if m.direction == "tx" and m.frame_index is not None}
+    assert len(live) >= 99 and None in live.values() and open_recording(path).frame_commands() == live
     rep = build_report(path, tmp_path / "out", theory=False)
     ours, theirs = rep.summary.to_json(), res.summary.to_json()
     ours.pop("artifacts"), theirs.pop("artifacts")
     assert ours == theirs
-    assert theirs["commands_not_applied"] == 0 and theirs["command_path_s"]["n"] == len(live)
+    assert theirs["commands_not_applied"] == 0
+    assert theirs["command_path_s"]["n"] == sum(1 for seq in live.values() if seq is not None)
 
 
 def test_plots_and_html(run, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
