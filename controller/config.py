@@ -26,7 +26,8 @@ from controller.matrices import (
     require_positive_definite,
 )
 
-_FROZEN = ConfigDict(frozen=True, extra="forbid", arbitrary_types_allowed=False)
+_FROZEN = ConfigDict(frozen=True, extra="forbid", arbitrary_types_allowed=False, allow_inf_nan=False)
+"""allow_inf_nan=False: gains and limits are finite numbers (a NaN λ or an inf ĉ(0) passed before)."""
 
 
 class LawConfig(ValidatedModel):

@@ -12,7 +12,8 @@ from pydantic import ConfigDict, Field
 
 from controller.types import ValidatedModel
 
-_FROZEN = ConfigDict(frozen=True, extra="forbid")
+_FROZEN = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+"""allow_inf_nan=False: every physical parameter is a finite number (an inf payload or friction passed before)."""
 
 
 class FrictionConfig(ValidatedModel):

@@ -45,6 +45,8 @@ from harness.impairment.config import LinkConfig
 from plant_emulator.config import Arm2Config, ArmTrajectoryConfig, PathConfig, Pioneer3DXConfig
 
 _FROZEN = ConfigDict(frozen=True, extra="forbid")
+_FINITE = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+"""Sections whose numbers are all finite (the verdict's thresholds may be inf: no limit)."""
 
 LawKind = Literal["tarc", "ftdc", "tdc", "asmc"]
 PlantKind = Literal["pioneer3dx", "arm2"]
@@ -55,7 +57,7 @@ PLANT_KINDS: tuple[PlantKind, ...] = ("pioneer3dx", "arm2")
 class ControllerSection(ValidatedModel):
     """Which law runs and its gains. m_hat = "nominal" uses the plant's unloaded inertia."""
 
-    model_config = _FROZEN
+    model_config = _FINITE
     kind: LawKind = "tarc"
     k1: MatrixSpec = Field(25.0, description="K1, 1/s²")
     k2: MatrixSpec = Field(10.0, description="K2, 1/s")
@@ -70,7 +72,7 @@ class ControllerSection(ValidatedModel):
 class SimSection(ValidatedModel):
     """Evaluation settings shared by the in-process loop and distributed runs."""
 
-    model_config = _FROZEN
+    model_config = _FINITE
     transient_s: float = Field(2.0, ge=0.0, description="metrics use t >= transient_s")
     divergence_error_rad: float = Field(20.0, gt=0.0, description="‖e1‖ beyond this (or non-finite) = diverged")
     initial_error_rad: float = Field(0.0, description="offset added to every axis of q(0) (tests convergence)")
@@ -86,10 +88,11 @@ class TransportSection(ValidatedModel):
     "on_sensor" — it runs on each arriving measurement (as the Pioneer's host client runs on each
     status packet), at most once per h; None (default) — ``on_sensor`` on runs over a CAN path
     (``Scenario.with_can_path_defaults``: there it measured better on the theory check),
-    ``timer`` otherwise (``Scenario.resolved``).
+    ``timer`` otherwise (``Scenario.resolved``). Its times and rates are finite (None says "none"
+    or "default" where a field allows it; an inf would overflow the integer ns of the nodes).
     """
 
-    model_config = _FROZEN
+    model_config = _FINITE
     mode: Literal["peer", "client"] = "peer"
     connect: list[str] = Field(default_factory=list, description="extra Zenoh endpoints to connect to")
     listen: list[str] = Field(default_factory=list, description="extra Zenoh endpoints to listen on")

@@ -128,6 +128,21 @@ def test_duration_must_be_finite_and_every_problem_is_reported() -> None:
     assert ".float" not in str(info.value)
 
 
+@pytest.mark.parametrize("key", ["pioneer3dx.payload_kg", "pioneer3dx.friction.coulomb_nm", "arm2.payload_kg",
+                                 "path.speed_mps", "path.ramp_s", "controller.asmc.lambda_s", "controller.tarc.c_hat0",
+                                 "controller.torque_limit_nm", "sim.transient_s", "transport.start_timeout_s",
+                                 "transport.watchdog_s"])
+@pytest.mark.parametrize("value", [float("inf"), float("nan")])
+def test_physical_parameters_gains_and_times_must_be_finite(key: str, value: float) -> None:
+    """inf and NaN in a plant parameter, a gain or a time are refused, naming the value (an inf path
+    speed or ramp crashed the reference, an inf start timeout the nodes, a NaN λ ran); the verdict's
+    thresholds may be inf (no limit)."""
+    with pytest.raises(ConfigError) as info:
+        load_scenario(overrides={key: value})
+    assert f"{key}={value}" in str(info.value) and "finite" in str(info.value)
+    assert load_scenario(overrides={"verdict.max_cross_track_m": float("inf")}).verdict.max_cross_track_m == float("inf")
+
+
 def test_messages_show_zero_not_minus_zero() -> None:
     with pytest.raises(ConfigError) as info:
         load_scenario(overrides={"controller.k1": [[-3.0, -0.0], [-0.0, -3.0]]})
