@@ -17,7 +17,7 @@ from harness.evaluate.stats import percentiles
 from harness.evaluate.summary import run_tracking, summarize
 from harness.evaluate.timing import LOOP_STAGES, loop_stages, timing_metrics
 from harness.report.text import summary_table
-from harness.wire.messages import ProcessInfo
+from harness.wire.messages import CanFrameMessage, ProcessInfo
 from harness.wire.plan import standard_plan
 from plant_emulator.reference import make_reference
 
@@ -587,6 +587,18 @@ def test_each_command_sampled_in_the_window_is_matched_to_its_application() -> N
     assert commands_fate(Collected([]), T0, stop, over_can=False) is None
 
 
+def _frame(index: int, cmd_seq: int | None, t: int) -> CanFrameMessage:
+    """A TorqueCmd frame the bridge sent: its index and the command it carried (None: zero torque)."""
+    return CanFrameMessage(seq=index, t_sample_ns=t, t_pub_ns=t, node="bridge", direction="tx", arbitration_id=0x110,
+                           dlc=8, data="00" * 8, outcome="sent", frame_index=index, cmd_seq=cmd_seq)
+
+
+def _applied_frame(k: int, frame_index: int, meas_seq: int, t: int) -> CommandApplied:
+    """The robot's application of TorqueCmd frame ``frame_index`` (over CAN cmd_seq is the frame index)."""
+    return CommandApplied(seq=k, t_sample_ns=t, t_pub_ns=t, cmd_seq=frame_index, meas_seq=meas_seq,
+                          meas_t_sample_ns=t - 3 * MS, cmd_t_pub_ns=t - MS)
+
+
 def test_over_can_the_bridges_frames_say_which_command_each_application_carried() -> None:
     """Commands 1 and 2 answer the same (held) measurement; only command 1 went out (frame 1), the
     re-send 2 did not. With the bridge's can/frames map command 2 counts as not applied and frame
@@ -596,22 +608,11 @@ def test_over_can_the_bridges_frames_say_which_command_each_application_carried(
     from harness.evaluate.data import RunData
     from harness.evaluate.source import Received
     from harness.evaluate.timing import commands_fate
-    from harness.wire.messages import CanFrameMessage
-
-    def frame(index: int, cmd_seq: int | None, t: int) -> CanFrameMessage:
-        return CanFrameMessage(seq=index, t_sample_ns=t, t_pub_ns=t, node="bridge", direction="tx",
-                               arbitration_id=0x110, dlc=8, data="00" * 8, outcome="sent", frame_index=index,
-                               cmd_seq=cmd_seq)
-
-    def applied(k: int, frame_index: int, meas_seq: int, t: int) -> CommandApplied:
-        return CommandApplied(seq=k, t_sample_ns=t, t_pub_ns=t, cmd_seq=frame_index, meas_seq=meas_seq,
-                              meas_t_sample_ns=t - 3 * MS, cmd_t_pub_ns=t - MS)
-
     cmds = [_command(0, T0, 10), _command(1, T0 + 10 * MS, 11), _command(2, T0 + 20 * MS, 11), _command(3, T0 + 30 * MS, 12)]
     items = [("cmd/wheel_torque", c) for c in cmds] + [
-        ("can/frames", frame(0, 0, T0 + MS)), ("can/frames", frame(1, 1, T0 + 11 * MS)), ("can/frames", frame(2, 3, T0 + 31 * MS)),
-        ("plant/applied", applied(0, 0, 10, T0 + 2 * MS)), ("plant/applied", applied(1, 1, 11, T0 + 22 * MS)),
-        ("plant/applied", applied(2, 2, 12, T0 + 32 * MS))]
+        ("can/frames", _frame(0, 0, T0 + MS)), ("can/frames", _frame(1, 1, T0 + 11 * MS)), ("can/frames", _frame(2, 3, T0 + 31 * MS)),
+        ("plant/applied", _applied_frame(0, 0, 10, T0 + 2 * MS)), ("plant/applied", _applied_frame(1, 1, 11, T0 + 22 * MS)),
+        ("plant/applied", _applied_frame(2, 2, 12, T0 + 32 * MS))]
     received = [Received(s, m, i) for i, (s, m) in enumerate(items)]
     stop = T0 + S
     live = RunData("r", received)
@@ -630,7 +631,7 @@ def test_over_can_the_bridges_frames_say_which_command_each_application_carried(
     # the robot's index 16 frames off (16 lost in a row: a 4-bit counter): the map names commands that
     # answer other measurements, so each application falls back to its measurement
     shifted = RunData("r", [r for r in received if r.stream != "can/frames"], frame_commands={16: 0, 17: 1, 18: 3})
-    moved = [("plant/applied", applied(k, k + 16, meas, t)) for k, meas, t in ((0, 11, T0 + 22 * MS), (1, 12, T0 + 32 * MS))]
+    moved = [("plant/applied", _applied_frame(k, k + 16, meas, t)) for k, meas, t in ((0, 11, T0 + 22 * MS), (1, 12, T0 + 32 * MS))]
     off = RunData("r", [r for r in received if r.stream == "cmd/wheel_torque"] + [Received(s_, m, 100 + i) for i, (s_, m)
                                                                                   in enumerate(moved)],
                   frame_commands=shifted.frame_commands)
@@ -644,20 +645,9 @@ def test_over_can_a_zero_torque_frame_of_the_bridge_applies_no_command() -> None
     from harness.evaluate.data import RunData
     from harness.evaluate.source import Received
     from harness.evaluate.timing import commands_fate
-    from harness.wire.messages import CanFrameMessage
-
-    def frame(index: int, cmd_seq: int | None, t: int) -> CanFrameMessage:
-        return CanFrameMessage(seq=index, t_sample_ns=t, t_pub_ns=t, node="bridge", direction="tx",
-                               arbitration_id=0x110, dlc=8, data="00" * 8, outcome="sent", frame_index=index,
-                               cmd_seq=cmd_seq)
-
-    def applied(k: int, frame_index: int, meas_seq: int, t: int) -> CommandApplied:
-        return CommandApplied(seq=k, t_sample_ns=t, t_pub_ns=t, cmd_seq=frame_index, meas_seq=meas_seq,
-                              meas_t_sample_ns=t - 3 * MS, cmd_t_pub_ns=t - MS)
-
     items = [("cmd/wheel_torque", _command(0, T0, 10)), ("cmd/wheel_torque", _command(1, T0 + 10 * MS, 11)),
-             ("can/frames", frame(0, 0, T0 + MS)), ("can/frames", frame(1, None, T0 + 9 * MS)),
-             ("plant/applied", applied(0, 0, 10, T0 + 2 * MS)), ("plant/applied", applied(1, 1, 11, T0 + 9 * MS))]
+             ("can/frames", _frame(0, 0, T0 + MS)), ("can/frames", _frame(1, None, T0 + 9 * MS)),
+             ("plant/applied", _applied_frame(0, 0, 10, T0 + 2 * MS)), ("plant/applied", _applied_frame(1, 1, 11, T0 + 9 * MS))]
     d = RunData("r", [Received(s, m, i) for i, (s, m) in enumerate(items)])
     assert d.frame_commands == {0: 0, 1: None}
     assert commands_fate(d, T0, T0 + S, over_can=True) == (2, 1)
