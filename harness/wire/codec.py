@@ -51,8 +51,15 @@ def encode(msg: BaseModel, keep: bool = False) -> bytes:
 def round_trips(model: type[BaseModel]) -> bool:
     """Whether every valid message of ``model`` validates back from its JSON to an equal one with the
     same types: no free-form field (``object``/``Any``, whose values JSON can change: NaN -> null,
-    tuples -> lists), and floats only in models that refuse NaN and ±inf (``allow_inf_nan=False``:
-    JSON has no such numbers), nested models included."""
+    tuples -> lists), floats only in models that refuse NaN and ±inf (``allow_inf_nan=False``:
+    JSON has no such numbers), a nullable field only with the default None (``encode`` omits None:
+    ``harness.wire.schema.check_omittable``), nested models included."""
+    from harness.wire.schema import check_omittable
+
+    try:
+        check_omittable(model)
+    except ValueError:
+        return False
     return _round_trips(model, set())
 
 

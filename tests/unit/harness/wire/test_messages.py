@@ -269,8 +269,12 @@ def test_round_trips_names_the_models_whose_json_validates_back_to_the_same_mess
         model_config = strict
         inner: Loose | None = None
 
+    class NoneNotDefault(BaseModel):  # None is omitted from the JSON: it would come back as 3
+        model_config = strict
+        k: int | None = 3
+
     assert codec.round_trips(Finite) and codec.round_trips(TorqueCommand)
-    assert not any(codec.round_trips(m) for m in (Loose, Free, Anything, Nested))
+    assert not any(codec.round_trips(m) for m in (Loose, Free, Anything, Nested, NoneNotDefault))
     codec.forget_decoded()
     data = encode(Loose(x=1.0), keep=True)
     assert not codec._SENT and decode(Loose, data) == Loose(x=1.0)  # kept only where it round-trips
