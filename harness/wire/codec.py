@@ -7,6 +7,7 @@ a payload.
 
 from __future__ import annotations
 
+import enum
 import functools
 import json
 import types
@@ -52,14 +53,9 @@ def round_trips(model: type[BaseModel]) -> bool:
     """Whether every valid message of ``model`` validates back from its JSON to an equal one with the
     same types: no free-form field (``object``/``Any``, whose values JSON can change: NaN -> null,
     tuples -> lists), floats only in models that refuse NaN and ±inf (``allow_inf_nan=False``:
-    JSON has no such numbers), a nullable field only with the default None (``encode`` omits None:
-    ``harness.wire.schema.check_omittable``), nested models included."""
-    from harness.wire.schema import check_omittable
-
-    try:
-        check_omittable(model)
-    except ValueError:
-        return False
+    JSON has no such numbers), a nullable field only with the default None (``encode`` omits None),
+    other leaves only int, str, bool and enums, nested models (in containers too) included. (An int
+    of more than 4300 digits would not parse back: no producer writes one.)"""
     return _round_trips(model, set())
 
 
@@ -68,7 +64,11 @@ def _round_trips(model: type[BaseModel], seen: set[type]) -> bool:
         return True
     seen.add(model)
     finite = model.model_config.get("allow_inf_nan", True) is False
-    return all(_exact(f.annotation, finite, seen) for f in model.model_fields.values())
+    for f in model.model_fields.values():
+        nullable = type(None) in typing.get_args(f.annotation)
+        if (nullable and f.default is not None) or not _exact(f.annotation, finite, seen):
+            return False
+    return True
 
 
 def _exact(tp: Any, finite: bool, seen: set[type]) -> bool:
@@ -82,7 +82,7 @@ def _exact(tp: Any, finite: bool, seen: set[type]) -> bool:
     if origin is Literal:
         return True
     if origin is None:
-        return isinstance(tp, type) or tp is None  # int, str, bool, enums, NoneType
+        return tp in (int, str, bool, type(None), None) or (isinstance(tp, type) and issubclass(tp, enum.Enum))
     if origin in (list, tuple, dict, Union, types.UnionType, typing.Annotated):
         args = typing.get_args(tp)
         return all(_exact(a, finite, seen) for a in (args[:1] if origin is typing.Annotated else args)
@@ -144,16 +144,23 @@ def _parse(model: type[M], raw: bytes) -> M:
     if sent is not None:
         return sent  # type: ignore[return-value]
     try:
-        return model.model_validate_json(raw)
+        msg = model.model_validate_json(raw)
     except ValueError:  # ValidationError (and anything else the fast parser refuses): classify below
-        return _decode_slow(model, raw)
+        msg = _decode_slow(model, raw)
+    if b"\\u" in raw:  # an escape: a lone surrogate (\ud800) parses, but no JSON or UTF-8 can hold it again
+        try:
+            msg.model_dump_json()
+        except ValueError:
+            raise MessageRejected(RejectReason.SCHEMA, "a string holds a lone UTF-16 surrogate (a \\udXXX escape "
+                                  "without its pair): it cannot be written again (summary, recording)") from None
+    return msg
 
 
 def _decode_slow(model: type[M], raw: bytes) -> M:
     """json.loads, then validation: the reference path that names why a payload is rejected."""
     try:
         obj: Any = json.loads(raw)
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+    except ValueError as exc:  # not UTF-8, not JSON, or an integer of more digits than Python converts
         raise MessageRejected(RejectReason.INVALID_JSON, str(exc)[:120]) from None
     except RecursionError:  # e.g. b"[" * 100000: json.loads recurses once per level
         raise MessageRejected(RejectReason.INVALID_JSON, "nested too deeply to parse") from None

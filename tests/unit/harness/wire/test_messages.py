@@ -273,8 +273,35 @@ def test_round_trips_names_the_models_whose_json_validates_back_to_the_same_mess
         model_config = strict
         k: int | None = 3
 
+    class InList(BaseModel):  # the nested model's None default, found inside a container
+        model_config = strict
+        subs: list[NoneNotDefault] | None = None
+
+    class Raw(BaseModel):
+        model_config = strict
+        b: bytes
+
     assert codec.round_trips(Finite) and codec.round_trips(TorqueCommand)
-    assert not any(codec.round_trips(m) for m in (Loose, Free, Anything, Nested, NoneNotDefault))
+    assert not any(codec.round_trips(m) for m in (Loose, Free, Anything, Nested, NoneNotDefault, InList, Raw))
     codec.forget_decoded()
     data = encode(Loose(x=1.0), keep=True)
     assert not codec._SENT and decode(Loose, data) == Loose(x=1.0)  # kept only where it round-trips
+
+
+def test_a_lone_surrogate_or_an_integer_too_long_to_convert_is_rejected_not_raised() -> None:
+    """A \\udXXX escape without its pair parses but cannot be written again (the summary, a
+    recording): rejected as schema; a surrogate pair is a character like any other. An integer of
+    more than 4300 digits is refused by both parsers: invalid_json, never a bare ValueError out of a
+    node's callback."""
+    from harness.wire.messages import NodeStats
+
+    lone = b'{"node":"\\ud800x","seq":0,"t_sample_ns":0,"t_pub_ns":0}'
+    with pytest.raises(MessageRejected) as exc:
+        decode(NodeStats, lone)
+    assert exc.value.reason == "schema" and "surrogate" in str(exc.value)
+    pair = decode(NodeStats, b'{"node":"\\ud83d\\ude00","seq":0,"t_sample_ns":0,"t_pub_ns":0}')
+    assert pair.node == "\U0001F600" and "\U0001F600" in pair.model_dump_json()
+    huge = b'{"seq":1' + b"0" * 4300 + b',"t_sample_ns":0,"t_pub_ns":0,"q_rad":[],"ticks":[]}'
+    with pytest.raises(MessageRejected) as exc:
+        decode(WheelSensors, huge)
+    assert exc.value.reason == "invalid_json" and "4300" in str(exc.value)
