@@ -294,8 +294,13 @@ def open_recording(path: str | os.PathLike[str], topics: Sequence[Topic] = ALL_T
             raise RecordingError(f"{p}: not a tarc-hil recording (no {METADATA_RECORDING} metadata and "
                                  f"{'no' if not rigs else 'several'} hil/<rig>/ channels; channels: {found})")
         rig = rigs.pop()
-    if rec_meta is not None and rec_meta.get("format", FORMAT).split("/")[0] != FORMAT.split("/")[0]:
-        raise RecordingError(f"{p}: recording format {rec_meta.get('format')!r} is not {FORMAT!r}")
+    if rec_meta is not None:
+        fmt = rec_meta.get("format", FORMAT)
+        family, _, version = fmt.partition("/")
+        ours, _, newest = FORMAT.partition("/")
+        if family != ours or not version.isdigit() or not 1 <= int(version) <= int(newest):
+            raise RecordingError(f"{p}: recording format {fmt!r} is not one this reader knows "
+                                 f"({ours}/1 … {FORMAT}: a newer tarc-hil wrote it, or another tool)")
     for c in channels.values():
         s = schemas.get(c.schema_id)
         if c.message_encoding != "json" or s is None or s.encoding != "jsonschema":

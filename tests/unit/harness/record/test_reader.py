@@ -120,3 +120,21 @@ def test_a_corrupt_footer(tmp_path: Path) -> None:
     path.write_bytes(bytes(data))
     with pytest.raises(RecordingError, match="corrupt MCAP recording: the footer or summary does not parse"):
         open_recording(path)
+
+
+@pytest.mark.parametrize("fmt, ok", [("tarc-hil-recording/1", True), ("tarc-hil-recording/2", True),
+                                     ("tarc-hil-recording/3", False), ("tarc-hil-recording/x", False),
+                                     ("other-recording/2", False)])
+def test_formats_this_reader_knows(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, fmt: str, ok: bool) -> None:
+    """/1 (before CAN frame records had frame_index/cmd_seq) and /2 read; a newer version or another
+    family is refused with a message naming it, not read wrongly."""
+    from harness.record import writer
+
+    monkeypatch.setattr(writer, "FORMAT", fmt)
+    path = tmp_path / "run.mcap"
+    _write(path, 3)
+    if ok:
+        assert open_recording(path).rig == RIG
+    else:
+        with pytest.raises(RecordingError, match=f"recording format '{fmt}' is not one this reader knows"):
+            open_recording(path)
