@@ -218,6 +218,10 @@ def compare_seeds(scenario: Scenario, seeds: int = 5, match: str | None = None,
         raise ConfigError("--match", match, "must be 'torque'")
     if match is not None:
         scalar_gains(scenario)
+        if scenario.sim.transient_s >= scenario.duration_s:
+            raise ConfigError("sim.transient_s", scenario.sim.transient_s,
+                              f"must be < duration_s = {scenario.duration_s:g} s for --match torque (the RMS torque "
+                              "it matches is measured after the transient)")
     ss = seeds_of(scenario, seeds)
     rows = [run_entry(scenario, e, ss) for e in [*default_entries(), *extra]]
     if match == "torque":

@@ -58,6 +58,7 @@ def test_cli_flags(capsys: pytest.CaptureFixture[str]) -> None:
                         (["--compare", "--law-gains", "pid=1,2"], "--law-gains='pid=1,2'"),
                         (["--compare", "--law-gains", "ftdc=1"], "two numbers"),
                         (["--compare", "--match", "torque", "--set", "controller.k1=[25.0, 30.0]"], "scalar gains"),
+                        (["--compare", "--match", "torque", "--duration", "2"], "sim.transient_s=2.0: must be < duration_s"),
                         (["--sweep", "h_s=0.01", "--match", "torque"], "not with --sweep")):
         assert main(["sim", *bad]) == 2, bad
         assert needle in capsys.readouterr().err, bad
