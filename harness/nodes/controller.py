@@ -176,7 +176,12 @@ class ControllerNode(NodeBase):
             self._start_grid(self.t_start)
 
     def _start_grid(self, anchor_ns: int) -> None:
-        """Sample k at anchor + φ + k·h (timer), or on the first measurement at/after anchor + k·h."""
+        """Sample k at anchor + φ + k·h (timer), or on the first measurement at/after anchor + k·h.
+
+        Timer mode: the grid starts at its first instant not yet past. The anchor (the plant's or
+        bridge's t0 event) can arrive after anchor + φ — at 1 kHz φ is 0.25 ms, and over CAN the
+        bridge relays it — and the instants already past were never the controller's to meet:
+        counted as ``grid_late_start``, neither sampled late nor counted as deadline misses."""
         if self.on_sensor:
             self.grid0 = anchor_ns
             self.k = 0
@@ -185,8 +190,11 @@ class ControllerNode(NodeBase):
                 self._sample(self.now(), m)
         else:
             self.grid0 = anchor_ns + self.phase_ns
-            self.k = 0
-            self._timer = self.executor.call_at(self.grid0, self._on_timer)
+            late_ns = self.now() - self.grid0
+            self.k = 0 if late_ns <= 0 else -(-late_ns // self.h_ns)
+            if self.k:
+                self.counters.count(Counter.GRID_LATE_START, self.k)
+            self._timer = self.executor.call_at(self.grid0 + self.k * self.h_ns, self._on_timer)
 
     def on_deactivate(self, now_ns: int) -> None:
         """One zero-torque command answering the latest measurement (if any)."""

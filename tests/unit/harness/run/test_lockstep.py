@@ -208,3 +208,25 @@ def test_a_message_whose_json_does_not_round_trip_reaches_the_receivers_parsed()
     assert len(info) == 1 and None in info[0].run.scenario["links"][0]["trace"]["delays_s"]
     with pytest.raises(ConfigError):
         summarize(r.source)
+
+
+@pytest.mark.parametrize("late_ms, skipped", [(0.0, 0), (2.5, 3)])
+def test_the_sampling_grid_starts_at_its_first_instant_not_past_when_the_anchor_arrives(late_ms: float,
+                                                                                        skipped: int) -> None:
+    """The plant's t0 (the grid's anchor) reaching the controller 2.5 ms late at h = 1 ms, φ = 0.25 ms:
+    the instants at +0.25, +1.25 and +2.25 ms were past when it arrived; the first sample is at
+    +3.25 ms, on its instant, and those three count as grid_late_start, not as deadline misses."""
+    from harness.wire import Event, TorqueCommand
+
+    def late_t0(origin: str, key: str, now: int, size: int) -> list[int]:
+        return [now + int(late_ms * 1e6)] if origin == "plant" and key.endswith("/events") else [now]
+
+    sc = Scenario(duration_s=0.5, h_s=0.001, sim={"transient_s": 0.25}, transport={"sensing_rate_hz": 1000.0})
+    r = run_lockstep(sc, delay=late_t0)
+    anchor = next(m.msg.t0_ns for m in r.source.items
+                  if isinstance(m.msg, Event) and m.msg.kind == "t0" and m.msg.node == "plant")
+    first = min(m.msg.t_sample_ns for m in r.source.items if isinstance(m.msg, TorqueCommand))
+    assert first == anchor + 250_000 + skipped * 1_000_000
+    counters = r.summary.node_counters["controller"]
+    assert counters.get("grid_late_start", 0) == skipped
+    assert r.summary.deadline_misses == 0 and counters.get("skipped_samples", 0) == 0
