@@ -51,7 +51,7 @@ from harness.transport.base import Sample
 from harness.transport.executor import Executor, SimExecutor, SimScheduler
 from harness.transport.skew import ShiftedSimExecutor
 from harness.transport.memory import DelayHook, MemoryBus
-from harness.wire.codec import MessageRejected, decode, encode
+from harness.wire.codec import MessageRejected, decode, encode, keeping_decoded
 from harness.wire.enums import EventKind, Role
 from harness.wire.messages import ControllerTelemetry, Event, PlantTruth, ProcessInfo, RunInfo
 from harness.wire.plan import RunPlan, standard_plan
@@ -175,7 +175,7 @@ def run_lockstep(scenario: Scenario, *, delay: DelayHook | None = None, plan: Ru
 
     clock_shift_ns: node name -> a constant added to that node's clock (``harness.transport.skew``),
     as a node on another host would read CLOCK_MONOTONIC."""
-    with cyclic_gc_paused():
+    with cyclic_gc_paused(), keeping_decoded():
         return _run_lockstep(scenario, delay, plan, run_id, settle_s, grace_s, links, clock_shift_ns)
 
 

@@ -7,12 +7,14 @@ a payload.
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import functools
 import json
+import threading
 import types
 import typing
-from typing import Any, Literal, TypeVar, Union
+from typing import Any, Iterator, Literal, TypeVar, Union
 
 from pydantic import BaseModel, ValidationError
 
@@ -39,9 +41,10 @@ def encode(msg: BaseModel, keep: bool = False) -> bytes:
     whose JSON validates back to an equal message, field types included (``round_trips``): a
     message is validated when it is built, by the same schema that validates its JSON, and is
     frozen (a test holds every message of lockstep runs to it). Others (an Event carrying the
-    scenario as free-form JSON, where a NaN would come back as null) are parsed as ever."""
+    scenario as free-form JSON, where a NaN would come back as null) are parsed as ever; and only
+    inside ``keeping_decoded()``."""
     raw = msg.model_dump_json(exclude_none=True).encode("utf-8")
-    if keep and round_trips(type(msg)):
+    if keep and _keeping and round_trips(type(msg)):
         if len(_SENT) >= DECODE_MEMO:
             _SENT.clear()
         _SENT[(type(msg), raw)] = msg
@@ -111,13 +114,17 @@ def decode(model: type[M], payload: bytes | bytearray | memoryview, n: int | Non
     pass); anything it refuses is parsed again the slow way (``json.loads``, then validation), only
     to name the reason — so the outcome and the reason are those of the slow path alone.
 
-    The same bytes decoded as the same model again give the same message object (the last
-    ``DECODE_MEMO`` valid payloads are kept; a rejected one is parsed again each time): in one
-    process every subscriber of a put gets its one payload (the in-memory transport of lockstep
-    runs: the collector and each node), and bytes encoded with ``keep`` give the sender's message
-    without a parse. Messages are frozen; their lists are shared and read-only.
+    Inside ``keeping_decoded()`` (a lockstep run: every node, the collector and the bus in one
+    process) the same bytes decoded as the same model again give the same message object (the
+    last ``DECODE_MEMO`` valid payloads are kept; a rejected one is parsed again each time): every
+    subscriber of a put gets its one payload, and bytes encoded with ``keep`` give the sender's
+    message without a parse. Messages are frozen; their lists are shared and read-only. Outside it
+    (a node's own process, the orchestrator: each payload decoded once) nothing is kept: the kept
+    messages lived long enough for the cyclic GC to walk them, and collections of 1.6 ms stalled a
+    1 kHz controller.
     """
-    msg = _parse(model, bytes(payload))
+    raw = bytes(payload)
+    msg = _parse(model, raw) if _keeping else _parse_once(model, raw)
     if n is not None:
         for name in _VECTOR_FIELDS.get(model.__name__, ()):
             v = getattr(msg, name)
@@ -132,14 +139,33 @@ def forget_decoded() -> None:
     _SENT.clear()
 
 
+_keeping = 0  # keeping_decoded() contexts open in this process
+_keeping_lock = threading.Lock()
+
+
+@contextlib.contextmanager
+def keeping_decoded() -> Iterator[None]:
+    """Keep decoded (and ``keep``-encoded) messages while inside (``decode``); nested and threaded
+    uses count, and the last one out drops what was kept."""
+    global _keeping
+    with _keeping_lock:
+        _keeping += 1
+    try:
+        yield
+    finally:
+        with _keeping_lock:
+            _keeping -= 1
+            if _keeping == 0:
+                forget_decoded()
+
+
 _SENT: dict[tuple[type[BaseModel], bytes], BaseModel] = {}
 """Messages encoded with ``keep`` and not decoded yet, by (model, payload): the first decode takes
 its message from here (then ``_parse`` keeps it). Emptied when it outgrows ``DECODE_MEMO`` (puts
 nobody decoded, e.g. lost in a link): those payloads are then parsed, as without ``keep``."""
 
 
-@functools.lru_cache(maxsize=DECODE_MEMO)
-def _parse(model: type[M], raw: bytes) -> M:
+def _parse_once(model: type[M], raw: bytes) -> M:
     sent = _SENT.pop((model, raw), None)
     if sent is not None:
         return sent  # type: ignore[return-value]
@@ -154,6 +180,9 @@ def _parse(model: type[M], raw: bytes) -> M:
             raise MessageRejected(RejectReason.SCHEMA, "a string holds a lone UTF-16 surrogate (a \\udXXX escape "
                                   "without its pair): it cannot be written again (summary, recording)") from None
     return msg
+
+
+_parse = functools.lru_cache(maxsize=DECODE_MEMO)(_parse_once)
 
 
 def _decode_slow(model: type[M], raw: bytes) -> M:

@@ -194,24 +194,32 @@ def test_fuzz_near_schema_accepts_only_valid(obj: dict) -> None:
 
 
 def test_decode_keeps_the_message_of_equal_bytes_and_still_checks_each_call() -> None:
-    """The same bytes decoded as the same model give the same (frozen) message object; the dimension
-    check runs on every call, a rejected payload is rejected every time, another model parses anew."""
+    """Inside keeping_decoded() the same bytes decoded as the same model give the same (frozen)
+    message object; the dimension check runs on every call, a rejected payload is rejected every
+    time, another model parses anew; outside it nothing is kept (and leaving it drops what was)."""
+    from harness.wire import codec
     from harness.wire.messages import PlantTruth
 
     data = encode(TorqueCommand.model_validate(cmd(seq=123456)))
-    a = decode(TorqueCommand, data, 2)
-    b = decode(TorqueCommand, bytes(bytearray(data)), 2)  # equal bytes, another object
-    assert a is b and a.tau_nm == [0.5, -0.25]
-    with pytest.raises(MessageRejected) as exc:
-        decode(TorqueCommand, data, 3)
-    assert exc.value.reason == "dimension"
-    bad = json.dumps(cmd(seq=123457, tau_nm=["x", 0.0])).encode()
-    for _ in range(2):
+    assert decode(TorqueCommand, data) is not decode(TorqueCommand, data)  # a node's own process: parsed each time
+    with codec.keeping_decoded():
+        a = decode(TorqueCommand, data, 2)
+        b = decode(TorqueCommand, bytes(bytearray(data)), 2)  # equal bytes, another object
+        assert a is b and a.tau_nm == [0.5, -0.25]
         with pytest.raises(MessageRejected) as exc:
-            decode(TorqueCommand, bad)
-        assert exc.value.reason == "schema"
-    with pytest.raises(MessageRejected):
-        decode(PlantTruth, data)  # the kept TorqueCommand is no PlantTruth
+            decode(TorqueCommand, data, 3)
+        assert exc.value.reason == "dimension"
+        bad = json.dumps(cmd(seq=123457, tau_nm=["x", 0.0])).encode()
+        for _ in range(2):
+            with pytest.raises(MessageRejected) as exc:
+                decode(TorqueCommand, bad)
+            assert exc.value.reason == "schema"
+        with pytest.raises(MessageRejected):
+            decode(PlantTruth, data)  # the kept TorqueCommand is no PlantTruth
+        with codec.keeping_decoded():  # nested (threads of one process: counted)
+            pass
+        assert decode(TorqueCommand, data) is decode(TorqueCommand, data)
+    assert codec._parse.cache_info().currsize == 0
 
 
 def test_encode_with_keep_hands_decode_the_senders_message_and_stays_bounded() -> None:
@@ -224,19 +232,22 @@ def test_encode_with_keep_hands_decode_the_senders_message_and_stays_bounded() -
     codec.forget_decoded()
     sent = TorqueCommand.model_validate(cmd(seq=223456))
     data = encode(sent, keep=True)
-    assert decode(TorqueCommand, data, 2) is sent and decode(TorqueCommand, data) is sent
-    with pytest.raises(MessageRejected) as exc:
-        decode(TorqueCommand, data, 3)
-    assert exc.value.reason == "dimension"
-    with pytest.raises(MessageRejected):
-        decode(PlantTruth, data)
-    plain = TorqueCommand.model_validate(cmd(seq=223457))
-    assert decode(TorqueCommand, encode(plain)) is not plain  # without keep: parsed
-    for seq in range(codec.DECODE_MEMO + 10):
-        encode(TorqueCommand.model_validate(cmd(seq=300000 + seq)), keep=True)
-    assert len(codec._SENT) <= codec.DECODE_MEMO
-    codec.forget_decoded()
-    assert not codec._SENT
+    assert decode(TorqueCommand, data) is not sent  # outside keeping_decoded(): nothing kept
+    with codec.keeping_decoded():
+        data = encode(sent, keep=True)
+        assert decode(TorqueCommand, data, 2) is sent and decode(TorqueCommand, data) is sent
+        with pytest.raises(MessageRejected) as exc:
+            decode(TorqueCommand, data, 3)
+        assert exc.value.reason == "dimension"
+        with pytest.raises(MessageRejected):
+            decode(PlantTruth, data)
+        plain = TorqueCommand.model_validate(cmd(seq=223457))
+        assert decode(TorqueCommand, encode(plain)) is not plain  # without keep: parsed
+        for seq in range(codec.DECODE_MEMO + 10):
+            encode(TorqueCommand.model_validate(cmd(seq=300000 + seq)), keep=True)
+        assert len(codec._SENT) <= codec.DECODE_MEMO
+        codec.forget_decoded()
+        assert not codec._SENT
 
 
 def test_round_trips_names_the_models_whose_json_validates_back_to_the_same_message() -> None:
