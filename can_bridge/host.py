@@ -25,6 +25,7 @@ Unwrapping assumes |ticks| < 2^23 at the first frame and < 2^23 ticks between fr
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -41,6 +42,7 @@ from can_bridge.frames import (
     TORQUE_STEP_NM,
     VELOCITY_MAX_RAD_S,
     VELOCITY_STEP_RAD_S,
+    AnyFrame,
     CanFrame,
     CmdId,
     EncoderCount,
@@ -118,6 +120,8 @@ class HostRx:
     sample: EncoderSample | None = None
     status: Status | None = None
     heartbeat: Heartbeat | None = None
+    decoded: AnyFrame | None = None
+    """The frame's decoded values when it passed the frame checks (what the bridge records)."""
 
 
 class HostCanFront:
@@ -228,22 +232,25 @@ class HostCanFront:
     def receive(self, frame: CanFrame, t_rx_ns: int) -> HostRx:
         """Check one received frame (received at ``t_rx_ns``) and return what it carried; never raises."""
         result = self.checker.check(frame)
-        if not result.ok:
+        if not result.ok or result.frame is None:
             return HostRx(result.outcome, result.cmd, result.detail)
+        return dataclasses.replace(self._carried(result.frame, result.cmd, t_rx_ns), decoded=result.frame)
+
+    def _carried(self, decoded: AnyFrame, cmd: CmdId | None, t_rx_ns: int) -> HostRx:
+        """What a frame that passed the checks carries for the host."""
         self.last_robot_rx_ns = int(t_rx_ns)
-        decoded = result.frame
         if isinstance(decoded, SampleTime):
             self._sample_time = decoded
-            return HostRx(FrameOutcome.OK, result.cmd)
+            return HostRx(FrameOutcome.OK, cmd)
         if isinstance(decoded, EncoderCount):
             return self._on_encoder(decoded, int(t_rx_ns))
         if isinstance(decoded, Status):
             self.last_status = decoded
-            return HostRx(FrameOutcome.OK, result.cmd, status=decoded)
+            return HostRx(FrameOutcome.OK, cmd, status=decoded)
         if isinstance(decoded, Heartbeat):
             self.last_heartbeat = decoded
-            return HostRx(FrameOutcome.OK, result.cmd, heartbeat=decoded)
-        return HostRx(FrameOutcome.OK, result.cmd, f"{type(decoded).__name__} carries nothing for the host")
+            return HostRx(FrameOutcome.OK, cmd, heartbeat=decoded)
+        return HostRx(FrameOutcome.OK, cmd, f"{type(decoded).__name__} carries nothing for the host")
 
     def robot_lost(self, t_ns: int) -> bool:
         """No valid robot frame for longer than robot_timeout_ns (counted from the start if none yet)."""

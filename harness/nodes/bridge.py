@@ -51,8 +51,8 @@ from __future__ import annotations
 import dataclasses
 from enum import Enum
 
-from can_bridge.frames import CanFrame, CmdId, FrameDecodeError, RobotState
-from can_bridge.host import EncoderSample, HostCanFront, HostConfig, RobotClock
+from can_bridge.frames import AnyFrame, CanFrame, CmdId, FrameDecodeError, RobotState
+from can_bridge.host import EncoderSample, HostCanFront, HostConfig, HostRx, RobotClock
 from can_bridge.outcomes import MALFORMED, FrameOutcome
 from can_bridge.port import log_channel
 from controller.errors import BusError, ConfigError, TarcHilError
@@ -287,7 +287,7 @@ class BridgeNode(NodeBase):
     def _on_frames(self, batch: list[RxFrame]) -> None:
         """Control first (the sensor messages go out as each frame is handled), the records after."""
         counters = self.counters
-        records: list[tuple[RxFrame, str, str]] = []
+        records: list[tuple[RxFrame, HostRx]] = []
         for rx in batch:
             r = self.host.receive(rx.frame, rx.t_rx_ns)
             if r.outcome is FrameOutcome.OWN_ECHO:
@@ -300,7 +300,7 @@ class BridgeNode(NodeBase):
                 self.robot_clock.reset()  # the robot restarted (or frames were reordered): its clock too
             if r.sample is not None:
                 self._publish_sample(r.sample)
-            records.append((rx, r.outcome.value, r.detail))
+            records.append((rx, r))
             if r.status is not None:
                 if r.status.motors_enabled:
                     counters.count(Counter.ROBOT_MOTORS_ENABLED)
@@ -312,8 +312,9 @@ class BridgeNode(NodeBase):
                 self.log.info("bridge: robot state %s -> %s", self._robot_state.name if self._robot_state else "-",
                               r.heartbeat.state.name)
                 self._robot_state = r.heartbeat.state
-        for rx, outcome, detail in records:
-            self._record("rx", rx.frame, rx.t_rx_ns, outcome, detail=detail)
+        for rx, r in records:
+            self._record("rx", rx.frame, rx.t_rx_ns, r.outcome.value, detail=r.detail,
+                         decoded=r.decoded if r.outcome is FrameOutcome.OK else None)
 
     def _publish_sample(self, s: EncoderSample) -> None:
         # the first frame received at or after our t0 (one read while start was being taken is older)
@@ -330,14 +331,17 @@ class BridgeNode(NodeBase):
             self._send_t0(s.t_rx_ns)
 
     def _record(self, direction: str, frame: CanFrame, t_ns: int, outcome: str, detail: str = "",
-                frame_index: int | None = None, cmd_seq: int | None = None) -> None:
+                frame_index: int | None = None, cmd_seq: int | None = None, decoded: AnyFrame | None = None) -> None:
+        """Publish the frame on can/frames, with its name and signals when it decodes (``decoded``: as the
+        frame checks already decoded it)."""
         name = signals = None
-        if outcome in ("sent", "ok"):
+        if decoded is None and outcome in ("sent", "ok"):
             try:
                 decoded = self.host.codec.decode(frame)
-                name, signals = type(decoded).__name__, _signals(decoded)
             except FrameDecodeError:
                 pass
+        if decoded is not None:
+            name, signals = type(decoded).__name__, _signals(decoded)
         msg = CanFrameMessage(seq=self._frames_seq, t_sample_ns=t_ns, t_pub_ns=self.now(), node=self.name,
                               direction=direction, arbitration_id=frame.arbitration_id,
                               is_extended_id=frame.is_extended_id, dlc=len(frame.data), data=bytes(frame.data).hex(),
