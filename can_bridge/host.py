@@ -25,7 +25,6 @@ Unwrapping assumes |ticks| < 2^23 at the first frame and < 2^23 ticks between fr
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -121,7 +120,7 @@ class HostRx:
     status: Status | None = None
     heartbeat: Heartbeat | None = None
     decoded: AnyFrame | None = None
-    """The frame's decoded values when it passed the frame checks (what the bridge records)."""
+    """The frame's decoded values when its outcome is ok (what the bridge records)."""
 
 
 class HostCanFront:
@@ -234,23 +233,23 @@ class HostCanFront:
         result = self.checker.check(frame)
         if not result.ok or result.frame is None:
             return HostRx(result.outcome, result.cmd, result.detail)
-        return dataclasses.replace(self._carried(result.frame, result.cmd, t_rx_ns), decoded=result.frame)
+        return self._carried(result.frame, result.cmd, t_rx_ns)
 
     def _carried(self, decoded: AnyFrame, cmd: CmdId | None, t_rx_ns: int) -> HostRx:
         """What a frame that passed the checks carries for the host."""
         self.last_robot_rx_ns = int(t_rx_ns)
         if isinstance(decoded, SampleTime):
             self._sample_time = decoded
-            return HostRx(FrameOutcome.OK, cmd)
+            return HostRx(FrameOutcome.OK, cmd, decoded=decoded)
         if isinstance(decoded, EncoderCount):
             return self._on_encoder(decoded, int(t_rx_ns))
         if isinstance(decoded, Status):
             self.last_status = decoded
-            return HostRx(FrameOutcome.OK, cmd, status=decoded)
+            return HostRx(FrameOutcome.OK, cmd, status=decoded, decoded=decoded)
         if isinstance(decoded, Heartbeat):
             self.last_heartbeat = decoded
-            return HostRx(FrameOutcome.OK, cmd, heartbeat=decoded)
-        return HostRx(FrameOutcome.OK, cmd, f"{type(decoded).__name__} carries nothing for the host")
+            return HostRx(FrameOutcome.OK, cmd, heartbeat=decoded, decoded=decoded)
+        return HostRx(FrameOutcome.OK, cmd, f"{type(decoded).__name__} carries nothing for the host", decoded=decoded)
 
     def robot_lost(self, t_ns: int) -> bool:
         """No valid robot frame for longer than robot_timeout_ns (counted from the start if none yet)."""
@@ -292,7 +291,7 @@ class HostCanFront:
         sample = EncoderSample(sample_counter=c, sample_index=self._index, ticks=self._ticks,
                                q_rad=(self._ticks[0] * k, self._ticks[1] * k), robot_time_ns=robot_time_ns,
                                t_rx_ns=t_rx_ns, samples_lost=lost)
-        return HostRx(FrameOutcome.OK, CmdId.ENCODER_COUNT, sample=sample)
+        return HostRx(FrameOutcome.OK, CmdId.ENCODER_COUNT, sample=sample, decoded=enc)
 
     def _resync(self, enc: EncoderCount, step: int) -> None:
         self._last_counter = enc.sample_counter

@@ -313,8 +313,7 @@ class BridgeNode(NodeBase):
                               r.heartbeat.state.name)
                 self._robot_state = r.heartbeat.state
         for rx, r in records:
-            self._record("rx", rx.frame, rx.t_rx_ns, r.outcome.value, detail=r.detail,
-                         decoded=r.decoded if r.outcome is FrameOutcome.OK else None)
+            self._record("rx", rx.frame, rx.t_rx_ns, r.outcome.value, detail=r.detail, decoded=r.decoded)
 
     def _publish_sample(self, s: EncoderSample) -> None:
         # the first frame received at or after our t0 (one read while start was being taken is older)
