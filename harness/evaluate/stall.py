@@ -11,11 +11,13 @@ figure here is over the run window [t_start_ns, t_stop_ns]:
   time it did not integrate: the physics skipped) and ``overruns`` (sensing instants missed),
   from its start snapshot to its last NodeStats sampled by t_stop_ns;
 - controller: the longest gap between its consecutive samples (ControllerTelemetry), and its
-  ``deadline_misses`` and ``skipped_samples``;
+  ``deadline_misses`` and ``skipped_samples``; ``grid_late_start`` (instants over before its
+  sampling grid's anchor arrived) and ``anchor_fallback`` (no anchor: the grid anchored on start);
 - command path: the longest gap between consecutive applications at the plant (CommandApplied).
 
 A component counts as stalled when its own counters say so (plant: a catch-up overrun, dropped time
-or a missed sensing instant; controller: a skipped sample), or — for the last heartbeat's blind
+or a missed sensing instant; controller: a skipped sample, a start more than three instants late
+or on the fallback anchor), or — for the last heartbeat's blind
 spot — when its longest gap is beyond what lost messages explain (plant: longer than
 ``transport.max_catch_up_s``; controller and command path: more than three periods: a message
 lost in transit only leaves a gap of two). ``cause`` names every stalled one, e.g. "plant loop
@@ -48,6 +50,8 @@ class StallReport(BaseModel):
     controller_period_s: float
     deadline_misses: int
     skipped_samples: int
+    grid_late_start: int = 0
+    anchor_fallback: int = 0
     applied_max_gap_s: float | None
     load_average_end: list[float] | None = None
     cpus: int | None = None
@@ -95,17 +99,26 @@ def stall_report(data: RunData, scenario: Scenario, t_start_ns: int | None, t_st
     over = plant.get(Counter.OVERRUNS, 0)
     dm = ctrl.get(Counter.DEADLINE_MISSES, 0)
     sk = ctrl.get(Counter.SKIPPED_SAMPLES, 0)
+    late = ctrl.get(Counter.GRID_LATE_START, 0)
+    fallback = ctrl.get(Counter.ANCHOR_FALLBACK, 0)
     h = sc.h_s
     plant_stalled = bool(dropped > 0 or cu > 0 or over > 0 or (p_gap is not None and p_gap > sc.transport.max_catch_up_s))
-    ctrl_stalled = bool(sk > 0 or (c_gap is not None and c_gap > 3.0 * h))
+    late_start = bool(late > 3 or fallback > 0)
+    ctrl_late = bool(sk > 0 or (c_gap is not None and c_gap > 3.0 * h))
+    ctrl_stalled = ctrl_late or late_start
     cmd_stalled = bool(a_gap is not None and a_gap > 3.0 * h)
     parts = []
     if plant_stalled:
         parts.append(f"plant loop stalled {_ms(p_gap)} (longest gap between its samples, period {period * 1e3:g} ms): "
                      f"catch_up_overruns={cu}, dropped {dropped / 1e6:.4g} ms, {over} sensing instant(s) missed")
-    if ctrl_stalled:
+    if ctrl_late:
         parts.append(f"controller stalled {_ms(c_gap)} (longest gap between its samples, h = {h * 1e3:g} ms): "
                      f"deadline_misses={dm}, skipped_samples={sk}")
+    if late_start:
+        parts.append(f"controller's sampling grid started {late} instant(s) ({late * h * 1e3:.4g} ms) late: its "
+                     f"anchor (the plant's or bridge's t0) arrived after them" + (
+                         f" (anchor_fallback={fallback}: none in time, the grid anchored on the start event)"
+                         if fallback else ""))
     if cmd_stalled and not ctrl_stalled and not plant_stalled:
         parts.append(f"no command applied for {_ms(a_gap)} (longest gap between applications) while both loops ran "
                      "on time: the command path (transport) stalled")
@@ -116,6 +129,7 @@ def stall_report(data: RunData, scenario: Scenario, t_start_ns: int | None, t_st
     return StallReport(
         plant_max_gap_s=p_gap, plant_period_s=period, catch_up_overruns=cu, dropped_ns=dropped, overruns=over,
         controller_max_gap_s=c_gap, controller_period_s=h, deadline_misses=dm, skipped_samples=sk,
+        grid_late_start=late, anchor_fallback=fallback,
         applied_max_gap_s=a_gap, load_average_end=load, cpus=cpus, plant_stalled=plant_stalled,
         controller_stalled=ctrl_stalled, commands_stalled=cmd_stalled, cause="; ".join(parts) or None)
 

@@ -23,7 +23,8 @@ instants are t0 + j/rate), mapped by ``clock_offset_ns``, waited for at most max
 periods, 50 ms) — else on t_start (``anchor_fallback``). Sampling modes (``transport.sampling``):
 
 - ``timer``: sample k runs at the absolute deadline anchor + φ + k·h (φ = controller_phase_s),
-  just after the sensing instant, so the measurement taken then is the one used;
+  just after the sensing instant, so the measurement taken then is the one used; the grid starts
+  at the instant in progress when the anchor arrives (instants already over: ``grid_late_start``);
 - ``on_sensor``: the law runs on the arriving measurement itself, on the first one sampled at or
   after each grid instant anchor + k·h (a quarter period of tolerance for jitter): the
   measurement age is the transport latency alone.
@@ -178,10 +179,11 @@ class ControllerNode(NodeBase):
     def _start_grid(self, anchor_ns: int) -> None:
         """Sample k at anchor + φ + k·h (timer), or on the first measurement at/after anchor + k·h.
 
-        Timer mode: the grid starts at its first instant not yet past. The anchor (the plant's or
-        bridge's t0 event) can arrive after anchor + φ — at 1 kHz φ is 0.25 ms, and over CAN the
-        bridge relays it — and the instants already past were never the controller's to meet:
-        counted as ``grid_late_start``, neither sampled late nor counted as deadline misses."""
+        Timer mode: the grid starts at the instant in progress when the anchor arrives. The anchor
+        (the plant's or bridge's t0 event) can arrive after anchor + φ — at 1 kHz φ is 0.25 ms, and
+        over CAN the bridge relays it — and an instant whose deadline (the next instant) had passed
+        was never the controller's to meet: counted as ``grid_late_start``, neither sampled late nor
+        a deadline miss. The instant in progress is sampled at once, its deadline still ahead."""
         if self.on_sensor:
             self.grid0 = anchor_ns
             self.k = 0
@@ -191,7 +193,7 @@ class ControllerNode(NodeBase):
         else:
             self.grid0 = anchor_ns + self.phase_ns
             late_ns = self.now() - self.grid0
-            self.k = 0 if late_ns <= 0 else -(-late_ns // self.h_ns)
+            self.k = max(0, late_ns // self.h_ns)  # instants whose deadline passed before the grid was known
             if self.k:
                 self.counters.count(Counter.GRID_LATE_START, self.k)
             self._timer = self.executor.call_at(self.grid0 + self.k * self.h_ns, self._on_timer)

@@ -210,12 +210,13 @@ def test_a_message_whose_json_does_not_round_trip_reaches_the_receivers_parsed()
         summarize(r.source)
 
 
-@pytest.mark.parametrize("late_ms, skipped", [(0.0, 0), (2.5, 3)])
-def test_the_sampling_grid_starts_at_its_first_instant_not_past_when_the_anchor_arrives(late_ms: float,
-                                                                                        skipped: int) -> None:
-    """The plant's t0 (the grid's anchor) reaching the controller 2.5 ms late at h = 1 ms, φ = 0.25 ms:
-    the instants at +0.25, +1.25 and +2.25 ms were past when it arrived; the first sample is at
-    +3.25 ms, on its instant, and those three count as grid_late_start, not as deadline misses."""
+@pytest.mark.parametrize("late_ms, skipped", [(0.0, 0), (0.5, 0), (2.5, 2)])
+def test_the_sampling_grid_starts_at_the_instant_in_progress_when_the_anchor_arrives(late_ms: float,
+                                                                                     skipped: int) -> None:
+    """The plant's t0 (the grid's anchor) reaching the controller late at h = 1 ms, φ = 0.25 ms: 0.5 ms
+    late, instant 0 (+0.25 ms) is sampled at once, its deadline (+1.25 ms) ahead; 2.5 ms late, the
+    deadlines of instants 0 and 1 had passed: they count as grid_late_start, instant 2 (+2.25 ms) is
+    sampled at once on the anchor's arrival, and nothing is a deadline miss."""
     from harness.wire import Event, TorqueCommand
 
     def late_t0(origin: str, key: str, now: int, size: int) -> list[int]:
@@ -226,7 +227,21 @@ def test_the_sampling_grid_starts_at_its_first_instant_not_past_when_the_anchor_
     anchor = next(m.msg.t0_ns for m in r.source.items
                   if isinstance(m.msg, Event) and m.msg.kind == "t0" and m.msg.node == "plant")
     first = min(m.msg.t_sample_ns for m in r.source.items if isinstance(m.msg, TorqueCommand))
-    assert first == anchor + 250_000 + skipped * 1_000_000
+    assert first == anchor + max(250_000, int(late_ms * 1e6))
     counters = r.summary.node_counters["controller"]
     assert counters.get("grid_late_start", 0) == skipped
     assert r.summary.deadline_misses == 0 and counters.get("skipped_samples", 0) == 0
+
+
+def test_a_grid_started_late_or_on_the_fallback_anchor_is_named_in_the_stall_report() -> None:
+    """The plant's t0 never reaching the controller: 50 ms without control until the fallback anchors
+    the grid on the start event. The run's stall report (and so its failure reasons) says so."""
+    def no_t0(origin: str, key: str, now: int, size: int) -> list[int]:
+        return [] if origin == "plant" and key.endswith("/events") else [now]
+
+    sc = Scenario(duration_s=0.5, h_s=0.001, sim={"transient_s": 0.25}, transport={"sensing_rate_hz": 1000.0})
+    s = run_lockstep(sc, delay=no_t0).summary
+    assert s.node_counters["controller"]["anchor_fallback"] == 1
+    assert s.stalls is not None and s.stalls.controller_stalled and s.stalls.grid_late_start == 49
+    assert s.stalls.cause is not None and "sampling grid started 49 instant(s)" in s.stalls.cause
+    assert any("anchor_fallback=1" in r for r in s.reasons)
