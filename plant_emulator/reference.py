@@ -33,6 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.errors import ConfigError
+from controller.sharing import on_release, sharing
 from controller.types import RefSample, Reference
 from plant_emulator.config import Arm2Config, ArmTrajectoryConfig, PathConfig, Pioneer3DXConfig
 
@@ -55,9 +56,11 @@ _TWO_PI = 2.0 * math.pi
 
 
 class _SampleMemo:
-    """The last ``size`` samples of a reference by time: every consumer in one process (the nodes and
-    the evaluation of a lockstep run share one reference, ``make_reference``) samples the same
-    instants. The arrays are read-only: a sample is shared."""
+    """The last ``size`` samples of a reference by time, kept only inside a lockstep run
+    (``controller.sharing``): there every consumer in the process (the nodes and the evaluation
+    share one reference, ``make_reference``) samples the same instants. In a node's own process each
+    instant is sampled once: nothing is kept (kept samples fed the controller's cyclic GC, 0.8 ms
+    collections at 1 kHz). The arrays are read-only: a sample is shared."""
 
     def __init__(self, size: int = 8192) -> None:
         self.size = size
@@ -70,10 +73,14 @@ class _SampleMemo:
         arrays = np.array((q, qd, qdd), dtype=float)
         arrays.setflags(write=False)
         sample = RefSample(q=arrays[0], qd=arrays[1], qdd=arrays[2])
-        if len(self._by_t) >= self.size:
-            self._by_t.clear()
-        self._by_t[t_s] = sample
+        if sharing():
+            if len(self._by_t) >= self.size:
+                self._by_t.clear()
+            self._by_t[t_s] = sample
         return sample
+
+    def clear(self) -> None:
+        self._by_t.clear()
 
 
 def smoothstep5(tau: float) -> tuple[float, float, float]:
@@ -401,7 +408,7 @@ class JointSineReference:
         return self._memo.put(t, q, qd, qdd)
 
 
-_REFERENCES: dict[tuple[object, ...], Reference] = {}
+_REFERENCES: dict[tuple[object, ...], WheelPathReference | JointSineReference] = {}
 _REFERENCES_KEPT = 8
 """References kept (each with up to 8192 samples, ~5 MB): the oldest goes first."""
 _REFERENCES_LOCK = threading.Lock()  # runs in threads (a Dask worker's sweep cells) share the cache
@@ -432,8 +439,17 @@ def forget_references() -> None:
         _REFERENCES.clear()
 
 
+@on_release
+def _forget_samples() -> None:
+    """The last lockstep run of the process is over: the kept references keep no samples."""
+    with _REFERENCES_LOCK:
+        for ref in _REFERENCES.values():
+            ref._memo.clear()
+
+
 def _definition(plant_kind: str, plant_config: Pioneer3DXConfig | Arm2Config,
-                reference_config: PathConfig | ArmTrajectoryConfig) -> tuple[tuple[object, ...], Callable[[], Reference]]:
+                reference_config: PathConfig | ArmTrajectoryConfig
+                ) -> tuple[tuple[object, ...], Callable[[], WheelPathReference | JointSineReference]]:
     """(what defines the reference — the wheel geometry and the path, or the arm trajectory —, how to
     build it); ConfigError for a plant and reference that do not go together."""
     if plant_kind == "pioneer3dx":

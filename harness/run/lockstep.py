@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 from typing import Literal, Mapping
 
 from controller.errors import ConfigError
+from controller.sharing import shared_in_process
 
 from harness.evaluate.facts import RunFacts
 from harness.evaluate.safety import DivergenceWatch
@@ -51,7 +52,7 @@ from harness.transport.base import Sample
 from harness.transport.executor import Executor, SimExecutor, SimScheduler
 from harness.transport.skew import ShiftedSimExecutor
 from harness.transport.memory import DelayHook, MemoryBus
-from harness.wire.codec import MessageRejected, decode, encode, keeping_decoded
+from harness.wire.codec import MessageRejected, decode, encode
 from harness.wire.enums import EventKind, Role
 from harness.wire.messages import ControllerTelemetry, Event, PlantTruth, ProcessInfo, RunInfo
 from harness.wire.plan import RunPlan, standard_plan
@@ -175,7 +176,7 @@ def run_lockstep(scenario: Scenario, *, delay: DelayHook | None = None, plan: Ru
 
     clock_shift_ns: node name -> a constant added to that node's clock (``harness.transport.skew``),
     as a node on another host would read CLOCK_MONOTONIC."""
-    with cyclic_gc_paused(), keeping_decoded():
+    with cyclic_gc_paused(), shared_in_process():
         return _run_lockstep(scenario, delay, plan, run_id, settle_s, grace_s, links, clock_shift_ns)
 
 

@@ -7,18 +7,17 @@ a payload.
 
 from __future__ import annotations
 
-import contextlib
 import enum
 import functools
 import json
-import threading
 import types
 import typing
-from typing import Any, Iterator, Literal, TypeVar, Union
+from typing import Any, Literal, TypeVar, Union
 
 from pydantic import BaseModel, ValidationError
 
 from controller.errors import TransportError
+from controller.sharing import on_release, sharing
 from harness.wire.enums import RejectReason
 
 M = TypeVar("M", bound=BaseModel)
@@ -42,9 +41,9 @@ def encode(msg: BaseModel, keep: bool = False) -> bytes:
     message is validated when it is built, by the same schema that validates its JSON, and is
     frozen (a test holds every message of lockstep runs to it). Others (an Event carrying the
     scenario as free-form JSON, where a NaN would come back as null) are parsed as ever; and only
-    inside ``keeping_decoded()``."""
+    inside ``controller.sharing.shared_in_process()``."""
     raw = msg.model_dump_json(exclude_none=True).encode("utf-8")
-    if keep and _keeping and round_trips(type(msg)):
+    if keep and sharing() and round_trips(type(msg)):
         if len(_SENT) >= DECODE_MEMO:
             _SENT.clear()
         _SENT[(type(msg), raw)] = msg
@@ -114,8 +113,8 @@ def decode(model: type[M], payload: bytes | bytearray | memoryview, n: int | Non
     pass); anything it refuses is parsed again the slow way (``json.loads``, then validation), only
     to name the reason — so the outcome and the reason are those of the slow path alone.
 
-    Inside ``keeping_decoded()`` (a lockstep run: every node, the collector and the bus in one
-    process) the same bytes decoded as the same model again give the same message object (the
+    Inside ``controller.sharing.shared_in_process()`` (a lockstep run: every node, the collector and
+    the bus in one process) the same bytes decoded as the same model again give the same message object (the
     last ``DECODE_MEMO`` valid payloads are kept; a rejected one is parsed again each time): every
     subscriber of a put gets its one payload, and bytes encoded with ``keep`` give the sender's
     message without a parse. Messages are frozen; their lists are shared and read-only. Outside it
@@ -124,7 +123,7 @@ def decode(model: type[M], payload: bytes | bytearray | memoryview, n: int | Non
     1 kHz controller.
     """
     raw = bytes(payload)
-    msg = _parse(model, raw) if _keeping else _parse_once(model, raw)
+    msg = _parse(model, raw) if sharing() else _parse_once(model, raw)
     if n is not None:
         for name in _VECTOR_FIELDS.get(model.__name__, ()):
             v = getattr(msg, name)
@@ -139,24 +138,7 @@ def forget_decoded() -> None:
     _SENT.clear()
 
 
-_keeping = 0  # keeping_decoded() contexts open in this process
-_keeping_lock = threading.Lock()
-
-
-@contextlib.contextmanager
-def keeping_decoded() -> Iterator[None]:
-    """Keep decoded (and ``keep``-encoded) messages while inside (``decode``); nested and threaded
-    uses count, and the last one out drops what was kept."""
-    global _keeping
-    with _keeping_lock:
-        _keeping += 1
-    try:
-        yield
-    finally:
-        with _keeping_lock:
-            _keeping -= 1
-            if _keeping == 0:
-                forget_decoded()
+on_release(forget_decoded)
 
 
 _SENT: dict[tuple[type[BaseModel], bytes], BaseModel] = {}

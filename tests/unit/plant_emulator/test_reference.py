@@ -218,21 +218,28 @@ def test_make_reference() -> None:
 
 
 def test_make_reference_shares_one_reference_per_configuration_and_its_samples_are_read_only() -> None:
-    """One object per configuration in a process (the figure eight's tables built once); a sample at
-    a time seen before is the kept one, equal to a fresh reference's, and nothing can write into it."""
+    """One object per configuration in a process (the figure eight's tables built once); inside a
+    lockstep run's sharing a sample at a time seen before is the kept one, equal to a fresh
+    reference's, and nothing can write into it; outside it (a node's own process) nothing is kept,
+    and the last holder's exit drops what was."""
+    from controller.sharing import shared_in_process
+
     plant = Pioneer3DXConfig()
     a = make_reference("pioneer3dx", plant, PathConfig(kind="figure8"))
     assert make_reference("pioneer3dx", Pioneer3DXConfig(), PathConfig(kind="figure8")) is a
     assert make_reference("pioneer3dx", plant, PathConfig(kind="figure8", speed_mps=0.2)) is not a
     fresh = WheelPathReference(PathConfig(kind="figure8"), plant.wheel_radius_m, plant.half_track_m)
-    s = a.sample(3.3)
-    assert a.sample(3.3) is s and a.sample(3.3000001) is not s
-    for name in ("q", "qd", "qdd"):
-        assert np.array_equal(getattr(s, name), getattr(fresh.sample(3.3), name))
-        with pytest.raises(ValueError):
-            getattr(s, name)[0] = 0.0
-    arm = make_reference("arm2", Arm2Config(), ArmTrajectoryConfig())
-    assert arm.sample(0.5) is arm.sample(0.5) and not arm.sample(0.5).q.flags.writeable
+    assert a.sample(3.3) is not a.sample(3.3)  # not sharing: computed each time
+    with shared_in_process():
+        s = a.sample(3.3)
+        assert a.sample(3.3) is s and a.sample(3.3000001) is not s
+        for name in ("q", "qd", "qdd"):
+            assert np.array_equal(getattr(s, name), getattr(fresh.sample(3.3), name))
+            with pytest.raises(ValueError):
+                getattr(s, name)[0] = 0.0
+        arm = make_reference("arm2", Arm2Config(), ArmTrajectoryConfig())
+        assert arm.sample(0.5) is arm.sample(0.5) and not arm.sample(0.5).q.flags.writeable
+    assert a.sample(3.3) is not s  # dropped when the sharing ended
 
 
 def test_the_kept_reference_is_keyed_by_what_defines_it_and_the_oldest_goes_first() -> None:

@@ -194,15 +194,16 @@ def test_fuzz_near_schema_accepts_only_valid(obj: dict) -> None:
 
 
 def test_decode_keeps_the_message_of_equal_bytes_and_still_checks_each_call() -> None:
-    """Inside keeping_decoded() the same bytes decoded as the same model give the same (frozen)
+    """Inside shared_in_process() the same bytes decoded as the same model give the same (frozen)
     message object; the dimension check runs on every call, a rejected payload is rejected every
     time, another model parses anew; outside it nothing is kept (and leaving it drops what was)."""
+    from controller.sharing import shared_in_process
     from harness.wire import codec
     from harness.wire.messages import PlantTruth
 
     data = encode(TorqueCommand.model_validate(cmd(seq=123456)))
     assert decode(TorqueCommand, data) is not decode(TorqueCommand, data)  # a node's own process: parsed each time
-    with codec.keeping_decoded():
+    with shared_in_process():
         a = decode(TorqueCommand, data, 2)
         b = decode(TorqueCommand, bytes(bytearray(data)), 2)  # equal bytes, another object
         assert a is b and a.tau_nm == [0.5, -0.25]
@@ -216,7 +217,7 @@ def test_decode_keeps_the_message_of_equal_bytes_and_still_checks_each_call() ->
             assert exc.value.reason == "schema"
         with pytest.raises(MessageRejected):
             decode(PlantTruth, data)  # the kept TorqueCommand is no PlantTruth
-        with codec.keeping_decoded():  # nested (threads of one process: counted)
+        with shared_in_process():  # nested (threads of one process: counted)
             pass
         assert decode(TorqueCommand, data) is decode(TorqueCommand, data)
     assert codec._parse.cache_info().currsize == 0
@@ -226,14 +227,15 @@ def test_encode_with_keep_hands_decode_the_senders_message_and_stays_bounded() -
     """keep: decode of those bytes as the message's own model is the sender's message, unparsed (the
     dimension check still runs); as another model it is parsed (and rejected) as ever; messages kept
     and never decoded do not pile up beyond DECODE_MEMO."""
+    from controller.sharing import shared_in_process
     from harness.wire import codec
     from harness.wire.messages import PlantTruth
 
     codec.forget_decoded()
     sent = TorqueCommand.model_validate(cmd(seq=223456))
     data = encode(sent, keep=True)
-    assert decode(TorqueCommand, data) is not sent  # outside keeping_decoded(): nothing kept
-    with codec.keeping_decoded():
+    assert decode(TorqueCommand, data) is not sent  # outside shared_in_process(): nothing kept
+    with shared_in_process():
         data = encode(sent, keep=True)
         assert decode(TorqueCommand, data, 2) is sent and decode(TorqueCommand, data) is sent
         with pytest.raises(MessageRejected) as exc:
