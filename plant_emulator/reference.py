@@ -33,8 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.errors import ConfigError
-from controller.sharing import on_release, sharing
-from controller.types import RefSample, Reference
+from controller.types import RefSample, Reference, on_release, sharing
 from plant_emulator.config import Arm2Config, ArmTrajectoryConfig, PathConfig, Pioneer3DXConfig
 
 if TYPE_CHECKING:
@@ -57,7 +56,7 @@ _TWO_PI = 2.0 * math.pi
 
 class _SampleMemo:
     """The last ``size`` samples of a reference by time, kept only inside a lockstep run
-    (``controller.sharing``): there every consumer in the process (the nodes and the evaluation
+    (``controller.types``): there every consumer in the process (the nodes and the evaluation
     share one reference, ``make_reference``) samples the same instants. In a node's own process each
     instant is sampled once: nothing is kept (kept samples fed the controller's cyclic GC, 0.8 ms
     collections at 1 kHz). The arrays are read-only: a sample is shared."""

@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 from typing import Literal, Mapping
 
 from controller.errors import ConfigError
-from controller.sharing import shared_in_process
+from controller.types import shared_in_process
 
 from harness.evaluate.facts import RunFacts
 from harness.evaluate.safety import DivergenceWatch

@@ -17,7 +17,7 @@ from typing import Any, Literal, TypeVar, Union
 from pydantic import BaseModel, ValidationError
 
 from controller.errors import TransportError
-from controller.sharing import on_release, sharing
+from controller.types import on_release, sharing
 from harness.wire.enums import RejectReason
 
 M = TypeVar("M", bound=BaseModel)
@@ -41,7 +41,7 @@ def encode(msg: BaseModel, keep: bool = False) -> bytes:
     message is validated when it is built, by the same schema that validates its JSON, and is
     frozen (a test holds every message of lockstep runs to it). Others (an Event carrying the
     scenario as free-form JSON, where a NaN would come back as null) are parsed as ever; and only
-    inside ``controller.sharing.shared_in_process()``."""
+    inside ``controller.types.shared_in_process()``."""
     raw = msg.model_dump_json(exclude_none=True).encode("utf-8")
     if keep and sharing() and round_trips(type(msg)):
         if len(_SENT) >= DECODE_MEMO:
@@ -113,7 +113,7 @@ def decode(model: type[M], payload: bytes | bytearray | memoryview, n: int | Non
     pass); anything it refuses is parsed again the slow way (``json.loads``, then validation), only
     to name the reason — so the outcome and the reason are those of the slow path alone.
 
-    Inside ``controller.sharing.shared_in_process()`` (a lockstep run: every node, the collector and
+    Inside ``controller.types.shared_in_process()`` (a lockstep run: every node, the collector and
     the bus in one process) the same bytes decoded as the same model again give the same message object (the
     last ``DECODE_MEMO`` valid payloads are kept; a rejected one is parsed again each time): every
     subscriber of a put gets its one payload, and bytes encoded with ``keep`` give the sender's

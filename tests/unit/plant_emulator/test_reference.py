@@ -222,7 +222,7 @@ def test_make_reference_shares_one_reference_per_configuration_and_its_samples_a
     lockstep run's sharing a sample at a time seen before is the kept one, equal to a fresh
     reference's, and nothing can write into it; outside it (a node's own process) nothing is kept,
     and the last holder's exit drops what was."""
-    from controller.sharing import shared_in_process
+    from controller.types import shared_in_process
 
     plant = Pioneer3DXConfig()
     a = make_reference("pioneer3dx", plant, PathConfig(kind="figure8"))

@@ -197,7 +197,7 @@ def test_decode_keeps_the_message_of_equal_bytes_and_still_checks_each_call() ->
     """Inside shared_in_process() the same bytes decoded as the same model give the same (frozen)
     message object; the dimension check runs on every call, a rejected payload is rejected every
     time, another model parses anew; outside it nothing is kept (and leaving it drops what was)."""
-    from controller.sharing import shared_in_process
+    from controller.types import shared_in_process
     from harness.wire import codec
     from harness.wire.messages import PlantTruth
 
@@ -227,7 +227,7 @@ def test_encode_with_keep_hands_decode_the_senders_message_and_stays_bounded() -
     """keep: decode of those bytes as the message's own model is the sender's message, unparsed (the
     dimension check still runs); as another model it is parsed (and rejected) as ever; messages kept
     and never decoded do not pile up beyond DECODE_MEMO."""
-    from controller.sharing import shared_in_process
+    from controller.types import shared_in_process
     from harness.wire import codec
     from harness.wire.messages import PlantTruth
 
