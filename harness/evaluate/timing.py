@@ -16,6 +16,8 @@
   (``LOOP_STAGES``: WheelSensors, ControllerTelemetry's ``*_ns`` stage fields, CommandApplied's),
   so every part of the measurement age and of the command path has a name; a stage is measured
   where both of its time stamps were recorded (none over CAN, whose frames carry no stage times).
+  A timer-mode sample whose law ran before its instant (the controller's ``precomputed``) has the
+  law's stages before the wait (``LOOP_STAGES_PRECOMPUTED``).
 
 Each as ``{p50, p99, max, n}`` over the run window [t_start_ns, t_stop_ns].
 """
@@ -77,6 +79,17 @@ LOOP_STAGES: tuple[tuple[str, str, str], ...] = (
 t_sample_ns and the measurement's decode (on_sensor: the sample starts at the measurement's wake-up,
 before its decode); ``law end`` = law_t_start_ns + compute_time_ns."""
 
+LOOP_STAGES_PRECOMPUTED: tuple[tuple[str, str, str], ...] = (
+    *LOOP_STAGES[:4],
+    ("law_prepare", "meas_t_decoded_ns", "law_t_start_ns"),  # the reference at the measurement's time
+    ("law", "law_t_start_ns", "law end"),
+    ("sample_wait", "law end", "cmd t_sample_ns"),  # the telemetry snapshot, then until the sampling instant
+    ("command_build", "cmd t_sample_ns", "cmd_t_pub_ns"),  # the TorqueCommand's arguments
+    *LOOP_STAGES[8:],
+)
+"""The same stages of a timer-mode sample whose law ran as its measurement arrived (law_t_start_ns
+before the command's t_sample_ns: ``precomputed``), in their order."""
+
 
 def loop_stages(data: RunData, t_start_ns: int | None, t_stop_ns: int | None) -> dict[str, Percentiles]:
     """Per stage of ``LOOP_STAGES``, its duration over the applied commands of the run window (s)."""
@@ -107,7 +120,9 @@ def loop_stages(data: RunData, t_start_ns: int | None, t_stop_ns: int | None) ->
         stamps["sample start"] = cs if dec is None or cs is None else max(cs, dec)
         if dec is not None and cs is not None and cs < dec:
             stamps["cmd t_sample_ns"] = dec  # on_sensor: no wait
-        for name, a_key, b_key in LOOP_STAGES:
+        law_t = stamps.get("law_t_start_ns")
+        table = LOOP_STAGES_PRECOMPUTED if law_t is not None and cs is not None and law_t < cs else LOOP_STAGES
+        for name, a_key, b_key in table:
             t0, t1 = stamps.get(a_key), stamps.get(b_key)
             if t0 is not None and t1 is not None:
                 out[name].append((t1 - t0) / 1e9)

@@ -24,7 +24,15 @@ periods, 50 ms) — else on t_start (``anchor_fallback``). Sampling modes (``tra
 
 - ``timer``: sample k runs at the absolute deadline anchor + φ + k·h (φ = controller_phase_s),
   just after the sensing instant, so the measurement taken then is the one used; the grid starts
-  at the instant in progress when the anchor arrives (instants already over: ``grid_late_start``);
+  at the instant in progress when the anchor arrives (instants already over: ``grid_late_start``).
+  Compute on arrival, release on the grid: a measurement that the next instant will sample — the
+  next unsampled instant T is at most half a sensing period (and at most
+  ``max_measurement_age_s``) after it was sensed, so no newer one is due before T — has the law
+  run on it as it arrives, when the last such run would end before T; at T only the command is
+  built and put (``precomputed``). The command, its time stamps and the law's inputs are those of
+  a run at T; only the law's work has moved off the command path. Should a newer measurement
+  still arrive before T (irregular sensing), T releases the computed command all the same
+  (``precompute_superseded``);
 - ``on_sensor``: the law runs on the arriving measurement itself, on the first one sampled at or
   after each grid instant anchor + k·h (a quarter period of tolerance for jitter): the
   measurement age is the transport latency alone.
@@ -43,6 +51,7 @@ deadlines already past are skipped (``skipped_samples``), keeping the phase.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -71,6 +80,17 @@ def _vector(v: np.ndarray | None) -> tuple[list[float] | None, bool]:
     return values, True
 
 
+class _LawRun(NamedTuple):
+    """One step of the law on measurement ``m``: ``tau`` None when a value was not finite."""
+
+    m: WheelSensors
+    tau: list[float] | None
+    tel: LawTelemetry
+    ref: RefSample
+    compute_ns: int
+    law_t_start_ns: int
+
+
 class ControllerNode(NodeBase):
     role = Role.CONTROLLER
     realtime = True  # in the control loop: SCHED_FIFO where permitted (transport.realtime_priority)
@@ -84,6 +104,7 @@ class ControllerNode(NodeBase):
         self.h_ns = int(round(sc.h_s * 1e9))
         self.phase_ns = int(round(tr.controller_phase_s * 1e9))
         self.max_age_ns = int(round(tr.max_measurement_age_s * 1e9))
+        self.sensing_period_ns = int(round(1e9 / tr.sensing_rate_hz))
         self.auto_offset = tr.clock_offset_ns == "auto"
         self.clock_offset_ns = 0 if self.auto_offset else int(tr.clock_offset_ns)  # controller clock − plant clock
         self.on_sensor = tr.sampling == "on_sensor"
@@ -92,6 +113,8 @@ class ControllerNode(NodeBase):
         self.latest_stages: tuple[int, int, int, int] | None = None  # seq, received, woken, decoded (ns)
         self._prepared: tuple[WheelSensors, tuple[float, RefSample, np.ndarray]] | None = None  # _law_inputs
         self.used_seq: int | None = None
+        self._ready: _LawRun | None = None  # timer mode: the law run on the next instant's measurement
+        self._precompute_ns = 0  # how long the last such run took (compared with the time left before the instant)
         self.held: tuple[list[float], WheelSensors] | None = None
         self.last_tel: LawTelemetry | None = None
         self.last_ref: RefSample | None = None
@@ -242,7 +265,14 @@ class ControllerNode(NodeBase):
             if self.grid0 is not None and self._due(fresh):
                 self._sample(now, fresh)
         elif self.t_start is not None:
-            self._law_inputs(fresh)  # timer mode: ready before the sampling instant, off the command path
+            if self._ready is not None:
+                self.counters.count(Counter.PRECOMPUTE_SUPERSEDED)
+            elif self._for_next_instant(fresh):
+                c0 = self.now()
+                self._ready = self._run_law(fresh)
+                self._precompute_ns = self.now() - c0
+            else:
+                self._law_inputs(fresh)  # ready before the sampling instant, off the command path
 
     def _law_inputs(self, m: WheelSensors) -> tuple[float, RefSample, np.ndarray]:
         """(t_s, the reference at t_s, q) of measurement m for the law, computed once per measurement
@@ -256,6 +286,18 @@ class ControllerNode(NodeBase):
         self._prepared = (m, inputs)
         return inputs
 
+    def _for_next_instant(self, m: WheelSensors) -> bool:
+        """Timer mode: m is the measurement the next instant T will sample, and the law has time to
+        run on it now — T is at most half a sensing period and at most the measurement age limit
+        after m was sensed (no newer one due before T), and the last such run, started now, ends
+        before T."""
+        if self.grid0 is None or m.seq == self.used_seq:
+            return False
+        instant = self.grid0 + self.k * self.h_ns
+        ahead = instant - (m.t_sample_ns + self.clock_offset_ns)
+        return (0 <= ahead <= self.sensing_period_ns // 2 and ahead <= self.max_age_ns
+                and self.now() + self._precompute_ns < instant)
+
     def _due(self, m: WheelSensors) -> bool:
         """on_sensor: m is the first measurement at or after grid instant k (¼ h tolerance)."""
         assert self.grid0 is not None
@@ -264,7 +306,7 @@ class ControllerNode(NodeBase):
 
     # ------------------------------------------------------------------ sampling
     def _on_timer(self, now: int) -> None:
-        m = self.latest
+        m = self._ready.m if self._ready is not None else self.latest
         if m is None:
             self.counters.count(Counter.NO_MEASUREMENT)
             self._after_sample(now)
@@ -274,34 +316,47 @@ class ControllerNode(NodeBase):
     def _sample(self, t_wake: int, m: WheelSensors) -> None:
         counters = self.counters
         assert self.t_start is not None
+        ready, self._ready = self._ready, None
         if t_wake - (m.t_sample_ns + self.clock_offset_ns) > self.max_age_ns:
             counters.count(Counter.STALE_ZERO)  # the sensor path is dead or late: hold no torque
             self._send(t_wake, [0.0] * self.n, m, self.last_tel, self.last_ref, 0, stale=True)
+        elif ready is not None and ready.m is m:
+            counters.count(Counter.PRECOMPUTED)
+            self._release(t_wake, ready)
         elif m.seq == self.used_seq:
             counters.count(Counter.STALE_MEASUREMENT)
             if self.held is not None:
                 self._send(t_wake, self.held[0], self.held[1], self.last_tel, self.last_ref, 0, stale=True)
         else:
-            t_s, ref, q = self._law_inputs(m)
-            c0 = self.now()
-            tau = self.law.step(t_s, q, ref)
-            compute_ns = self.now() - c0
-            self.used_seq = m.seq
-            tel = self.law.telemetry
-            values = tau.tolist()
-            if not all(math.isfinite(v) for v in values):
-                counters.count(Counter.LAW_NON_FINITE)  # nothing sent: the plant's watchdog zeroes torque
-                self._telemetry(t_wake, m, tel, ref, compute_ns, stale=False)
-            else:
-                self.last_tel, self.last_ref = tel, ref
-                self.held = (values, m)
-                self._send(t_wake, self.held[0], m, tel, ref, compute_ns, stale=False, law_t_start_ns=c0)
+            self._release(t_wake, self._run_law(m))
         if self.on_sensor:  # the next grid instant after this measurement's
             assert self.grid0 is not None
             t_meas = m.t_sample_ns + self.clock_offset_ns
             self.k = max(self.k + 1, (t_meas - self.grid0 + self.h_ns // 4) // self.h_ns + 1)
         else:
             self._after_sample(t_wake)
+
+    def _run_law(self, m: WheelSensors) -> _LawRun:
+        """The law's step on m (the measurement is used from here on)."""
+        t_s, ref, q = self._law_inputs(m)
+        c0 = self.now()
+        tau = self.law.step(t_s, q, ref)
+        compute_ns = self.now() - c0
+        self.used_seq = m.seq
+        values: list[float] = tau.tolist()
+        finite = all(math.isfinite(v) for v in values)
+        return _LawRun(m, values if finite else None, self.law.telemetry, ref, compute_ns, c0)
+
+    def _release(self, t_wake: int, run: _LawRun) -> None:
+        """Sample t_wake's output: the command of ``run`` and its telemetry."""
+        if run.tau is None:
+            self.counters.count(Counter.LAW_NON_FINITE)  # nothing sent: the plant's watchdog zeroes torque
+            self._telemetry(t_wake, run.m, run.tel, run.ref, run.compute_ns, stale=False)
+            return
+        self.last_tel, self.last_ref = run.tel, run.ref
+        self.held = (run.tau, run.m)
+        self._send(t_wake, run.tau, run.m, run.tel, run.ref, run.compute_ns, stale=False,
+                   law_t_start_ns=run.law_t_start_ns)
 
     def _after_sample(self, t_wake: int) -> None:
         """Timer mode: deadline accounting and the next sample."""

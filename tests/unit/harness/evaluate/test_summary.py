@@ -15,7 +15,7 @@ from harness.evaluate.facts import RunFacts
 from harness.evaluate.source import Received
 from harness.evaluate.stats import percentiles
 from harness.evaluate.summary import run_tracking, summarize
-from harness.evaluate.timing import LOOP_STAGES, loop_stages, timing_metrics
+from harness.evaluate.timing import LOOP_STAGES, LOOP_STAGES_PRECOMPUTED, loop_stages, timing_metrics
 from harness.report.text import summary_table
 from harness.wire.messages import CanFrameMessage, ProcessInfo
 from harness.wire.plan import standard_plan
@@ -259,6 +259,47 @@ def test_loop_stages_name_every_part_of_the_loop(wait_us: int) -> None:
     tm = timing_metrics(Collected(msgs), T0, T0 + S)  # the stages add up to the loop
     assert sum(p.p50 for p in stages.values()) - stages["plant_integrate"].p50 - stages["plant_apply"].p50 == \
         pytest.approx(tm["loop_latency_s"].p50)
+
+
+def _precomputed_loop(i: int, t_ns: int, wait_us: int) -> list:
+    """One loop whose law ran as the measurement arrived (timer mode's precompute): decoded, 10 µs to
+    the law, its 20 µs, ``wait_us`` until the sampling instant, then 10 µs per stage."""
+    meas = WheelSensors(seq=i, t_sample_ns=t_ns, t_pub_ns=t_ns + 10 * US, q_rad=[0.0, 0.0], ticks=[0, 0])
+    decoded = t_ns + 40 * US
+    law = decoded + 10 * US
+    sample = law + 20 * US + wait_us * US
+    cmd = TorqueCommand(seq=100 + i, t_sample_ns=sample, t_pub_ns=sample + 10 * US, tau_nm=[0.0, 0.0], meas_seq=i,
+                        meas_t_sample_ns=t_ns)
+    tel = ControllerTelemetry(seq=i, t_sample_ns=sample, t_pub_ns=sample + 50 * US, meas_seq=i, q_ref_rad=[0, 0],
+                              compute_time_ns=20 * US, deadline_misses=0, cmd_seq=100 + i,
+                              meas_t_recv_ns=t_ns + 20 * US, meas_t_wake_ns=t_ns + 30 * US, meas_t_decoded_ns=decoded,
+                              law_t_start_ns=law, cmd_t_pub_ns=sample + 10 * US, cmd_t_encoded_ns=sample + 20 * US,
+                              cmd_t_put_ns=sample + 30 * US)
+    app = CommandApplied(seq=i, t_sample_ns=sample + 50 * US, t_pub_ns=sample + 70 * US, cmd_seq=100 + i, meas_seq=i,
+                         meas_t_sample_ns=t_ns, cmd_t_pub_ns=sample + 10 * US, cmd_t_recv_ns=sample + 40 * US,
+                         t_integrated_ns=sample + 60 * US)
+    return [("sensors/wheels", meas), ("cmd/wheel_torque", cmd), ("controller/telemetry", tel), ("plant/applied", app)]
+
+
+def test_loop_stages_of_a_precomputed_sample_put_the_law_before_the_wait() -> None:
+    msgs = [m for i in range(20) for m in _precomputed_loop(i, T0 + i * 10 * MS, 700)]
+    stages = loop_stages(Collected(msgs), T0, T0 + S)
+    assert list(stages) == [name for name, _, _ in LOOP_STAGES]  # the same stages, every one measured
+    assert [n for n, _, _ in LOOP_STAGES_PRECOMPUTED] == [  # in the order they happen
+        "sensor_publish", "sensor_transport", "controller_wakeup", "sensor_decode", "law_prepare", "law", "sample_wait",
+        "command_build", "command_encode", "command_put", "command_transport", "plant_wakeup", "plant_integrate",
+        "plant_apply"]
+    want = {name: 10e-6 for name in stages}
+    want["law"] = 20e-6
+    want["sample_wait"] = 700e-6
+    for name, p in stages.items():
+        assert p.n == 20 and p.p50 == pytest.approx(want[name], abs=1e-12), name
+    tm = timing_metrics(Collected(msgs), T0, T0 + S)
+    assert sum(p.p50 for p in stages.values()) - stages["plant_integrate"].p50 - stages["plant_apply"].p50 == \
+        pytest.approx(tm["loop_latency_s"].p50)
+    path = sum(stages[n].p50 for n in ("command_build", "command_encode", "command_put", "command_transport",
+                                         "plant_wakeup"))
+    assert path == pytest.approx(tm["command_path_s"].p50)  # the law is not on the command path
 
 
 def test_loop_stages_skip_what_was_not_stamped() -> None:

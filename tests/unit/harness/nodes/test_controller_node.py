@@ -1,0 +1,137 @@
+"""The controller node alone on a MemoryBus (simulated time), fed measurements by hand: timer mode
+runs the law as the instant's measurement arrives and releases its command at the instant, with
+the same command as a law run at the instant."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from harness.nodes.base import NodeContext
+from harness.nodes.controller import ControllerNode
+from harness.run.plan import build_plan
+from harness.scenario import Scenario
+from harness.scenario.build import build_law, build_reference
+from harness.transport.executor import SimScheduler
+from harness.transport.memory import MemoryBus
+from harness.wire import Event, EventKind
+from harness.wire.codec import decode, encode
+from harness.wire.enums import Counter
+from harness.wire.messages import ControllerTelemetry, TorqueCommand, WheelSensors
+from harness.wire.topics import key
+
+MS = 1_000_000
+
+
+class Rig:
+    """The controller on a MemoryBus; the test plays the plant (its t0 event and measurements)."""
+
+    def __init__(self, **transport: object) -> None:
+        self.sc = Scenario(transport={"clock_sync_rounds": 0, **transport}).resolved()
+        self.sched = SimScheduler()
+        self.bus = MemoryBus(self.sched)
+        self.node = ControllerNode(NodeContext(scenario=self.sc, plan=build_plan(self.sc), name="controller",
+                                               transport=self.bus.transport("controller"),
+                                               executor=self.sched.executor()))
+        plant = self.bus.transport("plant")
+        self.sensors = plant.publisher(key(self.sc.rig, "sensors/wheels"), "control")
+        self.events = self.bus.transport("orchestrator").publisher(key(self.sc.rig, "events"), "reliable")
+        self.cmds: list[TorqueCommand] = []
+        self.tel: list[ControllerTelemetry] = []
+        watch = self.bus.transport("watch")
+        watch.subscribe(key(self.sc.rig, "cmd/wheel_torque"), lambda s: self.cmds.append(decode(TorqueCommand, s.payload)))
+        watch.subscribe(key(self.sc.rig, "controller/telemetry"),
+                        lambda s: self.tel.append(decode(ControllerTelemetry, s.payload)))
+        self.node.configure()
+        self.node.ready()
+        self.seq = 0
+
+    def now(self) -> int:
+        return self.sched.clock.now_ns()
+
+    def until(self, t_ns: int) -> None:
+        self.sched.run_until(t_ns)
+
+    def event(self, kind: EventKind, node: str, t0_ns: int | None = None) -> None:
+        now = self.now()
+        self.events.put(encode(Event(seq=self.seq, t_sample_ns=now, t_pub_ns=now, node=node, kind=kind, t0_ns=t0_ns)))
+        self.seq += 1
+
+    def start(self) -> int:
+        """Start, and the plant's t0 event (the sampling grid's anchor) at the same instant: t0."""
+        self.until(self.now() + MS)
+        t0 = self.now()
+        self.event(EventKind.START, "orchestrator")
+        self.event(EventKind.T0, "plant", t0_ns=t0)
+        self.until(t0)
+        return t0
+
+    def measure(self, seq: int, t_sample_ns: int, q: tuple[float, float]) -> None:
+        """A measurement sensed at t_sample_ns, put now."""
+        self.sensors.put(encode(WheelSensors(seq=seq, t_sample_ns=t_sample_ns, t_pub_ns=self.now(), q_rad=list(q),
+                                             ticks=[0, 0])))
+
+    def counter(self, name: Counter) -> int:
+        return int(self.node.counters.snapshot("controller", 0, self.now(), None, False, False, None)
+                   .counters.get(name, 0))
+
+
+def q_of(j: int) -> tuple[float, float]:
+    return (0.01 * j + 0.002 * j * j, -0.015 * j)
+
+
+def test_timer_mode_runs_the_law_on_arrival_and_releases_the_command_at_the_instant() -> None:
+    r = Rig()
+    h, phi, period = r.node.h_ns, r.node.phase_ns, r.node.sensing_period_ns
+    assert (h, phi, period) == (10 * MS, MS, 5 * MS)  # the defaults this test is written for
+    t0 = r.start()
+    arrival = 200_000  # the measurement reaches the controller 0.2 ms after it was sensed
+    for j in range(12):
+        t_meas = t0 + j * period
+        r.until(t_meas + arrival)
+        r.measure(j, t_meas, q_of(j))
+    r.until(t0 + 12 * period)
+    cmds = r.cmds
+    assert [c.t_sample_ns for c in cmds] == [t0 + phi + k * h for k in range(6)]  # released on the grid
+    assert [c.meas_seq for c in cmds] == [0, 2, 4, 6, 8, 10]  # each instant's own measurement
+    tel = {t.cmd_seq: t for t in r.tel}
+    for c in cmds:  # the law ran when its measurement arrived, before the instant
+        assert tel[c.seq].law_t_start_ns == c.meas_t_sample_ns + arrival < c.t_sample_ns
+    assert r.counter(Counter.PRECOMPUTED) == 6 and r.counter(Counter.PRECOMPUTE_SUPERSEDED) == 0
+    assert r.counter(Counter.STALE_MEASUREMENT) == 0 and r.counter(Counter.DEADLINE_MISSES) == 0
+    # the torques are those of the law run at each instant on the same measurements
+    law, ref = build_law(r.sc), build_reference(r.sc)
+    for c in cmds:
+        t_s = (c.meas_t_sample_ns - t0) / 1e9
+        want = law.step(t_s, np.asarray(q_of(c.meas_seq)), ref.sample(t_s)).tolist()
+        assert c.tau_nm == want
+
+
+def test_a_measurement_sensed_long_before_the_instant_is_not_precomputed() -> None:
+    """Sensed more than half a sensing period before the next instant: a newer one is due first, so
+    the law waits for the instant (here the measurement arrives 7 ms late, after its own instant)."""
+    r = Rig()
+    t0 = r.start()
+    h, phi = r.node.h_ns, r.node.phase_ns
+    r.until(t0 + 7 * MS)
+    r.measure(0, t0, q_of(0))  # instant 0 (t0 + 1 ms) is over: no measurement then
+    r.until(t0 + phi + h)
+    assert [c.meas_seq for c in r.cmds] == [0] and r.cmds[0].t_sample_ns == t0 + phi + h
+    tel = {t.cmd_seq: t for t in r.tel}
+    assert tel[r.cmds[0].seq].law_t_start_ns >= r.cmds[0].t_sample_ns  # run at the instant
+    assert r.counter(Counter.PRECOMPUTED) == 0 and r.counter(Counter.NO_MEASUREMENT) == 1
+
+
+def test_a_newer_measurement_before_the_instant_does_not_replace_the_computed_command() -> None:
+    """Irregular sensing: after the law ran on the instant's measurement, a newer one arrives before
+    the instant; the instant releases what was computed (counted), the next instant uses the newer."""
+    r = Rig()
+    t0 = r.start()
+    h, phi = r.node.h_ns, r.node.phase_ns
+    r.until(t0 + 100_000)
+    r.measure(0, t0, q_of(0))
+    r.until(t0 + 300_000)
+    r.measure(1, t0 + 250_000, q_of(1))  # sensed off the grid, 0.75 ms before the instant
+    r.until(t0 + phi + h)
+    assert [(c.t_sample_ns, c.meas_seq) for c in r.cmds] == [(t0 + phi, 0), (t0 + phi + h, 1)]
+    assert r.counter(Counter.PRECOMPUTED) == 1 and r.counter(Counter.PRECOMPUTE_SUPERSEDED) == 1
+    assert r.counter(Counter.STALE_MEASUREMENT) == 0
