@@ -114,7 +114,7 @@ class ControllerNode(NodeBase):
         self._prepared: tuple[WheelSensors, tuple[float, RefSample, np.ndarray]] | None = None  # _law_inputs
         self.used_seq: int | None = None
         self._ready: _LawRun | None = None  # timer mode: the law run on the next instant's measurement
-        self._precompute_ns = 0  # how long the last such run took (compared with the time left before the instant)
+        self._law_run_ns = 0  # how long the last _run_law took (compared with the time left before an instant)
         self.held: tuple[list[float], WheelSensors] | None = None
         self.last_tel: LawTelemetry | None = None
         self.last_ref: RefSample | None = None
@@ -268,9 +268,7 @@ class ControllerNode(NodeBase):
             if self._ready is not None:
                 self.counters.count(Counter.PRECOMPUTE_SUPERSEDED)
             elif self._for_next_instant(fresh):
-                c0 = self.now()
                 self._ready = self._run_law(fresh)
-                self._precompute_ns = self.now() - c0
             else:
                 self._law_inputs(fresh)  # ready before the sampling instant, off the command path
 
@@ -296,7 +294,7 @@ class ControllerNode(NodeBase):
         instant = self.grid0 + self.k * self.h_ns
         ahead = instant - (m.t_sample_ns + self.clock_offset_ns)
         return (0 <= ahead <= self.sensing_period_ns // 2 and ahead <= self.max_age_ns
-                and self.now() + self._precompute_ns < instant)
+                and self.now() + self._law_run_ns < instant)
 
     def _due(self, m: WheelSensors) -> bool:
         """on_sensor: m is the first measurement at or after grid instant k (¼ h tolerance)."""
@@ -337,7 +335,9 @@ class ControllerNode(NodeBase):
             self._after_sample(t_wake)
 
     def _run_law(self, m: WheelSensors) -> _LawRun:
-        """The law's step on m (the measurement is used from here on)."""
+        """The law's step on m (the measurement is used from here on); its duration, wherever it ran,
+        is what the next precompute expects to take."""
+        t_begin = self.now()
         t_s, ref, q = self._law_inputs(m)
         c0 = self.now()
         tau = self.law.step(t_s, q, ref)
@@ -345,7 +345,9 @@ class ControllerNode(NodeBase):
         self.used_seq = m.seq
         values: list[float] = tau.tolist()
         finite = all(math.isfinite(v) for v in values)
-        return _LawRun(m, values if finite else None, self.law.telemetry, ref, compute_ns, c0)
+        run = _LawRun(m, values if finite else None, self.law.telemetry, ref, compute_ns, c0)
+        self._law_run_ns = self.now() - t_begin
+        return run
 
     def _release(self, t_wake: int, run: _LawRun) -> None:
         """Sample t_wake's output: the command of ``run`` and its telemetry."""

@@ -135,3 +135,29 @@ def test_a_newer_measurement_before_the_instant_does_not_replace_the_computed_co
     assert [(c.t_sample_ns, c.meas_seq) for c in r.cmds] == [(t0 + phi, 0), (t0 + phi + h, 1)]
     assert r.counter(Counter.PRECOMPUTED) == 1 and r.counter(Counter.PRECOMPUTE_SUPERSEDED) == 1
     assert r.counter(Counter.STALE_MEASUREMENT) == 0
+
+
+def test_after_a_law_run_too_long_for_the_time_left_the_law_waits_for_the_instant_once() -> None:
+    """The precompute expects the last law run's duration: a 0.9 ms run leaves the next measurement
+    (0.8 ms before its instant) to the instant, whose quick run lets the one after precompute again."""
+    r = Rig()
+    t0 = r.start()
+    h, phi, period = r.node.h_ns, r.node.phase_ns, r.node.sensing_period_ns
+    step = r.node.law.step
+    slow_ns = {0: 900_000}  # measurement seq -> simulated time its law step takes
+
+    def timed_step(t_s, q, ref):
+        j = next(j for j in range(10) if np.array_equal(q, np.asarray(q_of(j))))
+        r.sched.clock.advance_to(r.now() + slow_ns.get(j, 0))
+        return step(t_s, q, ref)
+
+    r.node.law.step = timed_step
+    for j in range(6):
+        t_meas = t0 + j * period
+        r.until(t_meas + (50_000 if j == 0 else 200_000))
+        r.measure(j, t_meas, q_of(j))
+    r.until(t0 + phi + 2 * h)
+    tel = {t.cmd_seq: t for t in r.tel}
+    assert [c.meas_seq for c in r.cmds] == [0, 2, 4]
+    assert [tel[c.seq].law_t_start_ns < c.t_sample_ns for c in r.cmds] == [True, False, True]
+    assert r.counter(Counter.PRECOMPUTED) == 2
