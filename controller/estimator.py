@@ -26,6 +26,7 @@ from __future__ import annotations
 
 from bisect import bisect_left
 from collections import OrderedDict
+from typing import Callable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -219,6 +220,17 @@ class SampleWindow:
     def clear(self) -> None:
         self._head = 0
         self._count = 0
+
+    def checkpoint(self) -> Callable[[], None]:
+        """Calling the result puts the window back as it is now (its samples and its place)."""
+        t, q, head, count = self._t.copy(), self._q.copy(), self._head, self._count
+
+        def restore() -> None:
+            np.copyto(self._t, t)
+            np.copyto(self._q, q)
+            self._head, self._count = head, count
+
+        return restore
 
     def __len__(self) -> int:
         return self._count

@@ -127,6 +127,29 @@ class _LawBase:
     def _reset_extra(self) -> None:
         """Law-specific state (overridden)."""
 
+    def checkpoint(self) -> Callable[[], None]:
+        """Calling the result puts the law back in the state it has now, so that a step taken ahead
+        of time can be taken back: every attribute's binding, the contents of every array the law
+        holds (in-place buffers and the views into them included) and its sample window. The
+        estimator's weight cache stays as it is (a pure function of the sample offsets)."""
+        bindings = dict(vars(self))
+        arrays: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        for v in bindings.values():
+            if isinstance(v, np.ndarray):
+                base = v if not isinstance(v.base, np.ndarray) else v.base
+                if id(base) not in arrays:
+                    arrays[id(base)] = (base, base.copy())
+        window = self._win.checkpoint()
+
+        def restore() -> None:
+            vars(self).clear()
+            vars(self).update(bindings)
+            for base, saved in arrays.values():
+                np.copyto(base, saved)
+            window()
+
+        return restore
+
     # ---------------------------------------------------------------- helpers
     def _push(self, t_s: float, q: FloatArray) -> float:
         """Append the sample; return Δt since the previous one (0.0 on the first step)."""

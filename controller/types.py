@@ -77,6 +77,10 @@ class ControlLaw(Protocol):
 
     def step(self, t_s: float, q_measured: FloatArray, ref: RefSample) -> FloatArray: ...
 
+    def checkpoint(self) -> Callable[[], None]:
+        """An undo: calling it puts the law back in the state it has now (steps taken since, gone)."""
+        ...
+
     @property
     def telemetry(self) -> LawTelemetry: ...
 

@@ -25,14 +25,15 @@ periods, 50 ms) — else on t_start (``anchor_fallback``). Sampling modes (``tra
 - ``timer``: sample k runs at the absolute deadline anchor + φ + k·h (φ = controller_phase_s),
   just after the sensing instant, so the measurement taken then is the one used; the grid starts
   at the instant in progress when the anchor arrives (instants already over: ``grid_late_start``).
-  Compute on arrival, release on the grid: a measurement that the next instant will sample — the
-  next unsampled instant T is at most half a sensing period (and at most
-  ``max_measurement_age_s``) after it was sensed, so no newer one is due before T — has the law
-  run on it as it arrives, when the last such run would end before T; at T only the command is
-  built and put (``precomputed``). The command, its time stamps and the law's inputs are those of
-  a run at T; only the law's work has moved off the command path. Should a newer measurement
-  still arrive before T (irregular sensing), T releases the computed command all the same
-  (``precompute_superseded``);
+  Compute on arrival, release on the grid: a measurement that the next instant T will most likely
+  sample — sensed (not in the future) at most half a sensing period, and at most
+  ``max_measurement_age_s``, before T, so no newer one is due first — has the law run on it as it
+  arrives, when the last law run would end before T; at T only the command is built and put
+  (``precomputed``). T still samples as above: should it find a newer measurement (irregular
+  sensing, a wake later than a sensing period, a clock offset set wrong) or the computed one too
+  old by then, the law's step is taken back (``ControlLaw.checkpoint``) and the sample runs as it
+  would have (``precompute_undone``). Commands, time stamps and the law's state are those of runs
+  at the instants; only the law's work has moved off the command path;
 - ``on_sensor``: the law runs on the arriving measurement itself, on the first one sampled at or
   after each grid instant anchor + k·h (a quarter period of tolerance for jitter): the
   measurement age is the transport latency alone.
@@ -51,7 +52,7 @@ deadlines already past are skipped (``skipped_samples``), keeping the phase.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import numpy as np
 
@@ -91,6 +92,14 @@ class _LawRun(NamedTuple):
     law_t_start_ns: int
 
 
+class _Ahead(NamedTuple):
+    """A law run ahead of its instant, and how to take it back (the law's checkpoint, used_seq before)."""
+
+    run: _LawRun
+    undo: Callable[[], None]
+    used_seq: int | None
+
+
 class ControllerNode(NodeBase):
     role = Role.CONTROLLER
     realtime = True  # in the control loop: SCHED_FIFO where permitted (transport.realtime_priority)
@@ -113,7 +122,7 @@ class ControllerNode(NodeBase):
         self.latest_stages: tuple[int, int, int, int] | None = None  # seq, received, woken, decoded (ns)
         self._prepared: tuple[WheelSensors, tuple[float, RefSample, np.ndarray]] | None = None  # _law_inputs
         self.used_seq: int | None = None
-        self._ready: _LawRun | None = None  # timer mode: the law run on the next instant's measurement
+        self._ahead: _Ahead | None = None  # timer mode: the law run on the next instant's measurement
         self._law_run_ns = 0  # how long the last _run_law took (compared with the time left before an instant)
         self.held: tuple[list[float], WheelSensors] | None = None
         self.last_tel: LawTelemetry | None = None
@@ -226,6 +235,9 @@ class ControllerNode(NodeBase):
         for t in (self._timer, self._fallback):
             if t is not None:
                 t.cancel()
+        if self._ahead is not None:  # never released: as if never run
+            self._ahead.undo()
+            self.used_seq, self._ahead = self._ahead.used_seq, None
         m = self.latest
         if m is None or self.t_start is None:
             return
@@ -265,10 +277,9 @@ class ControllerNode(NodeBase):
             if self.grid0 is not None and self._due(fresh):
                 self._sample(now, fresh)
         elif self.t_start is not None:
-            if self._ready is not None:
-                self.counters.count(Counter.PRECOMPUTE_SUPERSEDED)
-            elif self._for_next_instant(fresh):
-                self._ready = self._run_law(fresh)
+            if self._ahead is None and self._for_next_instant(fresh):
+                undo, used = self.law.checkpoint(), self.used_seq
+                self._ahead = _Ahead(self._run_law(fresh), undo, used)
             else:
                 self._law_inputs(fresh)  # ready before the sampling instant, off the command path
 
@@ -292,9 +303,11 @@ class ControllerNode(NodeBase):
         if self.grid0 is None or m.seq == self.used_seq:
             return False
         instant = self.grid0 + self.k * self.h_ns
-        ahead = instant - (m.t_sample_ns + self.clock_offset_ns)
-        return (0 <= ahead <= self.sensing_period_ns // 2 and ahead <= self.max_age_ns
-                and self.now() + self._law_run_ns < instant)
+        t_meas = m.t_sample_ns + self.clock_offset_ns
+        ahead = instant - t_meas
+        now = self.now()
+        return (0 <= ahead <= self.sensing_period_ns // 2 and ahead <= self.max_age_ns and t_meas <= now
+                and now + self._law_run_ns < instant)
 
     def _due(self, m: WheelSensors) -> bool:
         """on_sensor: m is the first measurement at or after grid instant k (¼ h tolerance)."""
@@ -304,7 +317,7 @@ class ControllerNode(NodeBase):
 
     # ------------------------------------------------------------------ sampling
     def _on_timer(self, now: int) -> None:
-        m = self._ready.m if self._ready is not None else self.latest
+        m = self.latest
         if m is None:
             self.counters.count(Counter.NO_MEASUREMENT)
             self._after_sample(now)
@@ -314,13 +327,19 @@ class ControllerNode(NodeBase):
     def _sample(self, t_wake: int, m: WheelSensors) -> None:
         counters = self.counters
         assert self.t_start is not None
-        ready, self._ready = self._ready, None
-        if t_wake - (m.t_sample_ns + self.clock_offset_ns) > self.max_age_ns:
+        ahead, self._ahead = self._ahead, None
+        stale = t_wake - (m.t_sample_ns + self.clock_offset_ns) > self.max_age_ns
+        if ahead is not None and (ahead.run.m is not m or stale):  # not this sample's: as if never run
+            ahead.undo()
+            self.used_seq = ahead.used_seq
+            counters.count(Counter.PRECOMPUTE_UNDONE)
+            ahead = None
+        if stale:
             counters.count(Counter.STALE_ZERO)  # the sensor path is dead or late: hold no torque
             self._send(t_wake, [0.0] * self.n, m, self.last_tel, self.last_ref, 0, stale=True)
-        elif ready is not None and ready.m is m:
+        elif ahead is not None:
             counters.count(Counter.PRECOMPUTED)
-            self._release(t_wake, ready)
+            self._release(t_wake, ahead.run)
         elif m.seq == self.used_seq:
             counters.count(Counter.STALE_MEASUREMENT)
             if self.held is not None:

@@ -69,7 +69,7 @@ class Counter(StrEnum):
     ANCHOR_FALLBACK = "anchor_fallback"
     GRID_LATE_START = "grid_late_start"  # sampling instants already past when the grid's anchor arrived: not sampled
     PRECOMPUTED = "precomputed"  # timer mode: samples whose law ran as their measurement arrived (before the instant)
-    PRECOMPUTE_SUPERSEDED = "precompute_superseded"  # ... and a newer measurement still arrived before the instant
+    PRECOMPUTE_UNDONE = "precompute_undone"  # ... taken back: the instant sampled a newer measurement, or found it too old
     CLOCK_SYNC_ROUNDS = "clock_sync_rounds"  # answered rounds of the clock exchange
     CLOCK_SYNC_MISSING = "clock_sync_missing"  # clock_offset_ns = "auto" but no round answered by start
     CLOCK_ECHOES_LATE = "clock_echoes_late"  # echoes after the exchange ended (rounds reached, or start): not used

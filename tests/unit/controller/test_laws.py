@@ -347,3 +347,42 @@ def test_not_hurwitz_raises_config_error() -> None:
 def test_law_rejects_wrong_config_type() -> None:
     with pytest.raises(ConfigError, match=r"config='TdcConfig'.*TarcConfig"):
         Tarc(TdcConfig())  # type: ignore[arg-type]
+
+
+def _checkpoint_laws() -> list:
+    return [*nominal_laws(),
+            Tarc(TarcConfig(n=3, h_s=H_S, m_hat=[0.5, 1.0, 0.25], estimator=EST, q_lyap=1.0)),  # the array form
+            Tarc(TarcConfig(h_s=H_S, estimator=EST, torque_limit_nm=0.5, q_lyap=1.0, variant="sigma", sigma=0.5))]
+
+
+def _telemetry_values(law) -> list:
+    tel = law.telemetry
+    return [None if v is None else np.asarray(v).tolist()
+            for v in (tel.e, tel.edot_hat, tel.qdot_hat, tel.qddot_hat, tel.tau_nm, tel.s, tel.c_hat, tel.du)] + [
+        sorted(tel.extra.items())]
+
+
+@pytest.mark.parametrize("i", range(len(_checkpoint_laws())))
+def test_a_checkpoint_takes_steps_back_exactly(i: int) -> None:
+    """Steps taken after a checkpoint and undone leave no trace: the law then runs on, bit for bit,
+    as a twin that never took them (the controller node's compute-ahead relies on it)."""
+    law, twin = _checkpoint_laws()[i], _checkpoint_laws()[i]
+    n = law.n
+    rng = np.random.default_rng(i)
+    ref = lambda t: RefSample(q=np.sin(t + np.arange(n)), qd=np.cos(t + np.arange(n)), qdd=-np.sin(t + np.arange(n)))
+    t = 0.0
+    for _ in range(40):
+        t += H_S * (1.0 + 0.2 * rng.uniform(-1, 1))
+        q = rng.normal(0.0, 0.3, n)
+        assert law.step(t, q, ref(t)).tolist() == twin.step(t, q.copy(), ref(t)).tolist()
+    undo = law.checkpoint()
+    for dt in (H_S, 7 * H_S):  # ahead, and across a data gap (the backward-difference fallback)
+        law.step(t + dt, rng.normal(0.0, 3.0, n), ref(t + dt))
+    assert _telemetry_values(law) != _telemetry_values(twin)
+    undo()
+    assert _telemetry_values(law) == _telemetry_values(twin)
+    for _ in range(40):
+        t += H_S * (1.0 + 0.2 * rng.uniform(-1, 1))
+        q = rng.normal(0.0, 0.3, n)
+        assert law.step(t, q, ref(t)).tolist() == twin.step(t, q.copy(), ref(t)).tolist()
+        assert _telemetry_values(law) == _telemetry_values(twin)

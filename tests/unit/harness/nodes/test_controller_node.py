@@ -96,7 +96,7 @@ def test_timer_mode_runs_the_law_on_arrival_and_releases_the_command_at_the_inst
     tel = {t.cmd_seq: t for t in r.tel}
     for c in cmds:  # the law ran when its measurement arrived, before the instant
         assert tel[c.seq].law_t_start_ns == c.meas_t_sample_ns + arrival < c.t_sample_ns
-    assert r.counter(Counter.PRECOMPUTED) == 6 and r.counter(Counter.PRECOMPUTE_SUPERSEDED) == 0
+    assert r.counter(Counter.PRECOMPUTED) == 6 and r.counter(Counter.PRECOMPUTE_UNDONE) == 0
     assert r.counter(Counter.STALE_MEASUREMENT) == 0 and r.counter(Counter.DEADLINE_MISSES) == 0
     # the torques are those of the law run at each instant on the same measurements
     law, ref = build_law(r.sc), build_reference(r.sc)
@@ -121,20 +121,83 @@ def test_a_measurement_sensed_long_before_the_instant_is_not_precomputed() -> No
     assert r.counter(Counter.PRECOMPUTED) == 0 and r.counter(Counter.NO_MEASUREMENT) == 1
 
 
-def test_a_newer_measurement_before_the_instant_does_not_replace_the_computed_command() -> None:
+def fresh_torques(r: Rig, t0: int, seqs: list[int]) -> list[list[float]]:
+    """The torques of a law that ran on measurements ``seqs`` (sensed at t0 + seq·period) only."""
+    law, ref = build_law(r.sc), build_reference(r.sc)
+    out = []
+    for j in seqs:
+        t_s = j * r.node.sensing_period_ns / 1e9
+        out.append(law.step(t_s, np.asarray(q_of(j)), ref.sample(t_s)).tolist())
+    return out
+
+
+def test_a_newer_measurement_before_the_instant_takes_the_computed_step_back() -> None:
     """Irregular sensing: after the law ran on the instant's measurement, a newer one arrives before
-    the instant; the instant releases what was computed (counted), the next instant uses the newer."""
+    the instant; the instant samples the newer one, as it would have, with the first step undone."""
     r = Rig()
     t0 = r.start()
-    h, phi = r.node.h_ns, r.node.phase_ns
+    h, phi, period = r.node.h_ns, r.node.phase_ns, r.node.sensing_period_ns
     r.until(t0 + 100_000)
     r.measure(0, t0, q_of(0))
     r.until(t0 + 300_000)
-    r.measure(1, t0 + 250_000, q_of(1))  # sensed off the grid, 0.75 ms before the instant
-    r.until(t0 + phi + h)
-    assert [(c.t_sample_ns, c.meas_seq) for c in r.cmds] == [(t0 + phi, 0), (t0 + phi + h, 1)]
-    assert r.counter(Counter.PRECOMPUTED) == 1 and r.counter(Counter.PRECOMPUTE_SUPERSEDED) == 1
-    assert r.counter(Counter.STALE_MEASUREMENT) == 0
+    r.measure(1, t0 + period // 20, q_of(1))  # sensed off the grid, 0.75 ms before the instant
+    r.until(t0 + phi + h - 1)
+    assert [(c.t_sample_ns, c.meas_seq) for c in r.cmds] == [(t0 + phi, 1)]
+    assert r.counter(Counter.PRECOMPUTED) == 0 and r.counter(Counter.PRECOMPUTE_UNDONE) == 1
+    law, ref = build_law(r.sc), build_reference(r.sc)
+    t_s = (period // 20) / 1e9  # a law that never saw measurement 0
+    assert r.cmds[0].tau_nm == law.step(t_s, np.asarray(q_of(1)), ref.sample(t_s)).tolist()
+
+
+def hold_instant(r: Rig) -> None:
+    """The controller's next instant will wake late (simulated time cannot make a wake-up late):
+    its timer is cancelled here and ``late_instant`` runs it."""
+    timer = r.node._timer
+    assert timer is not None and timer.t_ns > r.now()
+    timer.cancel()
+
+
+def late_instant(r: Rig, t_wake_ns: int) -> None:
+    r.until(t_wake_ns)
+    r.node._on_timer(r.now())
+    r.until(r.now())  # deliver what it sent
+
+
+def test_a_late_instant_with_a_newer_measurement_samples_it_as_if_nothing_ran_ahead() -> None:
+    r = Rig()
+    t0 = r.start()
+    h, phi, period = r.node.h_ns, r.node.phase_ns, r.node.sensing_period_ns
+    r.until(t0 + 200_000)
+    r.measure(0, t0, q_of(0))  # computed ahead for the instant at t0 + 1 ms ...
+    r.until(t0 + 200_000)
+    hold_instant(r)
+    r.until(t0 + period + 200_000)
+    r.measure(1, t0 + period, q_of(1))
+    late_instant(r, t0 + period + 300_000)  # ... which wakes 4.3 ms late: measurement 1 is the freshest
+    r.until(t0 + 2 * period + 200_000)
+    r.measure(2, t0 + 2 * period, q_of(2))
+    r.until(t0 + phi + 2 * h - 1)
+    assert [c.meas_seq for c in r.cmds] == [1, 2]
+    assert [c.tau_nm for c in r.cmds] == fresh_torques(r, t0, [1, 2])  # measurement 0 never stepped the law
+    assert r.counter(Counter.PRECOMPUTE_UNDONE) == 1 and r.counter(Counter.PRECOMPUTED) == 1
+
+
+def test_a_late_instant_that_finds_the_computed_measurement_too_old_sends_zero_and_undoes_the_step() -> None:
+    r = Rig()
+    t0 = r.start()
+    h, max_age = r.node.h_ns, r.node.max_age_ns
+    r.until(t0 + 200_000)
+    r.measure(0, t0, q_of(0))
+    r.until(t0 + 200_000)
+    hold_instant(r)
+    late_instant(r, t0 + max_age + MS)  # the sensors path is silent meanwhile
+    assert [(c.meas_seq, c.tau_nm) for c in r.cmds] == [(0, [0.0, 0.0])]
+    assert r.counter(Counter.STALE_ZERO) == 1 and r.counter(Counter.PRECOMPUTE_UNDONE) == 1
+    j = (r.now() - t0) // r.node.sensing_period_ns + 1  # the sensors come back
+    r.until(t0 + j * r.node.sensing_period_ns + 200_000)
+    r.measure(j, t0 + j * r.node.sensing_period_ns, q_of(j))
+    r.until(r.now() + h)
+    assert r.cmds[-1].meas_seq == j and r.cmds[-1].tau_nm == fresh_torques(r, t0, [j])[0]
 
 
 def test_after_a_law_run_too_long_for_the_time_left_the_law_waits_for_the_instant_once() -> None:
