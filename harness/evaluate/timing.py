@@ -4,8 +4,9 @@
   from the sensor sample to the moment the plant applied the answering torque; split at the
   controller's sample instant into ``measurement_age_s`` (TorqueCommand.t_sample_ns −
   meas_t_sample_ns: how old the freshest measurement was when the controller sampled) and
-  ``command_path_s`` (CommandApplied.t_sample_ns − the command's t_sample_ns: compute, transport
-  hop(s) and the plant's wake-up).
+  ``command_path_s`` (CommandApplied.t_sample_ns − the command's t_sample_ns: compute — none when
+  the law ran ahead of the instant, timer mode's ``precomputed`` — transport hop(s) and the plant's
+  wake-up).
 - ``effective_delay_s``: per PlantTruth sample with a held command, ``t_sample_ns −
   held_meas_t_sample_ns``: the age of the data behind the torque acting at that instant (loop
   latency plus the zero-order hold).
@@ -17,7 +18,9 @@
   so every part of the measurement age and of the command path has a name; a stage is measured
   where both of its time stamps were recorded (none over CAN, whose frames carry no stage times).
   A timer-mode sample whose law ran before its instant (the controller's ``precomputed``) has the
-  law's stages before the wait (``LOOP_STAGES_PRECOMPUTED``).
+  law's stages before the wait (``LOOP_STAGES_PRECOMPUTED``); a run mixing both kinds (some
+  measurements arriving too late to run ahead) mixes them under the same stage names, in the
+  proportion the controller's ``precomputed`` counter gives.
 
 Each as ``{p50, p99, max, n}`` over the run window [t_start_ns, t_stop_ns].
 """
