@@ -376,6 +376,7 @@ def loop_latency(h_s: float, duration_s: float, tmp: Path, sensing_rate_hz: floa
                            "commands_not_applied": summary.commands_not_applied,
                            # timer mode: samples whose law ran before their instant, as the measurement arrived
                            "precomputed": summary.node_counters.get("controller", {}).get("precomputed", 0),
+                           "precompute_undone": summary.node_counters.get("controller", {}).get("precompute_undone", 0),
                            "verdict": summary.verdict, "reasons": summary.reasons, "h_s": h_s, "duration_s": duration_s,
                            "sensing_rate_hz": sensing_rate_hz, "recorder": record, "sampling": sampling,
                            "delivery": delivery,
