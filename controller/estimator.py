@@ -57,6 +57,9 @@ class AlgebraicDerivativeEstimator:
         self.window_s: float = float(window_s)
         self._tol_s: float = 1e-9 * self.window_s
         self._cache: OrderedDict[tuple[int, ...], FloatArray] = OrderedDict()
+        self._defer_armed = False  # the next step's cache writes wait (``defer_next_step``)
+        self._deferred = False  # this step's writes wait
+        self._pending: list[tuple[tuple[int, ...], FloatArray]] = []  # lookups whose writes wait, in order
         c1, a1 = omega_coefficients(1, self.lam)
         c2, a2 = omega_coefficients(2, self.lam)
         self._kern = ((1, c1, a1), (2, c2, a2))
@@ -73,14 +76,61 @@ class AlgebraicDerivativeEstimator:
 
     def _cached_weights(self, key: tuple[int, ...], psi_s: FloatArray) -> FloatArray:
         """The LRU cache behind ``weights``: ``key`` is ψ in integer ns (rounded half to even)."""
+        if self._deferred:
+            return self._deferred_lookup(key, psi_s)
         w = self._cache.get(key)
         if w is not None:
             self._cache.move_to_end(key)
             return w
         w = self._compute_weights(psi_s)
+        self._store(key, w)
+        return w
+
+    def _store(self, key: tuple[int, ...], w: FloatArray) -> None:
         self._cache[key] = w
         if len(self._cache) > _CACHE_SIZE:
             self._cache.popitem(last=False)
+
+    # ------------------------------------------------------- deferred writes
+    # The weights cached for a key are those of the exact offsets that first filled it (the key is
+    # ψ rounded to ns), so a step taken back (ControlLaw.checkpoint: the one step after it) must
+    # leave no key and no LRU order behind: its lookups read the cache without writing it, and
+    # their writes wait until the next step begins (applied in order: the cache then holds what
+    # it would have) or are dropped. A law makes one lookup per step.
+    def defer_next_step(self) -> None:
+        """The next step's cache writes wait (see above); a deferred step before it was kept."""
+        self._apply_pending()
+        self._deferred, self._defer_armed = False, True
+
+    def begin_step(self) -> None:
+        """A law's step begins: the armed step defers its writes; the next applies what waits (the
+        deferred step was kept)."""
+        if self._defer_armed:
+            self._defer_armed, self._deferred = False, True
+            return
+        self._deferred = False
+        self._apply_pending()
+
+    def _apply_pending(self) -> None:
+        for k, w in self._pending:
+            if k in self._cache:
+                self._cache.move_to_end(k)
+            else:
+                self._store(k, w)
+        self._pending.clear()
+
+    def drop_deferred(self) -> None:
+        """The deferred step was taken back: forget its writes."""
+        self._defer_armed = self._deferred = False
+        self._pending.clear()
+
+    def _deferred_lookup(self, key: tuple[int, ...], psi_s: FloatArray) -> FloatArray:
+        w = next((w for k, w in reversed(self._pending) if k == key), None)
+        if w is None:
+            w = self._cache.get(key)
+        if w is None:
+            w = self._compute_weights(psi_s)
+        self._pending.append((key, w))
         return w
 
     def _compute_weights(self, psi_s: FloatArray) -> FloatArray:
@@ -169,7 +219,7 @@ class AlgebraicDerivativeEstimator:
         if len(times) - start < self.lam + 1:
             return None
         key = tuple([round((t - t_n) * 1e9) for t in times[start:]])
-        w = self._cache.get(key)
+        w = None if self._deferred else self._cache.get(key)
         if w is not None:
             self._cache.move_to_end(key)
         else:

@@ -107,6 +107,9 @@ class _LawBase:
         self._limit_nm: float | None = None if config.torque_limit_nm is None else float(config.torque_limit_nm)
         self._win = SampleWindow(window_len, self.n)
         self._zeros = np.zeros(self.n)
+        est = getattr(self, "_est", None)
+        self._cache_est: AlgebraicDerivativeEstimator | None = est if isinstance(est, AlgebraicDerivativeEstimator) else None
+        self._steps = 0  # steps begun (``checkpoint`` takes back at most one)
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -128,10 +131,12 @@ class _LawBase:
         """Law-specific state (overridden)."""
 
     def checkpoint(self) -> Callable[[], None]:
-        """Calling the result puts the law back in the state it has now, so that a step taken ahead
-        of time can be taken back: every attribute's binding, the contents of every array the law
-        holds (in-place buffers and the views into them included) and its sample window. The
-        estimator's weight cache stays as it is (a pure function of the sample offsets)."""
+        """Calling the result puts the law back in the state it has now, taking back the one step
+        taken since (a step run ahead of time): every attribute's binding, the contents of every
+        array the law holds (in-place buffers and the views into them included), its sample window,
+        and the estimator's weight cache (that step's cache writes wait until the next step begins,
+        ``AlgebraicDerivativeEstimator.defer_next_step``). Raises EstimationError when more than one
+        step was taken since. A custom switching function ``f`` must keep no state of its own."""
         bindings = dict(vars(self))
         arrays: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         for v in bindings.values():
@@ -140,13 +145,23 @@ class _LawBase:
                 if id(base) not in arrays:
                     arrays[id(base)] = (base, base.copy())
         window = self._win.checkpoint()
+        est = self._cache_est
+        if est is not None:
+            est.defer_next_step()
+
+        steps = self._steps
 
         def restore() -> None:
-            vars(self).clear()
+            if self._steps > steps + 1:
+                raise EstimationError(f"checkpoint: {self._steps - steps} steps taken since it, only the one "
+                                      "step after a checkpoint can be taken back")
+            vars(self).clear()  # attributes made since go too
             vars(self).update(bindings)
             for base, saved in arrays.values():
                 np.copyto(base, saved)
             window()
+            if est is not None:
+                est.drop_deferred()
 
         return restore
 
@@ -159,6 +174,10 @@ class _LawBase:
             )
         if not isfinite(t_s):
             raise EstimationError(f"t_s={t_s!r}: sample time must be finite")
+        self._steps += 1
+        est = self._cache_est
+        if est is not None:
+            est.begin_step()
         self._win.push(t_s, q)  # raises EstimationError unless strictly increasing
         dt = 0.0 if self._t_prev is None else t_s - self._t_prev
         self._t_prev = t_s

@@ -278,8 +278,10 @@ class ControllerNode(NodeBase):
                 self._sample(now, fresh)
         elif self.t_start is not None:
             if self._ahead is None and self._for_next_instant(fresh):
+                t_begin = self.now()
                 undo, used = self.law.checkpoint(), self.used_seq
                 self._ahead = _Ahead(self._run_law(fresh), undo, used)
+                self._law_run_ns = self.now() - t_begin  # the checkpoint too: what the next one expects
             else:
                 self._law_inputs(fresh)  # ready before the sampling instant, off the command path
 

@@ -6,6 +6,8 @@ from typing import Callable
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from controller import (
     Asmc,
@@ -375,14 +377,101 @@ def test_a_checkpoint_takes_steps_back_exactly(i: int) -> None:
         t += H_S * (1.0 + 0.2 * rng.uniform(-1, 1))
         q = rng.normal(0.0, 0.3, n)
         assert law.step(t, q, ref(t)).tolist() == twin.step(t, q.copy(), ref(t)).tolist()
-    undo = law.checkpoint()
-    for dt in (H_S, 7 * H_S):  # ahead, and across a data gap (the backward-difference fallback)
+    for dt in (H_S, 7 * H_S):  # a step ahead, and one across a data gap (the backward-difference fallback)
+        undo = law.checkpoint()
         law.step(t + dt, rng.normal(0.0, 3.0, n), ref(t + dt))
-    assert _telemetry_values(law) != _telemetry_values(twin)
-    undo()
-    assert _telemetry_values(law) == _telemetry_values(twin)
+        assert _telemetry_values(law) != _telemetry_values(twin)
+        undo()
+        assert _telemetry_values(law) == _telemetry_values(twin)
     for _ in range(40):
         t += H_S * (1.0 + 0.2 * rng.uniform(-1, 1))
         q = rng.normal(0.0, 0.3, n)
         assert law.step(t, q, ref(t)).tolist() == twin.step(t, q.copy(), ref(t)).tolist()
         assert _telemetry_values(law) == _telemetry_values(twin)
+    est, est_twin = getattr(law, "_est", None), getattr(twin, "_est", None)
+    if est is not None:
+        assert list(est._cache) == list(est_twin._cache)  # the same keys, in the same LRU order
+
+
+def test_a_step_taken_back_leaves_nothing_in_the_estimators_cache() -> None:
+    """The weights cached for a key (ψ rounded to ns) are those of the offsets that first filled it:
+    a step taken back that filled the key would change a later step's torque in its last bits."""
+    z = RefSample(np.zeros(2), np.zeros(2), np.zeros(2))
+    law, twin = Ftdc(FtdcConfig()), Ftdc(FtdcConfig())
+    for t in (0.01, 0.02):
+        law.step(t, np.zeros(2), z)
+        twin.step(t, np.zeros(2), z)
+    undo = law.checkpoint()
+    law.step(0.029, np.zeros(2), z)  # window (10, 20, 29) ms: key (-19, -9, 0) ms
+    undo()
+    for t, q in ((0.03, np.ones(2)), (0.039, np.zeros(2))):  # window (20, 30, 39) ms: the same key, other offsets
+        assert law.step(t, q, z).tobytes() == twin.step(t, q.copy(), z).tobytes()
+    kept = Ftdc(FtdcConfig())  # a step kept after a checkpoint writes the cache as if none was taken
+    for t in (0.01, 0.02):
+        kept.step(t, np.zeros(2), z)
+    kept.checkpoint()
+    kept.step(0.029, np.zeros(2), z)
+    kept.step(0.03, np.ones(2), z)
+    ref_law = Ftdc(FtdcConfig())
+    for t, q in ((0.01, np.zeros(2)), (0.02, np.zeros(2)), (0.029, np.zeros(2)), (0.03, np.ones(2))):
+        ref_law.step(t, q, z)
+    assert list(kept._est._cache) == list(ref_law._est._cache)
+    assert kept.step(0.039, np.zeros(2), z).tobytes() == ref_law.step(0.039, np.zeros(2), z).tobytes()
+
+
+def test_a_checkpoint_takes_back_one_step_only() -> None:
+    law = Tarc(TarcConfig(h_s=H_S, estimator=EST, q_lyap=1.0))
+    undo = law.checkpoint()
+    for t in (0.01, 0.02):
+        law.step(t, np.zeros(2), sine_ref(t))
+    with pytest.raises(EstimationError, match="2 steps taken since it"):
+        undo()
+
+
+def _law_of(spec: tuple) -> object:
+    kind, n, limit, lam, variant, derivative = spec
+    kw = dict(n=n, h_s=H_S, torque_limit_nm=limit, **({"m_hat": [0.5, 1.0, 0.25]} if n == 3 else {}))
+    est = EstimatorParams(lam=lam, window_s=0.045 if lam == 3 else None)
+    if kind == "tdc":
+        return Tdc(TdcConfig(**kw))
+    if kind == "ftdc":
+        return Ftdc(FtdcConfig(estimator=est, **kw))
+    if kind == "tarc":
+        return Tarc(TarcConfig(estimator=est, q_lyap=1.0, variant=variant, sigma=0.5, **kw))
+    return Asmc(AsmcConfig(estimator=est, threshold="sampling", derivative=derivative, **kw))
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=list(HealthCheck))
+@given(spec=st.tuples(st.sampled_from(["tdc", "ftdc", "tarc", "asmc"]), st.sampled_from([2, 3]),
+                      st.sampled_from([None, 0.5]), st.sampled_from([2, 3]), st.sampled_from(["paper", "sigma"]),
+                      st.sampled_from(["backward", "algebraic"])),
+       steps=st.lists(st.tuples(st.sampled_from(["plain", "kept", "undone"]),
+                                st.sampled_from([10_000_000, 9_700_000, 10_400_000, 5_000_000, 3_000_000, 70_000_000]),
+                                st.floats(-2.0, 2.0)), min_size=1, max_size=50),
+       seed=st.integers(0, 2**31))
+def test_steps_taken_back_leave_no_trace_whatever_comes_between(spec: tuple, steps: list, seed: int) -> None:
+    """Plain steps, steps run ahead and kept, steps run ahead and taken back, in any order (the
+    controller node's pattern: a checkpoint before each step run ahead): the law equals, bit for bit,
+    a twin that took only the steps kept — outputs, telemetry and the estimator cache's keys."""
+    law, twin = _law_of(spec), _law_of(spec)
+    rng = np.random.default_rng(seed)
+    n = law.n
+    t_ns = 0
+    for kind, dt_ns, scale in steps:
+        t = (t_ns + dt_ns) / 1e9
+        q = rng.normal(0.0, 1.0, n) * scale
+        ref = RefSample(q=np.sin(t + np.arange(n)), qd=np.cos(t + np.arange(n)), qdd=-np.sin(t + np.arange(n)))
+        undo = law.checkpoint() if kind != "plain" else None
+        out = law.step(t, q, ref)
+        if kind == "undone":
+            assert undo is not None
+            undo()
+            continue
+        t_ns += dt_ns
+        assert out.tobytes() == twin.step(t, q.copy(), ref).tobytes()
+        assert _telemetry_values(law) == _telemetry_values(twin)
+    est = getattr(law, "_est", None)
+    if est is not None:
+        est.begin_step()  # what a next step would apply first
+        twin._est.begin_step()
+        assert list(est._cache) == list(twin._est._cache)
