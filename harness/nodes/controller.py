@@ -25,7 +25,8 @@ periods, 50 ms) — else on t_start (``anchor_fallback``). Sampling modes (``tra
 - ``timer``: sample k runs at the absolute deadline anchor + φ + k·h (φ = controller_phase_s),
   just after the sensing instant, so the measurement taken then is the one used; the grid starts
   at the instant in progress when the anchor arrives (instants already over: ``grid_late_start``).
-  Compute on arrival, release on the grid: a measurement that the next instant T will most likely
+  Compute on arrival, release on the grid (``transport.run_ahead``; by default in real time only:
+  in lockstep the law's work takes no time): a measurement that the next instant T will most likely
   sample — sensed (not in the future) at most half a sensing period, and at most
   ``max_measurement_age_s``, before T, so no newer one is due first — has the law run on it as it
   arrives, when the last law run would end before T; at T only the command is built and put
@@ -117,6 +118,8 @@ class ControllerNode(NodeBase):
         self.auto_offset = tr.clock_offset_ns == "auto"
         self.clock_offset_ns = 0 if self.auto_offset else int(tr.clock_offset_ns)  # controller clock − plant clock
         self.on_sensor = tr.sampling == "on_sensor"
+        ahead = tr.run_ahead if tr.run_ahead is not None else not self.executor.simulated
+        self.run_ahead = ahead and not self.on_sensor  # timer mode: the law as the instant's measurement arrives
         self.guard = SeqGuard()
         self.latest: WheelSensors | None = None
         self.latest_stages: tuple[int, int, int, int] | None = None  # seq, received, woken, decoded (ns)
@@ -277,7 +280,7 @@ class ControllerNode(NodeBase):
             if self.grid0 is not None and self._due(fresh):
                 self._sample(now, fresh)
         elif self.t_start is not None:
-            if self._ahead is None and self._for_next_instant(fresh):
+            if self.run_ahead and self._ahead is None and self._for_next_instant(fresh):
                 t_begin = self.now()
                 undo, used = self.law.checkpoint(), self.used_seq
                 self._ahead = _Ahead(self._run_law(fresh), undo, used)

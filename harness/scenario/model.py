@@ -119,6 +119,10 @@ class TransportSection(ValidatedModel):
         8, ge=0, description="rounds of the NTP-style clock exchange controller <-> plant before start (the one with "
         "the smallest round trip gives the offset, reported in summary.json clock_sync); 0 = no exchange")
     clock_sync_interval_s: float = Field(0.002, gt=0.0, le=1.0, description="between two clock probes, s")
+    run_ahead: bool | None = Field(
+        None, description="timer sampling: the law runs as the measurement the next instant will sample arrives "
+        "and the instant only builds and puts the command (the same commands; the law's work off the command "
+        "path); None = on in real-time runs, off in lockstep (simulated time: nothing to gain)")
     delivery: Literal["inline", "queue"] = Field(
         "inline", description="how a sample reaches the plant, controller and bridge: inline — on the transport's "
         "receive thread when the node is idle (no thread wake-up; node code still runs one piece at a time), else "

@@ -57,6 +57,7 @@ class Executor(Protocol):
 
     clock: Clock
     on_stop: Callable[[], None] | None
+    simulated: bool  # simulated time (lockstep): work takes no time there
 
     def call_at(self, t_ns: int, fn: TimerFn) -> Timer: ...
 
@@ -87,6 +88,8 @@ class RealtimeExecutor:
     MAX_PENDING = 10_000
     """Samples queued beyond this (a flood faster than the node drains) push out the oldest, counted
     per handler in ``overflowed``."""
+
+    simulated = False
 
     def __init__(self, clock: Clock | None = None, inline: bool = False) -> None:
         self.clock: Clock = clock if clock is not None else MonotonicClock()
@@ -334,6 +337,8 @@ class SimScheduler:
 
 class SimExecutor:
     """One node's view of a SimScheduler: its timers, its deliveries, its stop."""
+
+    simulated = True
 
     def __init__(self, scheduler: SimScheduler, rank: int = 0) -> None:
         self.scheduler = scheduler

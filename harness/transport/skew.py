@@ -31,6 +31,8 @@ class ShiftedClock:
 class ShiftedSimExecutor:
     """``inner`` (a SimExecutor) on a clock ``shift_ns`` ahead of simulated time (module docstring)."""
 
+    simulated = True
+
     def __init__(self, inner: SimExecutor, shift_ns: int) -> None:
         self.inner = inner
         self.shift_ns = int(shift_ns)

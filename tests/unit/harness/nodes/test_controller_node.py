@@ -1,6 +1,6 @@
 """The controller node alone on a MemoryBus (simulated time), fed measurements by hand: timer mode
-runs the law as the instant's measurement arrives and releases its command at the instant, with
-the same command as a law run at the instant."""
+with ``transport.run_ahead`` runs the law as the instant's measurement arrives and releases its
+command at the instant, with the same command as a law run at the instant."""
 
 from __future__ import annotations
 
@@ -26,7 +26,7 @@ class Rig:
     """The controller on a MemoryBus; the test plays the plant (its t0 event and measurements)."""
 
     def __init__(self, **transport: object) -> None:
-        self.sc = Scenario(transport={"clock_sync_rounds": 0, **transport}).resolved()
+        self.sc = Scenario(transport={"clock_sync_rounds": 0, "run_ahead": True, **transport}).resolved()
         self.sched = SimScheduler()
         self.bus = MemoryBus(self.sched)
         self.node = ControllerNode(NodeContext(scenario=self.sc, plan=build_plan(self.sc), name="controller",

@@ -245,3 +245,41 @@ def test_a_grid_started_late_or_on_the_fallback_anchor_is_named_in_the_stall_rep
     assert s.stalls is not None and s.stalls.controller_stalled and s.stalls.grid_late_start == 49
     assert s.stalls.cause is not None and "sampling grid started 49 instant(s)" in s.stalls.cause
     assert any("anchor_fallback=1" in r for r in s.reasons)
+
+
+def _loop_messages(result) -> tuple[list, list]:
+    """(TorqueCommands, ControllerTelemetry without its law start stamp) of a run, as JSON dicts."""
+    from harness.wire import ControllerTelemetry, TorqueCommand
+
+    cmds, tel = [], []
+    for r in result.source.messages():
+        if isinstance(r.msg, TorqueCommand):
+            cmds.append(r.msg.model_dump(mode="json"))
+        elif isinstance(r.msg, ControllerTelemetry):
+            tel.append(r.msg.model_dump(mode="json", exclude={"law_t_start_ns"}))
+    return cmds, tel
+
+
+JITTERED_SENSORS = [{"name": "w", "direction": "sensors", "delay_s": 0.0002, "jitter_s": 0.006}]
+
+
+@pytest.mark.parametrize("case", [
+    {},  # every sample's law runs ahead
+    {"transport": {"clock_offset_ns": 4_000_000}, "links": JITTERED_SENSORS},  # some steps taken back
+    {"controller": {"estimator": {"lam": 3}, "tarc": {"variant": "sigma"}},
+     "transport": {"clock_offset_ns": 4_000_000}, "links": JITTERED_SENSORS},  # the projected weights' cache
+    {"controller": {"kind": "asmc", "asmc": {"derivative": "algebraic", "threshold": "sampling"}},
+     "transport": {"clock_offset_ns": 4_000_000}, "links": JITTERED_SENSORS},
+], ids=["default", "undone", "lam3_sigma", "asmc_algebraic"])
+def test_running_the_law_ahead_changes_no_command(case: dict) -> None:
+    """transport.run_ahead (on in real time, off by default in lockstep): the same commands and
+    telemetry bit for bit, the law's start stamp apart, whether steps are kept or taken back."""
+    runs = {}
+    for ahead in (False, True):
+        transport = {**case.get("transport", {}), "run_ahead": ahead}
+        runs[ahead] = run_lockstep(Scenario(duration_s=3.0, **{**case, "transport": transport}))
+    assert _loop_messages(runs[False]) == _loop_messages(runs[True])
+    counters = {a: r.summary.node_counters["controller"] for a, r in runs.items()}
+    assert counters[False].get("precomputed", 0) == 0 and counters[True]["precomputed"] > 0
+    if case:
+        assert counters[True]["precompute_undone"] > 0
