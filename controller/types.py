@@ -78,7 +78,8 @@ class ControlLaw(Protocol):
     def step(self, t_s: float, q_measured: FloatArray, ref: RefSample) -> FloatArray: ...
 
     def checkpoint(self) -> Callable[[], None]:
-        """An undo: calling it puts the law back in the state it has now (steps taken since, gone)."""
+        """An undo for the one step taken after it: calling it puts the law back in the state it has
+        now, as if that step had not been taken (bit for bit: later steps give what they would have)."""
         ...
 
     @property

@@ -301,10 +301,11 @@ class ControllerNode(NodeBase):
         return inputs
 
     def _for_next_instant(self, m: WheelSensors) -> bool:
-        """Timer mode: m is the measurement the next instant T will sample, and the law has time to
-        run on it now — T is at most half a sensing period and at most the measurement age limit
-        after m was sensed (no newer one due before T), and the last such run, started now, ends
-        before T."""
+        """Timer mode: m is most likely the measurement the next instant T will sample, and the law
+        has time to run on it now — m claims no time after now, T is at most half a sensing period
+        and at most the measurement age limit after m was sensed (no newer one due before T), and a
+        run as long as the last one (its checkpoint included, when it ran ahead) ends before T.
+        Only a guess: the instant checks, and takes the step back when it samples another."""
         if self.grid0 is None or m.seq == self.used_seq:
             return False
         instant = self.grid0 + self.k * self.h_ns
