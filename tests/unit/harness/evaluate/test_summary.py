@@ -227,23 +227,30 @@ def test_timing_from_recorded_timestamps_only():
 US = 1_000
 
 
+def _loop_messages(i: int, t_ns: int, law: int, sample: int, cmd_pub: int) -> list:
+    """One measured loop with every stage time: the measurement sensed at t_ns, published, received,
+    woken and decoded 10 µs apart (decoded at t_ns + 40 µs); the law's 20 µs from ``law``; the
+    sampling instant ``sample``; the command built at ``cmd_pub``, then 10 µs per stage to the plant."""
+    meas = WheelSensors(seq=i, t_sample_ns=t_ns, t_pub_ns=t_ns + 10 * US, q_rad=[0.0, 0.0], ticks=[0, 0])
+    cmd = TorqueCommand(seq=100 + i, t_sample_ns=sample, t_pub_ns=cmd_pub, tau_nm=[0.0, 0.0], meas_seq=i,
+                        meas_t_sample_ns=t_ns)
+    tel = ControllerTelemetry(seq=i, t_sample_ns=sample, t_pub_ns=cmd_pub + 40 * US, meas_seq=i, q_ref_rad=[0, 0],
+                              compute_time_ns=20 * US, deadline_misses=0, cmd_seq=100 + i,
+                              meas_t_recv_ns=t_ns + 20 * US, meas_t_wake_ns=t_ns + 30 * US,
+                              meas_t_decoded_ns=t_ns + 40 * US, law_t_start_ns=law, cmd_t_pub_ns=cmd_pub,
+                              cmd_t_encoded_ns=cmd_pub + 10 * US, cmd_t_put_ns=cmd_pub + 20 * US)
+    app = CommandApplied(seq=i, t_sample_ns=cmd_pub + 40 * US, t_pub_ns=cmd_pub + 60 * US, cmd_seq=100 + i, meas_seq=i,
+                         meas_t_sample_ns=t_ns, cmd_t_pub_ns=cmd_pub, cmd_t_recv_ns=cmd_pub + 30 * US,
+                         t_integrated_ns=cmd_pub + 50 * US)
+    return [("sensors/wheels", meas), ("cmd/wheel_torque", cmd), ("controller/telemetry", tel), ("plant/applied", app)]
+
+
 def _one_loop(i: int, t_ns: int, sampling_wait_us: int) -> list:
     """One measured loop with every stage time, 10 µs per stage plus the given wait before sampling."""
-    meas = WheelSensors(seq=i, t_sample_ns=t_ns, t_pub_ns=t_ns + 10 * US, q_rad=[0.0, 0.0], ticks=[0, 0])
     decoded = t_ns + 40 * US
     sample = decoded + sampling_wait_us * US if sampling_wait_us >= 0 else t_ns + 30 * US  # on_sensor: at the wake-up
     law = max(sample, decoded) + 10 * US
-    cmd = TorqueCommand(seq=100 + i, t_sample_ns=sample, t_pub_ns=law + 30 * US, tau_nm=[0.0, 0.0], meas_seq=i,
-                        meas_t_sample_ns=t_ns)
-    tel = ControllerTelemetry(seq=i, t_sample_ns=sample, t_pub_ns=law + 70 * US, meas_seq=i, q_ref_rad=[0, 0],
-                              compute_time_ns=20 * US, deadline_misses=0, cmd_seq=100 + i,
-                              meas_t_recv_ns=t_ns + 20 * US, meas_t_wake_ns=t_ns + 30 * US, meas_t_decoded_ns=decoded,
-                              law_t_start_ns=law, cmd_t_pub_ns=law + 30 * US, cmd_t_encoded_ns=law + 40 * US,
-                              cmd_t_put_ns=law + 50 * US)
-    app = CommandApplied(seq=i, t_sample_ns=law + 70 * US, t_pub_ns=law + 90 * US, cmd_seq=100 + i, meas_seq=i,
-                         meas_t_sample_ns=t_ns, cmd_t_pub_ns=law + 30 * US, cmd_t_recv_ns=law + 60 * US,
-                         t_integrated_ns=law + 80 * US)
-    return [("sensors/wheels", meas), ("cmd/wheel_torque", cmd), ("controller/telemetry", tel), ("plant/applied", app)]
+    return _loop_messages(i, t_ns, law, sample, law + 30 * US)
 
 
 @pytest.mark.parametrize("wait_us", [500, -1])  # timer mode (a wait for the sampling instant), on_sensor (none)
@@ -264,21 +271,9 @@ def test_loop_stages_name_every_part_of_the_loop(wait_us: int) -> None:
 def _precomputed_loop(i: int, t_ns: int, wait_us: int) -> list:
     """One loop whose law ran as the measurement arrived (timer mode's precompute): decoded, 10 µs to
     the law, its 20 µs, ``wait_us`` until the sampling instant, then 10 µs per stage."""
-    meas = WheelSensors(seq=i, t_sample_ns=t_ns, t_pub_ns=t_ns + 10 * US, q_rad=[0.0, 0.0], ticks=[0, 0])
-    decoded = t_ns + 40 * US
-    law = decoded + 10 * US
+    law = t_ns + 50 * US
     sample = law + 20 * US + wait_us * US
-    cmd = TorqueCommand(seq=100 + i, t_sample_ns=sample, t_pub_ns=sample + 10 * US, tau_nm=[0.0, 0.0], meas_seq=i,
-                        meas_t_sample_ns=t_ns)
-    tel = ControllerTelemetry(seq=i, t_sample_ns=sample, t_pub_ns=sample + 50 * US, meas_seq=i, q_ref_rad=[0, 0],
-                              compute_time_ns=20 * US, deadline_misses=0, cmd_seq=100 + i,
-                              meas_t_recv_ns=t_ns + 20 * US, meas_t_wake_ns=t_ns + 30 * US, meas_t_decoded_ns=decoded,
-                              law_t_start_ns=law, cmd_t_pub_ns=sample + 10 * US, cmd_t_encoded_ns=sample + 20 * US,
-                              cmd_t_put_ns=sample + 30 * US)
-    app = CommandApplied(seq=i, t_sample_ns=sample + 50 * US, t_pub_ns=sample + 70 * US, cmd_seq=100 + i, meas_seq=i,
-                         meas_t_sample_ns=t_ns, cmd_t_pub_ns=sample + 10 * US, cmd_t_recv_ns=sample + 40 * US,
-                         t_integrated_ns=sample + 60 * US)
-    return [("sensors/wheels", meas), ("cmd/wheel_torque", cmd), ("controller/telemetry", tel), ("plant/applied", app)]
+    return _loop_messages(i, t_ns, law, sample, sample + 10 * US)
 
 
 def test_loop_stages_of_a_precomputed_sample_put_the_law_before_the_wait() -> None:
