@@ -126,7 +126,7 @@ class ControllerNode(NodeBase):
         self._prepared: tuple[WheelSensors, tuple[float, RefSample, np.ndarray]] | None = None  # _law_inputs
         self.used_seq: int | None = None
         self._ahead: _Ahead | None = None  # timer mode: the law run on the next instant's measurement
-        self._law_run_ns = 0  # how long the last _run_law took (compared with the time left before an instant)
+        self._law_run_ns = 0  # how long the last law run took (_run_law; compared with the time left before an instant)
         self.held: tuple[list[float], WheelSensors] | None = None
         self.last_tel: LawTelemetry | None = None
         self.last_ref: RefSample | None = None
@@ -281,10 +281,9 @@ class ControllerNode(NodeBase):
                 self._sample(now, fresh)
         elif self.t_start is not None:
             if self.run_ahead and self._ahead is None and self._for_next_instant(fresh):
-                t_begin = self.now()
+                t_begin = self.now()  # the checkpoint counts in what the next run ahead expects to take
                 undo, used = self.law.checkpoint(), self.used_seq
-                self._ahead = _Ahead(self._run_law(fresh), undo, used)
-                self._law_run_ns = self.now() - t_begin  # the checkpoint too: what the next one expects
+                self._ahead = _Ahead(self._run_law(fresh, t_begin), undo, used)
             else:
                 self._law_inputs(fresh)  # ready before the sampling instant, off the command path
 
@@ -359,10 +358,11 @@ class ControllerNode(NodeBase):
         else:
             self._after_sample(t_wake)
 
-    def _run_law(self, m: WheelSensors) -> _LawRun:
-        """The law's step on m (the measurement is used from here on); its duration, wherever it ran,
-        is what the next precompute expects to take."""
-        t_begin = self.now()
+    def _run_law(self, m: WheelSensors, t_begin: int | None = None) -> _LawRun:
+        """The law's step on m (the measurement is used from here on); the time from ``t_begin``
+        (default: now) to its end, wherever it ran, is what the next run ahead expects to take."""
+        if t_begin is None:
+            t_begin = self.now()
         t_s, ref, q = self._law_inputs(m)
         c0 = self.now()
         tau = self.law.step(t_s, q, ref)
