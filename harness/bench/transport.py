@@ -65,6 +65,7 @@ import numpy as np
 from controller.errors import ConfigError, TransportError
 from harness.run.processes import ManagedProcess, launcher_argv, stop_processes
 from harness.transport.zenoh_backend import ZenohArgs, ZenohTransport, on_free_port
+from harness.wire.enums import Counter, Role
 from harness.wire.topics import Qos
 from plant_emulator.plant import plant_core
 
@@ -366,6 +367,7 @@ def loop_latency(h_s: float, duration_s: float, tmp: Path, sensing_rate_hz: floa
     summary = run_hil(scenario, tmp / rig, RunOptions(progress=None, handle_signals=False, theory=False, record=record,
                                                       report=False, can=can))
     lat = summary.loop_latency_s
+    controller = summary.node_counters.get(Role.CONTROLLER, {})
     name = (f"loop_latency_{rate}hz" if rate < 1000 else f"loop_latency_{rate // 1000}khz") + suffix
     row: dict[str, Any] = {"name": name, "p50_us": None if lat is None else lat.p50 * 1e6,
                            "p99_us": None if lat is None else lat.p99 * 1e6, "n": 0 if lat is None else lat.n,
@@ -375,8 +377,8 @@ def loop_latency(h_s: float, duration_s: float, tmp: Path, sensing_rate_hz: floa
                            "commands_sampled": summary.commands_sampled,
                            "commands_not_applied": summary.commands_not_applied,
                            # timer mode: samples whose law ran before their instant, as the measurement arrived
-                           "precomputed": summary.node_counters.get("controller", {}).get("precomputed", 0),
-                           "precompute_undone": summary.node_counters.get("controller", {}).get("precompute_undone", 0),
+                           "precomputed": controller.get(Counter.PRECOMPUTED, 0),
+                           "precompute_undone": controller.get(Counter.PRECOMPUTE_UNDONE, 0),
                            "verdict": summary.verdict, "reasons": summary.reasons, "h_s": h_s, "duration_s": duration_s,
                            "sensing_rate_hz": sensing_rate_hz, "recorder": record, "sampling": sampling,
                            "delivery": delivery,
