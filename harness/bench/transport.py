@@ -41,6 +41,12 @@ TransportError instead of hanging.
   the same benchmark run, right after the direct 100 Hz row; ``bus`` names the bus used.
 - ``loop_latency_1khz_recorder_can``: the 1 kHz run with every process of a default run: the
   recorder writing the recording and the bridge on the CAN path (issue 12's 1 kHz case).
+- ``zenoh_rtt_cpu_latency0``, ``loop_latency_100hz_cpu_latency0`` and
+  ``loop_latency_100hz_on_sensor_cpu_latency0`` (where the CPU latency limit can be held: root, a
+  PM QoS device): the Zenoh round trip and the 100 Hz loops (timer, on_sensor) again with
+  ``transport.cpu_latency_us = 0`` (idle CPUs poll instead of halting,
+  ``harness.transport.realtime.CpuLatencyRequest``), measured last; ``cpu_latency`` is one line
+  setting them beside the default rows. Not targets: the targets judge the default configuration.
 
 Times are ``perf_counter_ns`` around each answered round trip; 200 warm-up round trips are discarded.
 """
@@ -64,6 +70,7 @@ import numpy as np
 
 from controller.errors import ConfigError, TransportError
 from harness.run.processes import ManagedProcess, launcher_argv, stop_processes
+from harness.transport.realtime import CpuLatencyRequest
 from harness.transport.zenoh_backend import ZenohArgs, ZenohTransport, on_free_port
 from harness.wire.enums import Counter, Role
 from harness.wire.topics import Qos
@@ -257,6 +264,51 @@ class _CallbackChain:
         return _answered(self.what, self.out, self.n, self.lost)
 
 
+def cpu_latency_rows(samples: int, loop_duration_s: float, tmp: Path) -> list[dict[str, Any]]:
+    """``transport.cpu_latency_us = 0`` against the rows without it: the Zenoh round trip measured while this
+    process holds the CPU latency limit (``zenoh_rtt_cpu_latency0``, the whole machine's idle CPUs polling,
+    as in a run whose nodes hold it) and the 100 Hz loop with its nodes holding it. Empty, with a note
+    on stderr, where the limit cannot be held (not root, no PM QoS device)."""
+    with CpuLatencyRequest(0) as req:
+        if not req.held:
+            print(f"bench transport: no cpu_latency rows: {req.why}", file=sys.stderr)
+            return []
+        rtt = zenoh_round_trip(samples, tmp)
+    rtt["name"] = "zenoh_rtt_cpu_latency0"
+    rtt["cpu_latency_us"] = 0
+    return [rtt, loop_latency(0.01, loop_duration_s, tmp, 200.0, cpu_latency_us=0),
+            loop_latency(0.01, loop_duration_s, tmp, 200.0, sampling="on_sensor", cpu_latency_us=0)]
+
+
+def cpu_latency_comparison(rows: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
+    """The round trip, the 100 Hz command path and the on_sensor measurement age with ``transport.cpu_latency_us
+    = 0`` beside the default rows of the same run, and ``text``, a line saying so (None when those rows were not
+    measured). Not a target: the targets judge the default configuration; this shows what the option changes,
+    the ratios to the round trip included."""
+    rtt0, loop0 = rows.get("zenoh_rtt_cpu_latency0"), rows.get("loop_latency_100hz_cpu_latency0")
+    sensor0 = rows.get("loop_latency_100hz_on_sensor_cpu_latency0")
+    rtt, loop, sensor = rows.get("zenoh_rtt"), rows.get("loop_latency_100hz"), rows.get("loop_latency_100hz_on_sensor")
+    if rtt0 is None or loop0 is None or sensor0 is None or rtt is None or loop is None or sensor is None:
+        return None
+    out = {"held": loop0.get("cpu_latency_us") == 0 == sensor0.get("cpu_latency_us"),
+           "zenoh_rtt_p50_us": rtt0["p50_us"], "default_zenoh_rtt_p50_us": rtt["p50_us"],
+           "command_path_p50_us": loop0.get("command_path_p50_us"),
+           "default_command_path_p50_us": loop.get("command_path_p50_us"),
+           "measurement_age_p50_us": sensor0.get("measurement_age_p50_us"),
+           "default_measurement_age_p50_us": sensor.get("measurement_age_p50_us")}
+    if any(v is None for v in out.values()):
+        return None
+    path0, path, age0, age = (out["command_path_p50_us"], out["default_command_path_p50_us"],
+                              out["measurement_age_p50_us"], out["default_measurement_age_p50_us"])
+    out["text"] = (
+        f"transport.cpu_latency_us = 0 ({'held by the nodes' if out['held'] else 'NOT held by every loop node'}), "
+        f"beside the default: Zenoh round trip p50 {rtt0['p50_us']:.4g} us ({rtt['p50_us']:.4g}); 100 Hz command path "
+        f"p50 {path0:.4g} us ({path:.4g}) = {path0 / rtt0['p50_us']:.3g} x its round trip ({path / rtt['p50_us']:.3g} x); "
+        f"on_sensor measurement age p50 {age0:.4g} us ({age:.4g}) = {age0 / rtt0['p50_us']:.3g} x "
+        f"({age / rtt['p50_us']:.3g} x)")
+    return out
+
+
 def zenoh_round_trip(samples: int, tmp: Path, inline: bool = False) -> dict[str, Any]:
     """The Zenoh round trip; ``inline``: both sides answer in their subscriber's callback (``zenoh_rtt_inline``:
     no thread hand-off at either end, as the loop's nodes take samples with ``transport.delivery = "inline"``)."""
@@ -353,17 +405,19 @@ def udp_round_trip(samples: int, tmp: Path) -> dict[str, Any]:
 
 
 def loop_latency(h_s: float, duration_s: float, tmp: Path, sensing_rate_hz: float, record: bool = False,
-                 can: str = "none", sampling: str = "timer", delivery: str = "inline") -> dict[str, Any]:
+                 can: str = "none", sampling: str = "timer", delivery: str = "inline",
+                 cpu_latency_us: int | None = None) -> dict[str, Any]:
     from harness.run.orchestrator import RunOptions, run_hil
     from harness.scenario import Scenario
 
     rate = round(1.0 / h_s)
     suffix = ("_recorder" if record else "") + ("" if can == "none" else "_can") + (
-        "" if sampling == "timer" else f"_{sampling}") + ("" if delivery == "inline" else f"_{delivery}")
+        "" if sampling == "timer" else f"_{sampling}") + ("" if delivery == "inline" else f"_{delivery}") + (
+        "" if cpu_latency_us is None else f"_cpu_latency{cpu_latency_us}")
     rig = f"bench{rate}hz{suffix.replace('_', '')}{os.getpid()}"
     scenario = Scenario(rig=rig, h_s=h_s, duration_s=duration_s, sim={"transient_s": min(2.0, duration_s / 2)},
                         transport={"sensing_rate_hz": float(sensing_rate_hz), "sampling": sampling,
-                                   "delivery": delivery})
+                                   "delivery": delivery, "cpu_latency_us": cpu_latency_us})
     summary = run_hil(scenario, tmp / rig, RunOptions(progress=None, handle_signals=False, theory=False, record=record,
                                                       report=False, can=can))
     lat = summary.loop_latency_s
@@ -381,7 +435,7 @@ def loop_latency(h_s: float, duration_s: float, tmp: Path, sensing_rate_hz: floa
                            "precompute_undone": controller.get(Counter.PRECOMPUTE_UNDONE, 0),
                            "verdict": summary.verdict, "reasons": summary.reasons, "h_s": h_s, "duration_s": duration_s,
                            "sensing_rate_hz": sensing_rate_hz, "recorder": record, "sampling": sampling,
-                           "delivery": delivery,
+                           "delivery": delivery, "cpu_latency_us": _latency_held(summary),
                            "bus": summary.can.bus if summary.can is not None else None}
     for name_, p in (("sampling_interval", summary.sampling_interval_s), ("measurement_age", summary.measurement_age_s),
                      ("command_path", summary.command_path_s)):
@@ -392,6 +446,13 @@ def loop_latency(h_s: float, duration_s: float, tmp: Path, sensing_rate_hz: floa
     row["stages_us"] = {stage: {"p50": p.p50 * 1e6, "p99": p.p99 * 1e6, "n": p.n}
                         for stage, p in summary.loop_stages_s.items()}
     return row
+
+
+def _latency_held(summary: Any) -> int | None:
+    """The CPU latency limit the plant and the controller both held in the run (None: not both)."""
+    held = {p.scheduling.cpu_latency_us if p.scheduling is not None else None
+            for name, p in summary.processes.items() if name in (Role.PLANT, Role.CONTROLLER)}
+    return held.pop() if len(held) == 1 else None
 
 
 def _sent(summary: Any, stream: str) -> int | None:
@@ -480,12 +541,14 @@ def bench_transport(samples: int = 10_000, loop_duration_s: float = 3.0) -> dict
                 loop_latency(0.01, loop_duration_s, tmp, 200.0, record=True),
                 loop_latency(0.01, loop_duration_s, tmp, 200.0, can="auto"),
                 loop_latency(0.001, loop_duration_s, tmp, 1000.0),
-                loop_latency(0.001, loop_duration_s, tmp, 1000.0, record=True, can="auto")]
+                loop_latency(0.001, loop_duration_s, tmp, 1000.0, record=True, can="auto"),
+                *cpu_latency_rows(samples, loop_duration_s, tmp)]
     zr, ur = rows[0], rows[2]
     return {
         "benchmark": "transport",
         "rows": rows,
         "targets": transport_targets({r["name"]: r for r in rows}),
+        "cpu_latency": cpu_latency_comparison({r["name"]: r for r in rows}),
         "zenoh_over_udp_p50": zr["p50_us"] / ur["p50_us"] if ur["p50_us"] else None,
         "payload_bytes": len(PAYLOAD),
         "plant_core": plant_core(),  # the RK4 core the plant node runs (plant_emulator.plant)

@@ -33,6 +33,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
             from harness.bench.transport import format_targets
 
             print(format_targets(res["targets"]))
+        if res.get("cpu_latency"):
+            print(res["cpu_latency"]["text"])
     return EXIT_OK
 
 

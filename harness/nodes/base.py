@@ -49,7 +49,8 @@ def scheduling_text(s: Scheduling | None) -> str:
     """``sched=SCHED_FIFO/50,mlocked`` for the ready event and the log ("" when not asked)."""
     if s is None:
         return ""
-    return f"sched={s.policy}/{s.priority}" + (",mlocked" if s.mlocked else "")
+    return (f"sched={s.policy}/{s.priority}" + (",mlocked" if s.mlocked else "")
+            + ("" if s.cpu_latency_us is None else f",cpu_latency={s.cpu_latency_us}us"))
 
 
 @dataclass

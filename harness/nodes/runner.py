@@ -11,6 +11,10 @@ it; it logs what it got and reports it in every NodeStats (summary.json
 ``processes.<node>.scheduling``). A node run in a caller's thread (tests) asks for nothing: the
 process is the caller's.
 
+CPU latency: with ``transport.cpu_latency_us`` set, the same nodes also hold a CPU wake-up latency
+limit (``harness.transport.realtime.CpuLatencyRequest``) until they stop; summary.json reports it
+(``scheduling.cpu_latency_us``) or why it was refused.
+
 Garbage collection: a node that owns its process (main thread, signals handled) watches the
 collector's pauses and freezes its heap when it announces readiness
 (``harness.transport.realtime.GcPauses``): NodeStats counters ``gc_full_collections``,
@@ -26,29 +30,33 @@ import sys
 import threading
 from pathlib import Path
 
-from harness.nodes.base import NodeContext
+from harness.nodes.base import NodeBase, NodeContext
 from harness.nodes.registry import node_class
 from harness.scenario import Scenario
 from harness.transport.executor import RealtimeExecutor
 from harness.transport.lifecycle import run_realtime
-from harness.transport.realtime import GcPauses, request_realtime
+from harness.transport.realtime import CpuLatencyRequest, GcPauses, request_realtime
 from harness.transport.zenoh_backend import ZenohArgs, ZenohTransport
 from harness.wire.messages import Scheduling
 from harness.wire.plan import RunPlan, standard_plan
 
 
-def node_scheduling(realtime: bool, priority: int, log: logging.Logger, name: str) -> Scheduling | None:
-    """Ask for real-time scheduling if this node wants it and owns its process (main thread); log the result.
+def node_scheduling(realtime: bool, priority: int, log: logging.Logger, name: str,
+                    cpu_latency: CpuLatencyRequest | None = None) -> Scheduling | None:
+    """Ask for real-time scheduling (and open ``cpu_latency``, held until the caller closes it) if this node
+    wants it and owns its process (main thread); log the result.
 
     None when the node does not want it (recorder, link) or runs in a caller's thread."""
     if not realtime or threading.current_thread() is not threading.main_thread():
         return None
-    got = request_realtime(priority)
+    got = request_realtime(priority, cpu_latency=cpu_latency)
+    latency = "" if got.cpu_latency_us is None else f", CPU latency limit {got.cpu_latency_us} us"
     if got.reason is None:
-        log.info("%s scheduling: %s priority %d, memory locked", name, got.policy, got.priority)
-    elif priority > 0:
-        log.warning("%s scheduling: %s priority %d, mlocked=%s (asked for SCHED_FIFO %d: %s)", name, got.policy,
-                    got.priority, got.mlocked, priority, got.reason)
+        log.info("%s scheduling: %s priority %d, memory locked%s", name, got.policy, got.priority, latency)
+    elif priority > 0 or cpu_latency is not None:
+        log.warning("%s scheduling: %s priority %d, mlocked=%s%s (asked for SCHED_FIFO %d%s: %s)", name, got.policy,
+                    got.priority, got.mlocked, latency, priority,
+                    "" if cpu_latency is None else f", CPU latency {cpu_latency.limit_us} us", got.reason)
     return got
 
 
@@ -91,7 +99,19 @@ def run_node(role: str, scenario: Scenario, zargs: ZenohArgs, *, plan: RunPlan |
     scenario = node_scenario(scenario, plan)
     node_name = name or str(role)
     log = node_logger(node_name)
-    scheduling = node_scheduling(cls.realtime, scenario.transport.realtime_priority, log, node_name)
+    limit_us = scenario.transport.cpu_latency_us
+    cpu_latency = None if limit_us is None else CpuLatencyRequest(limit_us)
+    try:  # opened (by the nodes of the loop that own their process) and held until the node is done
+        scheduling = node_scheduling(cls.realtime, scenario.transport.realtime_priority, log, node_name, cpu_latency)
+        return _run_node(cls, scenario, zargs, plan, node_name, run_id, handle_signals, stop, run_dir, log, scheduling)
+    finally:
+        if cpu_latency is not None:
+            cpu_latency.close()
+
+
+def _run_node(cls: type[NodeBase], scenario: Scenario, zargs: ZenohArgs, plan: RunPlan, node_name: str,
+              run_id: str | None, handle_signals: bool, stop: threading.Event | None,
+              run_dir: str | os.PathLike[str] | None, log: logging.Logger, scheduling: Scheduling | None) -> int:
     own_process = handle_signals and threading.current_thread() is threading.main_thread()
     transport = ZenohTransport(zargs.with_transport(scenario.transport))
     gc_watch = GcPauses() if own_process else None  # freezes the heap: only a process of its own

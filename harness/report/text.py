@@ -505,8 +505,9 @@ def format_bench(res: dict[str, Any]) -> str:
 
 
 def _scheduling_cell(sched: Scheduling | None) -> str:
-    """``SCHED_FIFO 50, mlocked`` / ``SCHED_OTHER`` / ``-`` (not reported)."""
+    """``SCHED_FIFO 50, mlocked[, CPU latency 0 us]`` / ``SCHED_OTHER`` / ``-`` (not reported)."""
     if sched is None:
         return "-"
     text = sched.policy + (f" {sched.priority}" if sched.priority else "")
-    return text + (", mlocked" if sched.mlocked else "")
+    return (text + (", mlocked" if sched.mlocked else "")
+            + ("" if sched.cpu_latency_us is None else f", CPU latency {sched.cpu_latency_us} us"))

@@ -131,6 +131,12 @@ class TransportSection(ValidatedModel):
         50, description="SCHED_FIFO priority of the plant, controller and bridge processes (1..99; with mlockall), "
         "where the kernel permits it (else they run as they are and summary.json processes.<node>.scheduling says "
         "why); 0 = off. The orchestrator and the recorder never run at a real-time priority")
+    cpu_latency_us: int | None = Field(
+        None, ge=0, le=2_000_000_000, description="a CPU wake-up latency limit (µs) the plant, controller and bridge "
+        "processes hold while they run (PM QoS /dev/cpu_dma_latency, as cyclictest holds one; root only, else "
+        "summary.json processes.<node>.scheduling says why): 0 keeps idle CPUs polling instead of halting, so a "
+        "message wakes its receiver without the wake-up of a halted CPU (README Benchmarks: the Zenoh round trip and "
+        "the command path it shortens). The whole machine's idle CPUs spin while a run holds it; None = off")
     security: Literal["off", "acl", "tls"] = Field(
         "off", description="off: plain TCP; acl: user/password authentication + Zenoh access control (only the "
         "controller may put on cmd/**, only the plant on sensors/**, …); tls: mutual TLS (a certificate per node) "

@@ -1,4 +1,5 @@
-"""Real-time scheduling of a node process: SCHED_FIFO at ``transport.realtime_priority`` and mlockall.
+"""Real-time scheduling of a node process: SCHED_FIFO at ``transport.realtime_priority`` and mlockall, and
+optionally a CPU wake-up latency limit (``transport.cpu_latency_us``).
 
 ``request_realtime(priority)`` asks the kernel for both and returns what the process actually got
 (``harness.wire.messages.Scheduling``), never raising: where a step is not permitted (EPERM
@@ -13,6 +14,15 @@ executor thread. Every thread of a node sleeps in a system call between messages
 node does not starve the machine; the kernel's RT throttling
 (``/proc/sys/kernel/sched_rt_runtime_us``, 95 % by default) is left as it is, on purpose.
 The orchestrator and the recorder never call this.
+
+CPU latency (``CpuLatencyRequest``, off by default): a PM QoS request on ``/dev/cpu_dma_latency``,
+as ``cyclictest`` makes one — while a process holds the device open with a limit written to it, the
+kernel's cpuidle governors choose only idle states that wake within the limit; at 0 an idle CPU
+polls instead of halting. In a virtual machine a halted vCPU is woken by the host (an interrupt
+injected, the vCPU scheduled again), which is the largest part of a message's hop between two
+processes that were idle; polling removes it. The request is the whole machine's (every CPU polls,
+drawing power, a VM's vCPUs spinning on their host) for as long as any process holds it, and ends
+with the process: the kernel drops it when the file is closed, a crash included.
 
 The premise "a node sleeps between messages" fails when a loop cannot keep up (on two cores a
 1 kHz loop kept each node 70–90 % busy): at SCHED_FIFO it then leaves the orchestrator, the
@@ -29,9 +39,11 @@ import ctypes.util
 import errno
 import gc
 import os
+import struct
 import time
 from typing import Callable
 
+from controller.errors import ConfigError
 from harness.wire.messages import Scheduling
 
 MCL_CURRENT = 1
@@ -68,25 +80,95 @@ def _libc_mlockall(flags: int) -> None:
         raise OSError(err, os.strerror(err))
 
 
-def _current(requested: int, mlocked: bool, reason: str | None) -> Scheduling:
+def _current(requested: int, mlocked: bool, reason: str | None, cpu_latency_us: int | None = None) -> Scheduling:
     """What the calling thread has now (its policy and priority as the kernel reports them)."""
     try:
         policy = _policy_name(os.sched_getscheduler(0))
         priority = int(os.sched_getparam(0).sched_priority)
     except (AttributeError, OSError):
         policy, priority = "unknown", 0
-    return Scheduling(policy=policy, priority=priority, requested_priority=requested, mlocked=mlocked, reason=reason)
+    return Scheduling(policy=policy, priority=priority, requested_priority=requested, mlocked=mlocked, reason=reason,
+                      cpu_latency_us=cpu_latency_us)
 
 
-def request_realtime(priority: int, mlockall: Callable[[int], None] = _libc_mlockall) -> Scheduling:
+CPU_LATENCY_DEVICE = "/dev/cpu_dma_latency"
+"""The PM QoS CPU latency device (Linux): an open file holding a limit, in µs, written as a 32-bit int."""
+
+MAX_CPU_LATENCY_US = 2_000_000_000
+"""The largest limit the device takes (PM_QOS_DEFAULT_VALUE is 2e9 µs: no limit)."""
+
+
+class CpuLatencyRequest:
+    """A PM QoS CPU wake-up latency limit, held while this object is open (see the module docstring).
+
+    ``open()`` writes ``limit_us`` to ``path`` and keeps the file open; it returns None when the limit
+    is held, else why not (never raises: a missing device, EACCES without root), and keeps that answer
+    in ``why``. ``close()`` gives the limit up (idempotent; the kernel also drops it when the process
+    ends). A context manager."""
+
+    def __init__(self, limit_us: int, path: str = CPU_LATENCY_DEVICE) -> None:
+        if isinstance(limit_us, bool) or not isinstance(limit_us, int) or not 0 <= limit_us <= MAX_CPU_LATENCY_US:
+            raise ConfigError("cpu_latency_us", limit_us, f"must be an integer 0..{MAX_CPU_LATENCY_US} µs")
+        self.limit_us = limit_us
+        self.path = path
+        self.why: str | None = None
+        self._fd: int | None = None
+
+    @property
+    def held(self) -> bool:
+        return self._fd is not None
+
+    def open(self) -> str | None:
+        if self._fd is None:
+            self.why = self._open()
+        return self.why
+
+    def _open(self) -> str | None:
+        what = f"CPU latency limit {self.limit_us} us ({self.path})"
+        try:
+            fd = os.open(self.path, os.O_WRONLY)
+        except OSError as exc:
+            if exc.errno == errno.ENOENT:
+                return f"{what} not available (no such device: a kernel without PM QoS, or not Linux)"
+            if exc.errno in (errno.EACCES, errno.EPERM):
+                return f"{what} not permitted ({errno.errorcode.get(exc.errno, exc.errno)}: the device is root's)"
+            return f"{what} failed ({errno.errorcode.get(exc.errno or 0, exc.errno)}: {exc.strerror})"
+        try:
+            os.write(fd, struct.pack("=i", self.limit_us))
+        except OSError as exc:
+            os.close(fd)
+            return f"{what} refused ({errno.errorcode.get(exc.errno or 0, exc.errno)}: {exc.strerror})"
+        self._fd = fd
+        return None
+
+    def close(self) -> None:
+        fd, self._fd = self._fd, None
+        if fd is not None:
+            os.close(fd)
+
+    def __enter__(self) -> "CpuLatencyRequest":
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def request_realtime(priority: int, mlockall: Callable[[int], None] = _libc_mlockall,
+                     cpu_latency: CpuLatencyRequest | None = None) -> Scheduling:
     """Ask for SCHED_FIFO at ``priority`` (1..99) and mlockall(MCL_CURRENT | MCL_FUTURE); 0: ask nothing.
+    ``cpu_latency``: a CPU latency request to open too (held by the caller's object until it closes it),
+    whatever the priority.
 
     Never raises on a refusal: the returned ``Scheduling`` says what the thread got and, when it
     is less than asked, why (several reasons joined by "; "). ``mlockall`` is replaceable for tests.
     """
+    latency_why = None if cpu_latency is None else cpu_latency.open()
+    latency_us = cpu_latency.limit_us if cpu_latency is not None and cpu_latency.held else None
     if priority <= 0:
-        return _current(0, False, "off (transport.realtime_priority = 0)")
-    reasons: list[str] = []
+        return _current(0, False, "; ".join(r for r in ("off (transport.realtime_priority = 0)", latency_why) if r),
+                        latency_us)
+    reasons: list[str] = [] if latency_why is None else [latency_why]
     setscheduler = getattr(os, "sched_setscheduler", None)
     fifo = getattr(os, "SCHED_FIFO", None)
     if setscheduler is None or fifo is None:
@@ -102,7 +184,7 @@ def request_realtime(priority: int, mlockall: Callable[[int], None] = _libc_mloc
         mlocked = True
     except OSError as exc:
         reasons.append(_why(exc, "mlockall"))
-    return _current(int(priority), mlocked, "; ".join(reasons) or None)
+    return _current(int(priority), mlocked, "; ".join(reasons) or None, latency_us)
 
 
 CPU_BUDGET = 0.7
@@ -166,7 +248,7 @@ def demote(was: Scheduling, share: float, budget: float = CPU_BUDGET) -> Schedul
     set_every_thread(getattr(os, "SCHED_OTHER", 0))
     why = (f"demoted to SCHED_OTHER: the node used {share:.0%} of a CPU over {BUDGET_WINDOW_NS / 1e9:g} s "
            f"(> {budget:.0%}: at SCHED_FIFO it would starve the machine)")
-    got = _current(was.requested_priority, was.mlocked, why)
+    got = _current(was.requested_priority, was.mlocked, why, was.cpu_latency_us)
     return got
 
 

@@ -121,7 +121,9 @@ class Scheduling(BaseModel):
     policy: the kernel's policy of the node's threads (``SCHED_FIFO``, ``SCHED_OTHER``, …); priority:
     their real-time priority (0 outside the real-time policies); requested_priority: what the
     scenario asked for (0: nothing); mlocked: mlockall(MCL_CURRENT | MCL_FUTURE) succeeded; reason:
-    why the node got less than it asked for, or that it asked for nothing (None: it got all of it).
+    why the node got less than it asked for, or that it asked for nothing (None: it got all of it);
+    cpu_latency_us: the CPU wake-up latency limit the process holds (``transport.cpu_latency_us``,
+    PM QoS ``/dev/cpu_dma_latency``; None: none held — not asked, or refused and ``reason`` says why).
     """
 
     model_config = ConfigDict(frozen=True)
@@ -130,6 +132,7 @@ class Scheduling(BaseModel):
     requested_priority: int = Field(ge=0)
     mlocked: bool
     reason: str | None = None
+    cpu_latency_us: int | None = Field(None, ge=0)
 
 
 class NodeStats(Header):

@@ -41,3 +41,19 @@ def test_bench_transport_measures_every_row() -> None:
     assert targets["100 Hz command path p50"]["limit"] == pytest.approx(1.5 * rows["zenoh_rtt"]["p50_us"])
     assert targets["100 Hz command path p50 (inline round trip)"]["limit"] == pytest.approx(
         1.5 * rows["zenoh_rtt_inline"]["p50_us"])
+    # transport.cpu_latency_us = 0 where the limit can be held (root, a PM QoS device): the nodes report
+    # holding it, and the comparison line sets the rows beside the default ones
+    from harness.transport.realtime import CpuLatencyRequest
+
+    with CpuLatencyRequest(0) as probe:
+        can_hold = probe.held
+    extra = {"zenoh_rtt_cpu_latency0", "loop_latency_100hz_cpu_latency0", "loop_latency_100hz_on_sensor_cpu_latency0"}
+    if can_hold:
+        assert extra <= set(rows)
+        assert rows["loop_latency_100hz_cpu_latency0"]["cpu_latency_us"] == 0
+        assert rows["loop_latency_100hz_on_sensor_cpu_latency0"]["cpu_latency_us"] == 0
+        assert rows["loop_latency_100hz"]["cpu_latency_us"] is None  # the default holds nothing
+        assert res["cpu_latency"] is not None and res["cpu_latency"]["held"]
+        assert "(held by the nodes)" in res["cpu_latency"]["text"]
+    else:
+        assert not extra & set(rows) and res["cpu_latency"] is None

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from harness.bench.transport import transport_targets
+from harness.bench.transport import cpu_latency_comparison, transport_targets
 
 
 def rows(**khz: object) -> dict[str, dict[str, object]]:
@@ -65,3 +65,21 @@ def test_commands_not_applied_are_matched_one_by_one_where_the_summary_has_them(
     assert t["value"] == pytest.approx(100 / 3055) and t["met"] is True and "3055 commands sampled" in t["rule"]
     t = by_name(rows(commands_sampled=3000, commands_not_applied=4))["1 kHz commands not applied"]
     assert t["met"] is False
+
+
+def test_the_cpu_latency_rows_are_set_beside_the_default_ones_not_judged() -> None:
+    r = rows()
+    assert cpu_latency_comparison(r) is None  # not measured (not root, no PM QoS device)
+    r["zenoh_rtt_cpu_latency0"] = {"p50_us": 50.0}
+    r["loop_latency_100hz_cpu_latency0"] = {"command_path_p50_us": 150.0, "cpu_latency_us": 0}
+    r["loop_latency_100hz_on_sensor_cpu_latency0"] = {"measurement_age_p50_us": 100.0, "cpu_latency_us": 0}
+    got = cpu_latency_comparison(r)
+    assert got is not None and got["held"] and got["zenoh_rtt_p50_us"] == 50.0 and got["default_zenoh_rtt_p50_us"] == 250.0
+    line = got["text"]
+    assert "(held by the nodes)" in line
+    assert "round trip p50 50 us (250)" in line and "command path p50 150 us (300) = 3 x its round trip (1.2 x)" in line
+    assert "on_sensor measurement age p50 100 us (240) = 2 x (0.96 x)" in line
+    assert {t["name"] for t in transport_targets(r)} == {t["name"] for t in transport_targets(rows())}  # no target
+    r["loop_latency_100hz_on_sensor_cpu_latency0"]["cpu_latency_us"] = None  # a node was refused the limit
+    got = cpu_latency_comparison(r)
+    assert got is not None and not got["held"] and "(NOT held by every loop node)" in got["text"]

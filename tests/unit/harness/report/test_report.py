@@ -121,3 +121,13 @@ def test_recover_cli_salvages_a_truncated_recording(run, tmp_path: Path, capsys:
     assert main(["recover", str(bad)]) == 2  # the output exists: named, not overwritten
     assert "already exists" in capsys.readouterr().err
     assert main(["recover", str(tmp_path / "nope.mcap")]) == 2
+
+
+def test_the_process_table_shows_the_scheduling_and_the_cpu_latency_limit_a_node_held() -> None:
+    from harness.report.text import _scheduling_cell
+    from harness.wire.messages import Scheduling
+
+    fifo = Scheduling(policy="SCHED_FIFO", priority=50, requested_priority=50, mlocked=True)
+    assert _scheduling_cell(fifo) == "SCHED_FIFO 50, mlocked"
+    assert _scheduling_cell(fifo.model_copy(update={"cpu_latency_us": 0})) == "SCHED_FIFO 50, mlocked, CPU latency 0 us"
+    assert _scheduling_cell(None) == "-"

@@ -156,6 +156,18 @@ def test_realtime_priority_outside_0_to_99_is_refused_naming_value_and_rule(prio
     assert str(info.value) == f"transport.realtime_priority={priority}: must be 0 (off) or a SCHED_FIFO priority 1..99"
 
 
+@pytest.mark.parametrize("limit", [-1, 2_000_000_001])
+def test_a_cpu_latency_limit_outside_its_range_is_refused_naming_the_value(limit: int) -> None:
+    with pytest.raises(ConfigError) as info:
+        load_scenario(overrides={"transport.cpu_latency_us": limit})
+    assert f"transport.cpu_latency_us={limit}" in str(info.value)
+
+
+def test_the_cpu_latency_limit_is_off_by_default_and_0_asks_for_polling_idle_cpus() -> None:
+    assert load_scenario().transport.cpu_latency_us is None
+    assert load_scenario(overrides={"transport.cpu_latency_us": 0}).transport.cpu_latency_us == 0
+
+
 def test_realtime_priority_is_on_by_default_and_0_turns_it_off() -> None:
     assert load_scenario().transport.realtime_priority == 50
     assert load_scenario(overrides={"transport.realtime_priority": 0}).transport.realtime_priority == 0

@@ -10,14 +10,17 @@ import errno
 import gc
 import logging
 import os
+import struct
 import threading
+from pathlib import Path
 
 import pytest
 
 from harness.nodes import runner
 from harness.nodes.runner import node_scheduling
 from harness.transport import realtime
-from harness.transport.realtime import MCL_CURRENT, MCL_FUTURE, CpuBudget, GcPauses, request_realtime
+from controller.errors import ConfigError
+from harness.transport.realtime import MCL_CURRENT, MCL_FUTURE, CpuBudget, CpuLatencyRequest, GcPauses, request_realtime
 
 
 def _refuse(*args: object) -> None:
@@ -75,6 +78,53 @@ def test_a_node_in_a_callers_thread_asks_for_nothing(monkeypatch: pytest.MonkeyP
     t.join(timeout=5.0)
     assert out == [None]
     assert node_scheduling(False, 50, logging.getLogger("t"), "recorder") is None
+
+
+def test_a_cpu_latency_request_writes_its_limit_and_holds_the_file_until_closed(tmp_path: Path) -> None:
+    dev = tmp_path / "cpu_dma_latency"
+    dev.write_bytes(b"")
+    req = CpuLatencyRequest(0, path=str(dev))
+    assert not req.held and req.open() is None and req.held
+    assert dev.read_bytes() == struct.pack("=i", 0)  # the kernel reads a 32-bit int, in µs
+    fd = req._fd
+    assert fd is not None and os.fstat(fd).st_ino == dev.stat().st_ino
+    assert req.open() is None and req._fd == fd  # opened once
+    req.close()
+    req.close()  # idempotent
+    assert not req.held
+    with pytest.raises(OSError):
+        os.fstat(fd)  # the file is closed: the kernel drops the request
+    with CpuLatencyRequest(25, path=str(dev)) as held:
+        assert held.held and dev.read_bytes() == struct.pack("=i", 25)
+    assert not held.held
+
+
+def test_a_refused_cpu_latency_request_says_why_and_scheduling_reports_none(tmp_path: Path,
+                                                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    missing = CpuLatencyRequest(0, path=str(tmp_path / "absent"))
+    why = missing.open()
+    assert not missing.held and why is not None and "CPU latency limit 0 us" in why and "no such device" in why
+    assert missing.why == why and missing.open() == why  # kept; asked again, the same answer
+    monkeypatch.setattr(os, "sched_setscheduler", lambda *a: None)
+    got = request_realtime(50, mlockall=lambda flags: None, cpu_latency=missing)
+    assert got.cpu_latency_us is None and got.reason is not None and "no such device" in got.reason
+    got = request_realtime(0, cpu_latency=missing)  # asked for nothing else: both reasons
+    assert got.cpu_latency_us is None and got.reason is not None and "off" in got.reason and "no such device" in got.reason
+    for bad in (-1, 2_000_000_001, 1.5, True):
+        with pytest.raises(ConfigError, match="cpu_latency_us"):
+            CpuLatencyRequest(bad)  # type: ignore[arg-type]
+
+
+def test_a_held_cpu_latency_limit_is_reported_and_kept_through_a_demotion(tmp_path: Path,
+                                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    dev = tmp_path / "cpu_dma_latency"
+    dev.write_bytes(b"")
+    monkeypatch.setattr(os, "sched_setscheduler", lambda *a: None)
+    with CpuLatencyRequest(0, path=str(dev)) as req:
+        got = request_realtime(50, mlockall=lambda flags: None, cpu_latency=req)
+        assert got.cpu_latency_us == 0 and got.reason is None
+        assert realtime.demote(got, 0.9).cpu_latency_us == 0  # the limit is the process's, not the policy's
+        assert request_realtime(0, cpu_latency=req).cpu_latency_us == 0
 
 
 def test_cpu_budget_judges_whole_windows_only() -> None:
