@@ -45,8 +45,10 @@ TransportError instead of hanging.
   ``loop_latency_100hz_on_sensor_cpu_latency0`` (where the CPU latency limit can be held: root, a
   PM QoS device): the Zenoh round trip and the 100 Hz loops (timer, on_sensor) again with
   ``transport.cpu_latency_us = 0`` (idle CPUs poll instead of halting,
-  ``harness.transport.realtime.CpuLatencyRequest``), measured last; ``cpu_latency`` is one line
-  setting them beside the default rows. Not targets: the targets judge the default configuration.
+  ``harness.transport.realtime.CpuLatencyRequest``; held by the bench process for the round trip,
+  by the loop's nodes for the loops), each measured right after its default row; ``cpu_latency``
+  is one line setting them beside the default rows. Not targets: the targets judge the default
+  configuration.
 
 Times are ``perf_counter_ns`` around each answered round trip; 200 warm-up round trips are discarded.
 """
@@ -64,7 +66,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -264,20 +266,14 @@ class _CallbackChain:
         return _answered(self.what, self.out, self.n, self.lost)
 
 
-def cpu_latency_rows(samples: int, loop_duration_s: float, tmp: Path) -> list[dict[str, Any]]:
-    """``transport.cpu_latency_us = 0`` against the rows without it: the Zenoh round trip measured while this
-    process holds the CPU latency limit (``zenoh_rtt_cpu_latency0``, the whole machine's idle CPUs polling,
-    as in a run whose nodes hold it) and the 100 Hz loop with its nodes holding it. Empty, with a note
-    on stderr, where the limit cannot be held (not root, no PM QoS device)."""
+def _held_round_trip(samples: int, tmp: Path) -> dict[str, Any]:
+    """``zenoh_rtt`` measured while this process holds a CPU latency limit of 0 (the whole machine's idle CPUs
+    polling, as while a run's nodes hold it): ``zenoh_rtt_cpu_latency0``."""
     with CpuLatencyRequest(0) as req:
         if not req.held:
-            print(f"bench transport: no cpu_latency rows: {req.why}", file=sys.stderr)
-            return []
-        rtt = zenoh_round_trip(samples, tmp)
-    rtt["name"] = "zenoh_rtt_cpu_latency0"
-    rtt["cpu_latency_us"] = 0
-    return [rtt, loop_latency(0.01, loop_duration_s, tmp, 200.0, cpu_latency_us=0),
-            loop_latency(0.01, loop_duration_s, tmp, 200.0, sampling="on_sensor", cpu_latency_us=0)]
+            raise TransportError(f"zenoh_rtt_cpu_latency0: {req.why}")
+        row = zenoh_round_trip(samples, tmp)
+    return {**row, "name": "zenoh_rtt_cpu_latency0", "cpu_latency_us": 0}
 
 
 def cpu_latency_comparison(rows: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
@@ -301,7 +297,8 @@ def cpu_latency_comparison(rows: dict[str, dict[str, Any]]) -> dict[str, Any] | 
     path0, path, age0, age = (out["command_path_p50_us"], out["default_command_path_p50_us"],
                               out["measurement_age_p50_us"], out["default_measurement_age_p50_us"])
     out["text"] = (
-        f"transport.cpu_latency_us = 0 ({'held by the nodes' if out['held'] else 'NOT held by every loop node'}), "
+        f"transport.cpu_latency_us = 0 ({'held by the loop nodes' if out['held'] else 'NOT held by every loop node'}; "
+        f"by the bench for the round trip), "
         f"beside the default: Zenoh round trip p50 {rtt0['p50_us']:.4g} us ({rtt['p50_us']:.4g}); 100 Hz command path "
         f"p50 {path0:.4g} us ({path:.4g}) = {path0 / rtt0['p50_us']:.3g} x its round trip ({path / rtt['p50_us']:.3g} x); "
         f"on_sensor measurement age p50 {age0:.4g} us ({age:.4g}) = {age0 / rtt0['p50_us']:.3g} x "
@@ -531,24 +528,38 @@ def bench_transport(samples: int = 10_000, loop_duration_s: float = 3.0) -> dict
     if samples < 1000:
         raise ConfigError("steps", samples, "at least 1000 round trips are needed for a meaningful p99")
     load_before = os.getloadavg()
+    with CpuLatencyRequest(0) as probe:  # can this process hold the limit (root, a PM QoS device)?
+        held = probe.held
+    if not held:
+        print(f"bench transport: no cpu_latency rows: {probe.why}", file=sys.stderr)
     with tempfile.TemporaryDirectory(prefix="tarc-hil-bench-") as d:
         tmp = Path(d)
-        rows = [zenoh_round_trip(samples, tmp), zenoh_round_trip(samples, tmp, inline=True),
+
+        def with_limit(row: Callable[[], dict[str, Any]]) -> list[dict[str, Any]]:
+            return [row()] if held else []
+
+        # each row with the limit right after its default row: the machine's drift between them stays small
+        rows = [zenoh_round_trip(samples, tmp),
+                *with_limit(lambda: _held_round_trip(samples, tmp)),
+                zenoh_round_trip(samples, tmp, inline=True),
                 udp_round_trip(samples, tmp),
                 loop_latency(0.01, loop_duration_s, tmp, 200.0),
+                *with_limit(lambda: loop_latency(0.01, loop_duration_s, tmp, 200.0, cpu_latency_us=0)),
                 loop_latency(0.01, loop_duration_s, tmp, 200.0, delivery="queue"),
                 loop_latency(0.01, loop_duration_s, tmp, 200.0, sampling="on_sensor"),
+                *with_limit(lambda: loop_latency(0.01, loop_duration_s, tmp, 200.0, sampling="on_sensor",
+                                                 cpu_latency_us=0)),
                 loop_latency(0.01, loop_duration_s, tmp, 200.0, record=True),
                 loop_latency(0.01, loop_duration_s, tmp, 200.0, can="auto"),
                 loop_latency(0.001, loop_duration_s, tmp, 1000.0),
-                loop_latency(0.001, loop_duration_s, tmp, 1000.0, record=True, can="auto"),
-                *cpu_latency_rows(samples, loop_duration_s, tmp)]
-    zr, ur = rows[0], rows[2]
+                loop_latency(0.001, loop_duration_s, tmp, 1000.0, record=True, can="auto")]
+    by_name = {r["name"]: r for r in rows}
+    zr, ur = by_name["zenoh_rtt"], by_name["udp_rtt"]
     return {
         "benchmark": "transport",
         "rows": rows,
-        "targets": transport_targets({r["name"]: r for r in rows}),
-        "cpu_latency": cpu_latency_comparison({r["name"]: r for r in rows}),
+        "targets": transport_targets(by_name),
+        "cpu_latency": cpu_latency_comparison(by_name),
         "zenoh_over_udp_p50": zr["p50_us"] / ur["p50_us"] if ur["p50_us"] else None,
         "payload_bytes": len(PAYLOAD),
         "plant_core": plant_core(),  # the RK4 core the plant node runs (plant_emulator.plant)

@@ -53,6 +53,8 @@ def node_scheduling(realtime: bool, priority: int, log: logging.Logger, name: st
     latency = "" if got.cpu_latency_us is None else f", CPU latency limit {got.cpu_latency_us} us"
     if got.reason is None:
         log.info("%s scheduling: %s priority %d, memory locked%s", name, got.policy, got.priority, latency)
+    elif priority <= 0 and cpu_latency is not None and got.cpu_latency_us is not None:  # asked for the limit alone
+        log.info("%s scheduling: %s priority %d (SCHED_FIFO off)%s", name, got.policy, got.priority, latency)
     elif priority > 0 or cpu_latency is not None:
         log.warning("%s scheduling: %s priority %d, mlocked=%s%s (asked for SCHED_FIFO %d%s: %s)", name, got.policy,
                     got.priority, got.mlocked, latency, priority,

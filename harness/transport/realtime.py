@@ -101,16 +101,17 @@ MAX_CPU_LATENCY_US = 2_000_000_000
 class CpuLatencyRequest:
     """A PM QoS CPU wake-up latency limit, held while this object is open (see the module docstring).
 
-    ``open()`` writes ``limit_us`` to ``path`` and keeps the file open; it returns None when the limit
-    is held, else why not (never raises: a missing device, EACCES without root), and keeps that answer
-    in ``why``. ``close()`` gives the limit up (idempotent; the kernel also drops it when the process
+    ``open()`` writes ``limit_us`` to ``path`` (default ``CPU_LATENCY_DEVICE``), reads the machine's
+    target back (it must not exceed the limit) and keeps the file open; it returns None when the limit
+    is held, else why not (never raises: a missing device, EACCES without root, a kernel that ignores
+    the write), and keeps that answer in ``why``. ``close()`` gives the limit up (idempotent; the kernel also drops it when the process
     ends). A context manager."""
 
-    def __init__(self, limit_us: int, path: str = CPU_LATENCY_DEVICE) -> None:
+    def __init__(self, limit_us: int, path: str | None = None) -> None:
         if isinstance(limit_us, bool) or not isinstance(limit_us, int) or not 0 <= limit_us <= MAX_CPU_LATENCY_US:
             raise ConfigError("cpu_latency_us", limit_us, f"must be an integer 0..{MAX_CPU_LATENCY_US} µs")
         self.limit_us = limit_us
-        self.path = path
+        self.path = CPU_LATENCY_DEVICE if path is None else path
         self.why: str | None = None
         self._fd: int | None = None
 
@@ -126,7 +127,7 @@ class CpuLatencyRequest:
     def _open(self) -> str | None:
         what = f"CPU latency limit {self.limit_us} us ({self.path})"
         try:
-            fd = os.open(self.path, os.O_WRONLY)
+            fd = os.open(self.path, os.O_RDWR)
         except OSError as exc:
             if exc.errno == errno.ENOENT:
                 return f"{what} not available (no such device: a kernel without PM QoS, or not Linux)"
@@ -134,10 +135,15 @@ class CpuLatencyRequest:
                 return f"{what} not permitted ({errno.errorcode.get(exc.errno, exc.errno)}: the device is root's)"
             return f"{what} failed ({errno.errorcode.get(exc.errno or 0, exc.errno)}: {exc.strerror})"
         try:
-            os.write(fd, struct.pack("=i", self.limit_us))
+            os.write(fd, struct.pack("=i", self.limit_us))  # exactly 4 bytes: the kernel takes them as an s32
+            back = os.pread(fd, 4, 0)  # the machine's target now: the smallest limit of every holder
         except OSError as exc:
             os.close(fd)
             return f"{what} refused ({errno.errorcode.get(exc.errno or 0, exc.errno)}: {exc.strerror})"
+        target = struct.unpack("=i", back)[0] if len(back) == 4 else None
+        if target is not None and target > self.limit_us:
+            os.close(fd)
+            return f"{what} ignored: the kernel's target reads {target} us after the write"
         self._fd = fd
         return None
 

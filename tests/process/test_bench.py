@@ -54,6 +54,6 @@ def test_bench_transport_measures_every_row() -> None:
         assert rows["loop_latency_100hz_on_sensor_cpu_latency0"]["cpu_latency_us"] == 0
         assert rows["loop_latency_100hz"]["cpu_latency_us"] is None  # the default holds nothing
         assert res["cpu_latency"] is not None and res["cpu_latency"]["held"]
-        assert "(held by the nodes)" in res["cpu_latency"]["text"]
+        assert "(held by the loop nodes;" in res["cpu_latency"]["text"]
     else:
         assert not extra & set(rows) and res["cpu_latency"] is None

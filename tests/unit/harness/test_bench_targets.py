@@ -76,10 +76,10 @@ def test_the_cpu_latency_rows_are_set_beside_the_default_ones_not_judged() -> No
     got = cpu_latency_comparison(r)
     assert got is not None and got["held"] and got["zenoh_rtt_p50_us"] == 50.0 and got["default_zenoh_rtt_p50_us"] == 250.0
     line = got["text"]
-    assert "(held by the nodes)" in line
+    assert "(held by the loop nodes; by the bench for the round trip)" in line
     assert "round trip p50 50 us (250)" in line and "command path p50 150 us (300) = 3 x its round trip (1.2 x)" in line
     assert "on_sensor measurement age p50 100 us (240) = 2 x (0.96 x)" in line
     assert {t["name"] for t in transport_targets(r)} == {t["name"] for t in transport_targets(rows())}  # no target
     r["loop_latency_100hz_on_sensor_cpu_latency0"]["cpu_latency_us"] = None  # a node was refused the limit
     got = cpu_latency_comparison(r)
-    assert got is not None and not got["held"] and "(NOT held by every loop node)" in got["text"]
+    assert got is not None and not got["held"] and "(NOT held by every loop node;" in got["text"]

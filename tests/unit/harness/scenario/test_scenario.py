@@ -156,11 +156,18 @@ def test_realtime_priority_outside_0_to_99_is_refused_naming_value_and_rule(prio
     assert str(info.value) == f"transport.realtime_priority={priority}: must be 0 (off) or a SCHED_FIFO priority 1..99"
 
 
-@pytest.mark.parametrize("limit", [-1, 2_000_000_001])
-def test_a_cpu_latency_limit_outside_its_range_is_refused_naming_the_value(limit: int) -> None:
+@pytest.mark.parametrize("limit", [-1, 2_000_000_001, True, "5", 1.0])
+def test_a_cpu_latency_limit_outside_its_range_or_not_an_integer_is_refused_naming_the_value(limit: object) -> None:
     with pytest.raises(ConfigError) as info:
         load_scenario(overrides={"transport.cpu_latency_us": limit})
-    assert f"transport.cpu_latency_us={limit}" in str(info.value)
+    assert f"transport.cpu_latency_us={limit!r}" in str(info.value)
+
+
+@pytest.mark.parametrize("priority", [True, "5", 1.0])
+def test_a_realtime_priority_that_is_not_an_integer_is_refused_not_converted(priority: object) -> None:
+    with pytest.raises(ConfigError, match="Input should be a valid integer") as info:
+        load_scenario(overrides={"transport.realtime_priority": priority})
+    assert f"transport.realtime_priority={priority!r}" in str(info.value)
 
 
 def test_the_cpu_latency_limit_is_off_by_default_and_0_asks_for_polling_idle_cpus() -> None:

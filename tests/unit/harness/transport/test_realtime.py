@@ -115,6 +115,31 @@ def test_a_refused_cpu_latency_request_says_why_and_scheduling_reports_none(tmp_
             CpuLatencyRequest(bad)  # type: ignore[arg-type]
 
 
+def test_a_kernel_that_ignores_the_limit_is_caught_by_reading_the_target_back(tmp_path: Path,
+                                                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    dev = tmp_path / "cpu_dma_latency"
+    dev.write_bytes(b"")
+    monkeypatch.setattr(os, "pread", lambda fd, n, off: struct.pack("=i", 2_000_000_000))  # the default target
+    req = CpuLatencyRequest(0, path=str(dev))
+    why = req.open()
+    assert not req.held and why is not None and "ignored: the kernel's target reads 2000000000 us" in why
+
+
+def test_a_loop_node_owning_its_process_holds_the_limit_and_logs_it(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                                  caplog: pytest.LogCaptureFixture) -> None:
+    dev = tmp_path / "cpu_dma_latency"
+    dev.write_bytes(b"")
+    monkeypatch.setattr(realtime, "CPU_LATENCY_DEVICE", str(dev))  # the node path, without the real device
+    log = logging.getLogger("t-latency")
+    with caplog.at_level(logging.INFO, logger="t-latency"), CpuLatencyRequest(0) as req:
+        assert req.path == str(dev)
+        got = node_scheduling(True, 0, log, "plant", req)  # SCHED_FIFO off, the limit alone
+        assert got is not None and got.cpu_latency_us == 0 and req.held
+    assert [r.levelname for r in caplog.records] == ["INFO"]
+    assert "plant scheduling:" in caplog.text and "CPU latency limit 0 us" in caplog.text
+    assert not req.held
+
+
 def test_a_held_cpu_latency_limit_is_reported_and_kept_through_a_demotion(tmp_path: Path,
                                                                          monkeypatch: pytest.MonkeyPatch) -> None:
     dev = tmp_path / "cpu_dma_latency"
