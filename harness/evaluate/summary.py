@@ -55,8 +55,8 @@ class RunSummary(BaseModel):
     measured one is sampling_interval_s); t0_ns/t0_source: the origin of run time for the
     tracking metrics. scenario: the resolved scenario (every auto value written out). processes:
     spawned nodes' pid and exit code (−N: killed by signal N); external nodes' pid from their
-    NodeStats; each node's scheduling (``scheduling``: policy, priority, mlocked, why less than
-    asked) from its NodeStats. node_counters: each node's last NodeStats counters (cumulative since the node
+    NodeStats; each node's scheduling (``scheduling``: policy, priority, mlocked, the CPU latency limit it
+    held, why less than asked) from its NodeStats. node_counters: each node's last NodeStats counters (cumulative since the node
     started: they include what happened outside the run window, unlike watchdog_trips).
     messages: per-stream accounting over the run window (``harness.evaluate.accounting``).
     watchdog_trips: plant watchdog trips inside the run window. rejections: stream → reason →
