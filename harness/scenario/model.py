@@ -128,13 +128,15 @@ class TransportSection(ValidatedModel):
         "receive thread when the node is idle (no thread wake-up; node code still runs one piece at a time), else "
         "queued; queue — always through the node's executor thread. The recorder and link nodes always queue")
     realtime_priority: int = Field(
-        50, strict=True, description="SCHED_FIFO priority of the plant, controller and bridge processes (1..99; with mlockall), "
+        50, strict=True,
+        description="SCHED_FIFO priority of the plant, controller and bridge processes (1..99; with mlockall), "
         "where the kernel permits it (else they run as they are and summary.json processes.<node>.scheduling says "
         "why); 0 = off. The orchestrator and the recorder never run at a real-time priority")
     cpu_latency_us: int | None = Field(
-        None, ge=0, le=2_000_000_000, strict=True, description="a CPU wake-up latency limit (µs) the plant, controller and bridge "
-        "processes hold while they run (PM QoS /dev/cpu_dma_latency, as cyclictest holds one; root only, else "
-        "summary.json processes.<node>.scheduling says why): 0 keeps idle CPUs polling instead of halting, so a "
+        None, ge=0, le=2_000_000_000, strict=True,
+        description="a CPU wake-up latency limit (µs) the plant, controller and bridge processes hold while they "
+        "run (PM QoS /dev/cpu_dma_latency, as cyclictest holds one; root only, else summary.json "
+        "processes.<node>.scheduling says why): 0 keeps idle CPUs polling instead of halting, so a "
         "message wakes its receiver without the wake-up of a halted CPU (README Benchmarks: the Zenoh round trip and "
         "the command path it shortens). The whole machine's idle CPUs spin while a run holds it; None = off")
     security: Literal["off", "acl", "tls"] = Field(

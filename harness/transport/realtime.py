@@ -104,8 +104,8 @@ class CpuLatencyRequest:
     ``open()`` writes ``limit_us`` to ``path`` (default ``CPU_LATENCY_DEVICE``), reads the machine's
     target back (it must not exceed the limit) and keeps the file open; it returns None when the limit
     is held, else why not (never raises: a missing device, EACCES without root, a kernel that ignores
-    the write), and keeps that answer in ``why``. ``close()`` gives the limit up (idempotent; the kernel also drops it when the process
-    ends). A context manager."""
+    the write), and keeps that answer in ``why``. ``close()`` gives the limit up (idempotent; the
+    kernel also drops it when the process ends). A context manager."""
 
     def __init__(self, limit_us: int, path: str | None = None) -> None:
         if isinstance(limit_us, bool) or not isinstance(limit_us, int) or not 0 <= limit_us <= MAX_CPU_LATENCY_US:
