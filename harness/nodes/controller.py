@@ -239,8 +239,8 @@ class ControllerNode(NodeBase):
             if t is not None:
                 t.cancel()
         if self._ahead is not None:  # never released: as if never run
-            self._ahead.undo()
-            self.used_seq, self._ahead = self._ahead.used_seq, None
+            self._take_back(self._ahead)
+            self._ahead = None
         m = self.latest
         if m is None or self.t_start is None:
             return
@@ -335,8 +335,7 @@ class ControllerNode(NodeBase):
         ahead, self._ahead = self._ahead, None
         stale = t_wake - (m.t_sample_ns + self.clock_offset_ns) > self.max_age_ns
         if ahead is not None and (ahead.run.m is not m or stale):  # not this sample's: as if never run
-            ahead.undo()
-            self.used_seq = ahead.used_seq
+            self._take_back(ahead)
             counters.count(Counter.PRECOMPUTE_UNDONE)
             ahead = None
         if stale:
@@ -373,6 +372,11 @@ class ControllerNode(NodeBase):
         run = _LawRun(m, values if finite else None, self.law.telemetry, ref, compute_ns, c0)
         self._law_run_ns = self.now() - t_begin
         return run
+
+    def _take_back(self, ahead: _Ahead) -> None:
+        """The law run ahead as if never run: the law's step undone, its measurement unused again."""
+        ahead.undo()
+        self.used_seq = ahead.used_seq
 
     def _release(self, t_wake: int, run: _LawRun) -> None:
         """Sample t_wake's output: the command of ``run`` and its telemetry."""
