@@ -26,7 +26,9 @@ TransportError instead of hanging.
   collector), h = 10 ms (sensing at the default 200 Hz) and h = 1 ms (sensing at 1 kHz): the loop
   latency (sensor sample → torque applied at the plant, from CommandApplied timestamps), its two
   parts (age of the measurement at the controller's sample instant; command path controller →
-  plant) and the controller's deadline misses; ``stages_us``: the loop cut at the nodes' stage times
+  plant) and the controller's deadline misses; ``cpu_busy_fraction`` / ``cpu_use``: how busy the
+  machine's CPUs were over the run window and each node's use in CPUs (summary.json
+  ``host.cpu_busy_fraction``, ``stalls.cpu_use``); ``stages_us``: the loop cut at the nodes' stage times
   (p50/p99 per stage, in loop order: sensor publish, sensor transport, controller wake-up, decode,
   sample wait, law, command build/encode/put, command transport, plant wake-up, integrate, apply;
   ``harness.evaluate.timing.LOOP_STAGES``). ``loop_latency_100hz_recorder`` is the same 100 Hz
@@ -433,7 +435,10 @@ def loop_latency(h_s: float, duration_s: float, tmp: Path, sensing_rate_hz: floa
                            "verdict": summary.verdict, "reasons": summary.reasons, "h_s": h_s, "duration_s": duration_s,
                            "sensing_rate_hz": sensing_rate_hz, "recorder": record, "sampling": sampling,
                            "delivery": delivery, "cpu_latency_us": _latency_held(summary),
-                           "bus": summary.can.bus if summary.can is not None else None}
+                           "bus": summary.can.bus if summary.can is not None else None,
+                           # how busy the CPUs were over the run window, and what each node's process used (CPUs)
+                           "cpu_busy_fraction": summary.host.cpu_busy_fraction if summary.host is not None else None,
+                           "cpu_use": dict(summary.stalls.cpu_use) if summary.stalls is not None else {}}
     for name_, p in (("sampling_interval", summary.sampling_interval_s), ("measurement_age", summary.measurement_age_s),
                      ("command_path", summary.command_path_s)):
         if p is not None:

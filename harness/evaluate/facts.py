@@ -32,7 +32,7 @@ class RunFacts:
     wall_time_s: float | None = None
     host: HostInfo | None = None
 
-    def run_end(self, load_average_end: list[float] | None = None) -> RunEnd:
+    def run_end(self) -> RunEnd:
         """The ``run_end`` event payload carrying these facts."""
         reason = ("not_started" if self.t_start_ns is None else "interrupted" if self.interrupted
                   else "failure" if self.failures else "completed")
@@ -40,7 +40,8 @@ class RunFacts:
                       interrupt_signal=self.interrupt_signal, failures=list(self.failures),
                       processes=dict(self.processes), theory=None if self.theory is None else dict(self.theory),
                       theory_reason=self.theory_reason, wall_time_s=self.wall_time_s,
-                      load_average_end=load_average_end)
+                      load_average_end=None if self.host is None else self.host.load_average_end,
+                      cpu_busy_fraction=None if self.host is None else self.host.cpu_busy_fraction)
 
 
 @dataclass(frozen=True)
@@ -75,8 +76,10 @@ def record_from_events(data: RunData) -> RunRecord:
     scenario = scenario_from_dict(dict(info.scenario))
     plan = RunPlan.model_validate(info.plan) if info.plan else standard_plan(scenario.rig)
     host = info.host
-    if end is not None and end.load_average_end is not None:
-        host = host.model_copy(update={"load_average_end": end.load_average_end})
+    if end is not None:
+        host = host.model_copy(update={k: v for k, v in (("load_average_end", end.load_average_end),
+                                                         ("cpu_busy_fraction", end.cpu_busy_fraction))
+                                       if v is not None})
     if end is None:  # the run did not end cleanly (the recorder was killed?): what the events say
         facts = RunFacts(run_id=info.run_id, t_start_ns=start_time(data), t_stop_ns=None,
                          failures=[m.detail for m in data.of_type(Event)

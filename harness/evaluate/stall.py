@@ -21,7 +21,13 @@ or on the fallback anchor), or — for the last heartbeat's blind
 spot — when its longest gap is beyond what lost messages explain (plant: longer than
 ``transport.max_catch_up_s``; controller and command path: more than three periods: a message
 lost in transit only leaves a gap of two). ``cause`` names every stalled one, e.g. "plant loop
-stalled 162 ms: catch_up_overruns=1, dropped 112 ms, 31 sensing instants missed".
+stalled 162 ms: catch_up_overruns=1, dropped 112 ms, 31 sensing instants missed", then how busy the
+machine's CPUs were over the run window (``cpu_busy_fraction``, from /proc/stat by the orchestrator)
+with each node's share (``cpu_use``, CPUs, from its counter ``cpu_us``), and the load average at
+the end. The load average alone misleads here: CPUs that real-time nodes keep busy can leave it
+well under the number of CPUs. And where real-time tasks keep a CPU busy, Linux still gives that
+CPU's ordinary tasks (the recorder, the orchestrator) a stretch of it (RT throttling, or the fair
+server of kernels from 6.12: by default 50 ms in each second), and the real-time ones wait meanwhile.
 """
 
 from __future__ import annotations
@@ -55,6 +61,8 @@ class StallReport(BaseModel):
     applied_max_gap_s: float | None
     load_average_end: list[float] | None = None
     cpus: int | None = None
+    cpu_busy_fraction: float | None = None
+    cpu_use: dict[str, float] = {}
     plant_stalled: bool
     controller_stalled: bool
     commands_stalled: bool
@@ -66,21 +74,49 @@ def _max_gap_s(times_ns: Sequence[int]) -> float | None:
     return float(np.max(np.diff(t))) / 1e9 if t.size >= 2 else None
 
 
+def _window_end(data: RunData, t_stop_ns: int | None) -> dict[str, NodeStats]:
+    """Per node, its last NodeStats sampled by t_stop_ns."""
+    out: dict[str, NodeStats] = {}
+    for m in data.of_type(NodeStats):
+        end = out.get(m.node)
+        if in_window(m.t_sample_ns, None, t_stop_ns) and (end is None or (m.t_sample_ns, m.seq) >= (end.t_sample_ns, end.seq)):
+            out[m.node] = m
+    return out
+
+
 def window_counters(data: RunData, node: str, t_start_ns: int | None, t_stop_ns: int | None) -> dict[str, int]:
     """A node's counters gained inside the run window: its last NodeStats sampled by t_stop_ns
     minus its baseline at t_start_ns (its start snapshot; zero counters when none)."""
     if t_start_ns is None:
         return {}
     base = data.baseline_stats(t_start_ns).get(node)
-    end: NodeStats | None = None
-    for m in data.of_type(NodeStats):
-        if m.node == node and in_window(m.t_sample_ns, None, t_stop_ns) and \
-                (end is None or (m.t_sample_ns, m.seq) >= (end.t_sample_ns, end.seq)):
-            end = m
+    end = _window_end(data, t_stop_ns).get(node)
     if end is None:
         return {}
     b = base.counters if base is not None else {}
     return {k: max(0, int(v) - int(b.get(k, 0))) for k, v in end.counters.items()}
+
+
+def cpu_use(data: RunData, t_start_ns: int | None, t_stop_ns: int | None) -> dict[str, float]:
+    """Each node's CPU use over the run window, in CPUs (1.0: one CPU the whole time): the gain of its
+    counter ``cpu_us`` (its process's CPU time, every thread of it) from its start snapshot to its
+    last NodeStats sampled by t_stop_ns, over the time between the two. Left out: a node without the
+    counter (lockstep, where the nodes share one process) or without a start snapshot, and one whose
+    two NodeStats span less than half the window (a node the loop left without CPU — the recorder
+    under a 1 kHz loop on two CPUs — took its start late and sent no heartbeat until the stop: its
+    share over the moment it did run would say nothing of the window)."""
+    if t_start_ns is None or t_stop_ns is None:
+        return {}
+    ends = _window_end(data, t_stop_ns)
+    out = {}
+    for node, base in sorted(data.baseline_stats(t_start_ns).items()):
+        end = ends.get(node)
+        if not base.start or end is None or Counter.CPU_US not in end.counters or \
+                end.t_sample_ns - base.t_sample_ns < (t_stop_ns - t_start_ns) / 2:
+            continue
+        cpu_ns = 1000 * max(0, end.counters[Counter.CPU_US] - base.counters.get(Counter.CPU_US, 0))
+        out[node] = round(cpu_ns / (end.t_sample_ns - base.t_sample_ns), 3)
+    return out
 
 
 def stall_report(data: RunData, scenario: Scenario, t_start_ns: int | None, t_stop_ns: int | None,
@@ -124,13 +160,19 @@ def stall_report(data: RunData, scenario: Scenario, t_start_ns: int | None, t_st
                      "on time: the command path (transport) stalled")
     load = host.load_average_end if host is not None else None
     cpus = host.cpus if host is not None else None
+    busy = host.cpu_busy_fraction if host is not None else None
+    use = cpu_use(data, t_start_ns, t_stop_ns)
+    if parts and busy is not None:
+        parts.append(f"CPUs {busy * 100:.0f} % busy over the run ({cpus or '?'} CPU(s))" + (
+            ": the nodes used " + ", ".join(f"{n} {v:.2f}" for n, v in use.items()) + " CPU" if use else ""))
     if parts and load:
         parts.append(f"load average {load[0]:.2f} on {cpus or '?'} CPU(s) at the end of the run")
     return StallReport(
         plant_max_gap_s=p_gap, plant_period_s=period, catch_up_overruns=cu, dropped_ns=dropped, overruns=over,
         controller_max_gap_s=c_gap, controller_period_s=h, deadline_misses=dm, skipped_samples=sk,
         grid_late_start=late, anchor_fallback=fallback,
-        applied_max_gap_s=a_gap, load_average_end=load, cpus=cpus, plant_stalled=plant_stalled,
+        applied_max_gap_s=a_gap, load_average_end=load, cpus=cpus, cpu_busy_fraction=busy, cpu_use=use,
+        plant_stalled=plant_stalled,
         controller_stalled=ctrl_stalled, commands_stalled=cmd_stalled, cause="; ".join(parts) or None)
 
 

@@ -62,7 +62,10 @@ class NodeContext:
     run_dir: the run directory (where the recorder writes ``run.mcap``; None without one, e.g. lockstep);
     scheduling: what the process got from ``harness.transport.realtime`` (None: not asked, e.g. lockstep),
     reported in every NodeStats and in the ready event; gc: the garbage collector's watch of a node that
-    owns its process (None otherwise): frozen at readiness, its counts since start in every NodeStats.
+    owns its process (None otherwise): frozen at readiness, its counts since start in every NodeStats;
+    cpu_time_ns: the CPU clock of the process of a node that owns it (``time.process_time_ns``: every
+    thread of it; None otherwise: in lockstep the process is every node's), read into counter ``cpu_us``
+    (µs since start) by every NodeStats — what the node cost, beside the machine's CPUs.
     """
 
     scenario: Scenario
@@ -76,6 +79,7 @@ class NodeContext:
     run_dir: Path | None = None
     scheduling: Scheduling | None = None
     gc: GcPauses | None = None
+    cpu_time_ns: Callable[[], int] | None = None
 
 
 class NodeBase:
@@ -116,6 +120,7 @@ class NodeBase:
         self._shut = False
         self.last_put_ns: tuple[int, int] = (0, 0)
         self._budget: CpuBudget | None = None
+        self._cpu0_ns: int | None = None  # the process's CPU clock at the start snapshot (NodeContext.cpu_time_ns)
 
     # ================================================================ ports
     def now(self) -> int:
@@ -189,6 +194,12 @@ class NodeBase:
             self.counters.set(Counter.GC_FULL_COLLECTIONS, gc_watch.full)
             self.counters.set(Counter.GC_PAUSES_OVER_1MS, gc_watch.over_1ms)
             self.counters.set(Counter.GC_MAX_PAUSE_US, gc_watch.max_pause_ns // 1000)
+        cpu_time = self.ctx.cpu_time_ns
+        if cpu_time is not None and self.t0_ns is not None:  # from the start snapshot on (0 in it)
+            cpu_ns = cpu_time()
+            if start or self._cpu0_ns is None:
+                self._cpu0_ns = cpu_ns
+            self.counters.set(Counter.CPU_US, (cpu_ns - self._cpu0_ns) // 1000)
         msg = self.counters.snapshot(self.name, self.next_seq(self._stats_stream), self.now(), self.ctx.pid, final,
                                      start, self.ctx.scheduling)
         self.put(self._stats_stream, msg, Qos.RELIABLE if final else Qos.LIFECYCLE)

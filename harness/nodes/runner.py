@@ -18,7 +18,8 @@ limit (``harness.transport.realtime.CpuLatencyRequest``) until they stop; summar
 Garbage collection: a node that owns its process (main thread, signals handled) watches the
 collector's pauses and freezes its heap when it announces readiness
 (``harness.transport.realtime.GcPauses``): NodeStats counters ``gc_full_collections``,
-``gc_pauses_over_1ms``, ``gc_max_pause_us``, counted from the start.
+``gc_pauses_over_1ms``, ``gc_max_pause_us``, counted from the start; and it reads its process's CPU
+time into counter ``cpu_us`` (µs since start: what the node cost, every thread of it).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ import logging
 import os
 import sys
 import threading
+import time
 from pathlib import Path
 
 from harness.nodes.base import NodeBase, NodeContext
@@ -121,7 +123,7 @@ def _run_node(cls: type[NodeBase], scenario: Scenario, zargs: ZenohArgs, plan: R
     executor = RealtimeExecutor(inline=cls.realtime and scenario.transport.delivery == "inline")
     ctx = NodeContext(scenario=scenario, plan=plan, name=node_name, transport=transport, executor=executor,
                       run_id=run_id, pid=os.getpid(), log=log, run_dir=None if run_dir is None else Path(run_dir),
-                      scheduling=scheduling, gc=gc_watch)
+                      scheduling=scheduling, gc=gc_watch, cpu_time_ns=time.process_time_ns if own_process else None)
     with gc_watch if gc_watch is not None else contextlib.nullcontext():  # watching until the node is done
         try:
             node = cls(ctx)

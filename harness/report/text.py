@@ -234,9 +234,14 @@ def summary_table(s: RunSummary) -> str:
     if s.rejections:
         notes += _wrapped("  rejected: ", "; ".join(f"{t}: " + ", ".join(f"{r} {n}" for r, n in rs.items())
                                                     for t, rs in s.rejections.items()))
-    procs = table(["process", "pid", "exit code", "scheduling"],
-                  [[n, "external" if p.external else p.pid, p.exit_code, _scheduling_cell(p.scheduling)]
+    use = s.stalls.cpu_use if s.stalls is not None else {}
+    procs = table(["process", "pid", "exit code", "scheduling", "CPU"],
+                  [[n, "external" if p.external else p.pid, p.exit_code, _scheduling_cell(p.scheduling), _cpu_cell(use.get(n))]
                    for n, p in s.processes.items()])
+    busy = s.host.cpu_busy_fraction if s.host is not None else None
+    if busy is not None:
+        notes += _wrapped("  CPU: ", f"the machine's {s.host.cpus or '?'} CPU(s) were {busy * 100:.0f} % busy over the run "
+                                     "window; a node's CPU is what its process used over it (1.00: one CPU the whole time)")
     for n, p in s.processes.items():
         if p.scheduling is not None and p.scheduling.reason is not None and p.scheduling.requested_priority > 0:
             notes += _wrapped(f"  {n}: ", f"asked for SCHED_FIFO {p.scheduling.requested_priority}: "
@@ -502,6 +507,10 @@ def format_bench(res: dict[str, Any]) -> str:
     keys = [k for k in TEXT_COLUMNS if k in present]  # the rest is in --json
     head = ", ".join(f"{k}={v}" for k, v in res.items() if k not in ("rows", "notes") and not isinstance(v, (list, dict)))
     return head + "\n" + table(["name", *keys], [[r["name"], *(r.get(k) for k in keys)] for r in rows])
+
+
+def _cpu_cell(cpus: float | None) -> str:
+    return "-" if cpus is None else f"{cpus:.2f}"
 
 
 def _scheduling_cell(sched: Scheduling | None) -> str:

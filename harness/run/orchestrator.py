@@ -58,7 +58,7 @@ from harness.evaluate.safety import DivergenceWatch
 from harness.evaluate.summary import RunSummary, summarize
 from harness.run.collector import Collector
 from harness.run.contention import CpuBurn, start_burners
-from harness.run.host import host_info, load_average
+from harness.run.host import CpuTimes, busy_fraction, cpu_times, host_info, load_average
 from harness.run.can_plan import can_line, with_can_defaults
 from harness.run.plan import build_plan
 from harness.run.processes import DEFAULT_GRACE_S, ManagedProcess, launcher_argv, log_tail, stop_processes
@@ -188,6 +188,8 @@ class Orchestrator:
         self.failed_nodes: set[str] = set()
         self.t_start_ns: int | None = None
         self.t_stop_ns: int | None = None
+        self._cpu_start: CpuTimes | None = None  # the machine's idle time at start and stop (host.cpu_times)
+        self._cpu_stop: CpuTimes | None = None
         self.signal: str | None = None
         self._seq = 0
         self.theory: TheoryJob | None = None
@@ -394,6 +396,7 @@ class Orchestrator:
 
     def start(self) -> None:
         self.t_start_ns = self._event(EventKind.START, f"run_id={self.run_id} duration_s={self.scenario.duration_s:g}")
+        self._cpu_start = cpu_times()
         self.watch.start(self.t_start_ns)
         if self.live.t0_ns is None:
             self.live.t0_ns = self.t_start_ns
@@ -408,6 +411,7 @@ class Orchestrator:
             now = time.monotonic_ns()
             if self.failures or self.stop_flag.is_set() or now >= end_ns:
                 self.t_stop_ns = now  # when supervision ended the window
+                self._cpu_stop = cpu_times()
                 break
             self.printer.update(self.live.line((now - self.t_start_ns) / 1e9, duration,
                                                sum(self.collector.undecodable.values()), "run"))
@@ -426,6 +430,7 @@ class Orchestrator:
         self._event(EventKind.STOP, cause)
         if self.t_stop_ns is None:
             self.t_stop_ns = time.monotonic_ns()
+            self._cpu_stop = cpu_times()
         self.stop_nodes()
 
     def stop_nodes(self) -> None:
@@ -463,7 +468,9 @@ class Orchestrator:
                         theory_reason=("not computed (theory off)" if theory is None else
                                        None if theory.result is not None else theory.reason),
                         wall_time_s=time.monotonic() - wall0,
-                        host=self.host.model_copy(update={"load_average_end": load_average()}))
+                        host=self.host.model_copy(update={"load_average_end": load_average(),
+                                                          "cpu_busy_fraction": busy_fraction(self._cpu_start,
+                                                                                             self._cpu_stop)}))
 
     def judge(self, wall0: float) -> RunSummary:
         """Wait for the theory (saying so), publish ``run_end``, summarize, write summary.json."""
@@ -497,7 +504,7 @@ class Orchestrator:
         assert col is not None
         facts = self.facts(wall0)
         seq = self._seq
-        self._event(EventKind.RUN_END, end=facts.run_end(facts.host.load_average_end if facts.host else None))
+        self._event(EventKind.RUN_END, end=facts.run_end())
         deadline = time.monotonic() + 1.0
         while time.monotonic() < deadline:
             col.drain()

@@ -106,6 +106,7 @@ class Counter(StrEnum):
     GC_FULL_COLLECTIONS = "gc_full_collections"
     GC_PAUSES_OVER_1MS = "gc_pauses_over_1ms"
     GC_MAX_PAUSE_US = "gc_max_pause_us"
+    CPU_US = "cpu_us"  # the process's CPU time (every thread of it), µs since start: NodeContext.cpu_time_ns
     # recorder
     RECORDED = "recorded"  # messages written to the recording (every channel, the recorder's own included)
     RECORDER_FLUSHED = "recorder_flushed"  # messages on disk at the last flush (what survives a SIGKILL)

@@ -308,13 +308,17 @@ class ProcessInfo(BaseModel):
 
 
 class HostInfo(BaseModel):
-    """The machine a run ran on (recorded at start; load average again at the end)."""
+    """The machine a run ran on (recorded at start; load average again at the end, and how busy its
+    CPUs were over the run window: ``cpu_busy_fraction``, all CPUs together, 1.0 = every CPU busy the
+    whole time; None where /proc/stat cannot be read — unlike the load average, it shows CPUs that
+    real-time processes kept busy)."""
 
     model_config = ConfigDict(frozen=True)
     hostname: str
     cpus: int | None = None
     load_average_start: list[float] | None = None
     load_average_end: list[float] | None = None
+    cpu_busy_fraction: float | None = Field(None, ge=0.0, le=1.0)
     python: str
     platform: str
     packages: dict[str, str] = Field(default_factory=dict, description="distribution -> version")
@@ -346,6 +350,7 @@ class RunEnd(BaseModel):
     theory_reason: str | None = None
     wall_time_s: float | None = None
     load_average_end: list[float] | None = None
+    cpu_busy_fraction: float | None = Field(None, ge=0.0, le=1.0, description="HostInfo.cpu_busy_fraction")
 
 
 class ClockProbe(Header):

@@ -18,7 +18,7 @@ from harness.report.text import summary_table
 from harness.scenario import Scenario
 from harness.scenario.build import build_reference
 from harness.wire import CommandApplied, Event, NodeStats, PlantTruth, TorqueCommand
-from harness.wire.messages import ProcessInfo
+from harness.wire.messages import HostInfo, ProcessInfo
 from harness.wire.plan import standard_plan
 
 MS = 1_000_000
@@ -244,6 +244,7 @@ def test_a_load_caused_failure_names_the_stall() -> None:
     assert s.verdict == "fail"
     wd = [r for r in s.reasons if "watchdog tripped 1 time(s)" in r]
     assert wd and "cause: plant loop stalled 165 ms" in wd[0] and "catch_up_overruns=1, dropped 112 ms" in wd[0], s.reasons
+    assert "busy" not in wd[0] and s.stalls is not None and s.stalls.cpu_use == {}  # nothing said how busy the CPUs were
     assert any(r.startswith("the plant skipped 112 ms of physics time (dropped_ns = 112000000") for r in s.reasons)
     assert s.stalls is not None and s.stalls.plant_stalled and not s.stalls.controller_stalled
     # dropped time as a warning: still not silent
@@ -253,6 +254,44 @@ def test_a_load_caused_failure_names_the_stall() -> None:
     assert s2.verdict == "pass" and s2.reasons == []
     assert len(s2.warnings) == 1 and "skipped 112 ms" in s2.warnings[0] and "fail_on_dropped_time = false" in s2.warnings[0]
     assert "warning: the plant skipped 112 ms" in summary_table(s2)
+
+
+def test_a_stall_says_how_busy_the_cpus_were_and_what_each_node_used() -> None:
+    """Machine busy 97 % over the window (the orchestrator's /proc/stat readings); the plant's process
+    used 0.75 CPU-s in the 4 s between its start snapshot and its last NodeStats in the window (the
+    final one, at 7 s, is after the stop: not used), the controller 1.2 CPU-s in 3 s; a node whose
+    NodeStats carry no cpu_us (lockstep) is left out, and one whose NodeStats span under half the window."""
+    sc = Scenario(duration_s=6.0, rig="unit")
+    msgs = stalled_run(sc)
+    msgs = [m for m in msgs if not m[0].startswith("stats/")]
+    msgs += [("stats/plant", stats(0, T0, start=True, cpu_us=0)),
+             ("stats/plant", stats(1, T0 + 4 * S, catch_up_overruns=1, dropped_ns=112 * MS, overruns=31, watchdog_trips=1,
+                                   cpu_us=750_000)),
+             ("stats/plant", stats(2, T0 + 7 * S, final=True, catch_up_overruns=1, dropped_ns=112 * MS, overruns=31,
+                                   watchdog_trips=1, cpu_us=2_000_000)),
+             ("stats/controller", NodeStats(seq=0, t_sample_ns=T0 + S, t_pub_ns=T0 + S, node="controller", start=True,
+                                            counters={"cpu_us": 100_000})),
+             ("stats/controller", NodeStats(seq=1, t_sample_ns=T0 + 4 * S, t_pub_ns=T0 + 4 * S, node="controller",
+                                            counters={"cpu_us": 1_300_000})),
+             ("stats/bridge", NodeStats(seq=0, t_sample_ns=T0, t_pub_ns=T0, node="bridge", start=True)),
+             ("stats/bridge", NodeStats(seq=1, t_sample_ns=T0 + 4 * S, t_pub_ns=T0 + 4 * S, node="bridge")),
+             # started 5 s late, one heartbeat 0.5 s on: under half the 6 s window, its share says nothing of it
+             ("stats/recorder", NodeStats(seq=0, t_sample_ns=T0 + 5 * S, t_pub_ns=T0 + 5 * S, node="recorder", start=True,
+                                          counters={"cpu_us": 0})),
+             ("stats/recorder", NodeStats(seq=1, t_sample_ns=T0 + 5 * S + 500 * MS, t_pub_ns=T0 + 5 * S + 500 * MS,
+                                          node="recorder", counters={"cpu_us": 450_000}))]
+    host = HostInfo(hostname="h", cpus=2, python="3", platform="p", load_average_end=[0.9, 0.5, 0.2],
+                    cpu_busy_fraction=0.97)
+    s = summarize(data_of(msgs), scenario=sc, plan=standard_plan("unit"), facts=facts(6.0, host=host))
+    assert s.stalls is not None and s.stalls.cpu_use == {"controller": 0.4, "plant": 0.188}
+    assert s.stalls.cpu_busy_fraction == 0.97
+    cause = s.stalls.cause or ""
+    assert "CPUs 97 % busy over the run (2 CPU(s)): the nodes used controller 0.40, plant 0.19 CPU; " \
+           "load average 0.90 on 2 CPU(s)" in cause, cause
+    table = summary_table(s)
+    assert "CPU: the machine's 2 CPU(s) were 97 % busy over the run window" in table
+    row = next(line for line in table.splitlines() if line.startswith("plant ") and "exit code" not in line)
+    assert row.split()[-1] == "0.19", row
 
 
 def test_a_watchdog_trip_without_a_stall_says_so() -> None:
