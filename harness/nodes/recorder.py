@@ -2,7 +2,7 @@
 
 Ports: one subscription on ``hil/<rig>/**`` (not a plan port: it takes everything, FIFO). The
 transport's callback only hands each sample to the executor's queue (``RealtimeExecutor.deliver``,
-bounded at ``MAX_PENDING``); a sample pushed out of a full queue is counted
+bounded at ``RECORDER_MAX_PENDING``); a sample pushed out of a full queue is counted
 (``recorder_dropped`` in the recorder's NodeStats counters, ``rejected['**']['overflow']``, and
 the ``tarc_hil.recorder`` metadata record at the end): nothing is lost silently.
 
@@ -122,8 +122,16 @@ def can_frame_fields(payload: bytes) -> dict[str, Any]:
     return out
 
 
+RECORDER_MAX_PENDING = 200_000
+"""The recorder's queue bound, 20 times a node's: a recorder that the real-time loop leaves without CPU
+(the loop's nodes at SCHED_FIFO keep every CPU busy, as a 1 kHz run over CAN on two CPUs does) holds
+what arrives until the loop stops and it catches up, rather than losing it. About 20 s of every
+stream of a 1 kHz run (~10 000 messages/s), ~600 bytes each queued: ~120 MB at most."""
+
+
 class RecorderNode(NodeBase):
     role = Role.RECORDER
+    max_pending = RECORDER_MAX_PENDING
 
     def on_configure(self) -> None:
         run_dir = self.ctx.run_dir if self.ctx.run_dir is not None else Path.cwd()

@@ -87,12 +87,16 @@ class RealtimeExecutor:
     MAX_SLEEP_S = 1.0
     MAX_PENDING = 10_000
     """Samples queued beyond this (a flood faster than the node drains) push out the oldest, counted
-    per handler in ``overflowed``."""
+    per handler in ``overflowed``; ``max_pending`` sets it per executor."""
 
     simulated = False
 
-    def __init__(self, clock: Clock | None = None, inline: bool = False) -> None:
+    def __init__(self, clock: Clock | None = None, inline: bool = False, max_pending: int | None = None) -> None:
         self.clock: Clock = clock if clock is not None else MonotonicClock()
+        if max_pending is not None:
+            if isinstance(max_pending, bool) or not isinstance(max_pending, int) or max_pending < 1:
+                raise ValueError(f"max_pending = {max_pending!r}: must be an integer >= 1")
+            self.MAX_PENDING = max_pending
         self.inline = bool(inline)
         self.inline_deliveries = 0
         """Samples handed over on the transport's thread (``inline``), since construction."""

@@ -52,6 +52,22 @@ def test_realtime_deliveries_from_another_thread_are_batched_per_handler() -> No
     assert got == [str(i).encode() for i in range(100)]  # every sample, in order
 
 
+def test_the_queue_bound_is_set_per_executor_and_the_recorders_is_far_larger() -> None:
+    from harness.nodes.recorder import RECORDER_MAX_PENDING, RecorderNode
+
+    ex = RealtimeExecutor(max_pending=3)
+    seen: list[bytes] = []
+    for i in range(5):
+        ex.deliver(lambda samples: seen.extend(s.payload for s in samples), Sample("k", bytes([i]), i))
+    assert sum(ex._overflow.values()) == 2 and RealtimeExecutor().MAX_PENDING == RealtimeExecutor.MAX_PENDING
+    ex.close()
+    for bad in (0, -1, 2.5, True, "10"):
+        with pytest.raises(ValueError, match="max_pending"):
+            RealtimeExecutor(max_pending=bad)  # type: ignore[arg-type]
+    # a recorder starved of CPU by the real-time loop holds ~20 s of a 1 kHz run instead of losing it
+    assert RecorderNode.max_pending == RECORDER_MAX_PENDING >= 20 * RealtimeExecutor.MAX_PENDING
+
+
 def test_realtime_queue_is_bounded_and_counts_overflow_per_handler() -> None:
     ex = RealtimeExecutor()
     ex.MAX_PENDING = 5
