@@ -9,6 +9,7 @@ import time
 from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
+from typing import Mapping
 
 from harness.wire.messages import HostInfo
 
@@ -22,49 +23,57 @@ def load_average() -> list[float] | None:
         return None
 
 
-PROC_STAT = Path("/proc/stat")
+PROC = Path("/proc")
 
 
 @dataclass(frozen=True)
 class CpuTimes:
-    """A reading of the machine's idle time: idle_s, every CPU's idle and iowait time together (s,
-    from /proc/stat), at t_ns (CLOCK_MONOTONIC), of ``cpus`` CPUs (its ``cpuN`` lines)."""
+    """A reading of what every task of the machine has run: runtime_ns, thread id -> CPU time so far
+    (ns, ``/proc/<pid>/task/<tid>/schedstat``), at t_ns (CLOCK_MONOTONIC), on ``cpus`` CPUs."""
 
-    idle_s: float
+    runtime_ns: Mapping[int, int]
     t_ns: int
     cpus: int
 
 
-def cpu_times(path: Path = PROC_STAT) -> CpuTimes | None:
-    """The machine's idle time now (None where /proc/stat cannot be read or does not parse).
+def cpu_times(proc: Path = PROC) -> CpuTimes | None:
+    """Every task's CPU time now (None where no task's schedstat can be read).
 
-    Idle time only: the kernel measures it at each entry to and exit from idle, whereas its user and
-    system times are samples taken at the clock tick, which a loop woken in step with the tick (a
-    1 kHz timer) can fall between or on every time (a loop woken every 5 ms showed them well over its
-    process's own CPU time here). Busy is then what the idle time leaves of the wall time
-    (``busy_fraction``)."""
+    The scheduler's own count, in ns, of every thread (kernel threads included). Not /proc/stat: its
+    user and system times are samples taken at the clock tick, and so is its idle time while a CPU
+    idles with the tick running (a CPU latency limit, or idle stretches shorter than a tick) — a
+    loop woken in step with the tick is missed or counted every time: beside the nodes' own CPU
+    times it read both low and high here. A task that started in between counts whole; one that ended
+    in between is missed (busy_fraction)."""
+    runtime: dict[int, int] = {}
     try:
-        with path.open("rb") as f:
-            lines = f.read().split(b"\n")
-        t_ns = time.monotonic_ns()
-        fields = lines[0].split()
-        if fields[:1] != [b"cpu"] or len(fields) < 6:
-            return None
-        idle_ticks = int(fields[4]) + int(fields[5])
-    except (OSError, ValueError):
+        pids = [d for d in os.listdir(proc) if d.isdigit()]
+    except OSError:
         return None
-    cpus = sum(1 for line in lines[1:] if line.startswith(b"cpu"))
-    return CpuTimes(idle_s=idle_ticks / os.sysconf("SC_CLK_TCK"), t_ns=t_ns, cpus=cpus) if cpus else None
+    for pid in pids:
+        try:
+            tids = os.listdir(proc / pid / "task")
+        except OSError:  # exited meanwhile
+            continue
+        for tid in tids:
+            try:
+                with open(proc / pid / "task" / tid / "schedstat", "rb") as f:
+                    runtime[int(tid)] = int(f.read().split()[0])
+            except (OSError, ValueError, IndexError):
+                continue
+    t_ns = time.monotonic_ns()
+    return CpuTimes(runtime_ns=runtime, t_ns=t_ns, cpus=os.cpu_count() or 1) if runtime else None
 
 
 def busy_fraction(start: CpuTimes | None, end: CpuTimes | None) -> float | None:
-    """The share of the machine's CPU time that was busy between two ``cpu_times`` readings: 1 − idle
-    time / (wall time × CPUs), in 0..1 (None when either reading is missing, the CPUs changed or no
-    time passed between them)."""
-    if start is None or end is None or end.cpus != start.cpus or end.t_ns <= start.t_ns:
+    """The share of the machine's CPU time that its tasks ran between two ``cpu_times`` readings:
+    their CPU time gained (a task new at the end: all of it) over wall time × CPUs, in 0..1 (None
+    when either reading is missing or no time passed between them)."""
+    if start is None or end is None or end.t_ns <= start.t_ns:
         return None
-    wall_s = (end.t_ns - start.t_ns) / 1e9 * end.cpus
-    return round(min(1.0, max(0.0, 1.0 - (end.idle_s - start.idle_s) / wall_s)), 4)
+    before = start.runtime_ns
+    ran_ns = sum(max(0, ns - before.get(tid, 0)) for tid, ns in end.runtime_ns.items())
+    return round(min(1.0, ran_ns / ((end.t_ns - start.t_ns) * end.cpus)), 4)
 
 
 def package_versions(names: tuple[str, ...] = PACKAGES) -> dict[str, str]:

@@ -188,7 +188,7 @@ class Orchestrator:
         self.failed_nodes: set[str] = set()
         self.t_start_ns: int | None = None
         self.t_stop_ns: int | None = None
-        self._cpu_start: CpuTimes | None = None  # the machine's idle time at start and stop (host.cpu_times)
+        self._cpu_start: CpuTimes | None = None  # every task's CPU time at start and stop (host.cpu_times)
         self._cpu_stop: CpuTimes | None = None
         self.signal: str | None = None
         self._seq = 0
