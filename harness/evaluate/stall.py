@@ -99,23 +99,24 @@ def window_counters(data: RunData, node: str, t_start_ns: int | None, t_stop_ns:
 
 def cpu_use(data: RunData, t_start_ns: int | None, t_stop_ns: int | None) -> dict[str, float]:
     """Each node's CPU use over the run window, in CPUs (1.0: one CPU the whole time): the gain of its
-    counter ``cpu_us`` (its process's CPU time, every thread of it) from its start snapshot to its
-    last NodeStats sampled by t_stop_ns, over the time between the two. Left out: a node without the
-    counter (lockstep, where the nodes share one process) or without a start snapshot, and one whose
-    two NodeStats span less than half the window (a node the loop left without CPU — the recorder
-    under a 1 kHz loop on two CPUs — took its start late and sent no heartbeat until the stop: its
-    share over the moment it did run would say nothing of the window)."""
+    counter ``cpu_us`` (its process's CPU time, every thread of it, counted from its activation) from
+    its start snapshot to its last NodeStats sampled by t_stop_ns, over the time between the two —
+    or, its start snapshot lost in transit (NodeStats are dropped, never waited for, under
+    congestion), from zero at the start event. Left out: a node without the counter (lockstep, where
+    the nodes share one process), and one whose span is under half the window (a node the loop left
+    without CPU — the recorder under a 1 kHz loop on two CPUs — took its start late and sent no
+    heartbeat until the stop: its share over the moment it did run would say nothing of the window)."""
     if t_start_ns is None or t_stop_ns is None:
         return {}
-    ends = _window_end(data, t_stop_ns)
+    bases = data.baseline_stats(t_start_ns)
     out = {}
-    for node, base in sorted(data.baseline_stats(t_start_ns).items()):
-        end = ends.get(node)
-        if not base.start or end is None or Counter.CPU_US not in end.counters or \
-                end.t_sample_ns - base.t_sample_ns < (t_stop_ns - t_start_ns) / 2:
+    for node, end in sorted(_window_end(data, t_stop_ns).items()):
+        base = bases.get(node)
+        t0_ns, cpu0_us = ((base.t_sample_ns, base.counters.get(Counter.CPU_US, 0)) if base is not None and base.start
+                          else (t_start_ns, 0))
+        if Counter.CPU_US not in end.counters or end.t_sample_ns - t0_ns < (t_stop_ns - t_start_ns) / 2:
             continue
-        cpu_ns = 1000 * max(0, end.counters[Counter.CPU_US] - base.counters.get(Counter.CPU_US, 0))
-        out[node] = round(cpu_ns / (end.t_sample_ns - base.t_sample_ns), 3)
+        out[node] = round(1000 * max(0, end.counters[Counter.CPU_US] - cpu0_us) / (end.t_sample_ns - t0_ns), 3)
     return out
 
 

@@ -260,7 +260,8 @@ def test_a_stall_says_how_busy_the_cpus_were_and_what_each_node_used() -> None:
     """Machine busy 97 % over the window (the orchestrator's /proc/stat readings); the plant's process
     used 0.75 CPU-s in the 4 s between its start snapshot and its last NodeStats in the window (the
     final one, at 7 s, is after the stop: not used), the controller 1.2 CPU-s in 3 s; a node whose
-    NodeStats carry no cpu_us (lockstep) is left out, and one whose NodeStats span under half the window."""
+    NodeStats carry no cpu_us (lockstep) is left out, and one whose NodeStats span under half the window; one
+    whose start snapshot was lost counts from zero at the start event."""
     sc = Scenario(duration_s=6.0, rig="unit")
     msgs = stalled_run(sc)
     msgs = [m for m in msgs if not m[0].startswith("stats/")]
@@ -275,6 +276,9 @@ def test_a_stall_says_how_busy_the_cpus_were_and_what_each_node_used() -> None:
                                             counters={"cpu_us": 1_300_000})),
              ("stats/bridge", NodeStats(seq=0, t_sample_ns=T0, t_pub_ns=T0, node="bridge", start=True)),
              ("stats/bridge", NodeStats(seq=1, t_sample_ns=T0 + 4 * S, t_pub_ns=T0 + 4 * S, node="bridge")),
+             # its start snapshot lost: counted from zero at the start event (T0): 1.5 CPU-s in 5 s
+             ("stats/link", NodeStats(seq=1, t_sample_ns=T0 + 5 * S, t_pub_ns=T0 + 5 * S, node="link",
+                                      counters={"cpu_us": 1_500_000})),
              # started 5 s late, one heartbeat 0.5 s on: under half the 6 s window, its share says nothing of it
              ("stats/recorder", NodeStats(seq=0, t_sample_ns=T0 + 5 * S, t_pub_ns=T0 + 5 * S, node="recorder", start=True,
                                           counters={"cpu_us": 0})),
@@ -283,10 +287,10 @@ def test_a_stall_says_how_busy_the_cpus_were_and_what_each_node_used() -> None:
     host = HostInfo(hostname="h", cpus=2, python="3", platform="p", load_average_end=[0.9, 0.5, 0.2],
                     cpu_busy_fraction=0.97)
     s = summarize(data_of(msgs), scenario=sc, plan=standard_plan("unit"), facts=facts(6.0, host=host))
-    assert s.stalls is not None and s.stalls.cpu_use == {"controller": 0.4, "plant": 0.188}
+    assert s.stalls is not None and s.stalls.cpu_use == {"controller": 0.4, "link": 0.3, "plant": 0.188}
     assert s.stalls.cpu_busy_fraction == 0.97
     cause = s.stalls.cause or ""
-    assert "CPUs 97 % busy over the run (2 CPU(s)): the nodes used controller 0.40, plant 0.19 CPU; " \
+    assert "CPUs 97 % busy over the run (2 CPU(s)): the nodes used controller 0.40, link 0.30, plant 0.19 CPU; " \
            "load average 0.90 on 2 CPU(s)" in cause, cause
     table = summary_table(s)
     assert "CPU: the machine's 2 CPU(s) were 97 % busy over the run window" in table
