@@ -1,8 +1,9 @@
 """The end of a recorded run: let the recorder finish DIR/run.mcap, then build the report from it.
 
 The recorder stops by itself shortly after it recorded the orchestrator's ``run_end`` event
-(``harness.nodes.recorder``); ``finish_recording`` waits for that (``grace_s`` + 1 s), then
-SIGINT, SIGTERM, SIGKILL (``stop_processes``). A recorder that did not exit with code 0, or a
+(``harness.nodes.recorder``); ``finish_recording`` waits for that (``grace_s`` + 1 s — longer while
+the file still grows: a recorder the real-time loop starved writes its backlog after the stop, up
+to ``CATCH_UP_MAX_S``), then SIGINT, SIGTERM, SIGKILL (``stop_processes``). A recorder that did not exit with code 0, or a
 file that does not read back, is an error naming the recorder, its exit code and the file: the
 run fails loudly with it (the summary then comes from the orchestrator's collector). Otherwise
 the summary and the report are built from the file (``harness.report.build.build_report``), the
@@ -23,6 +24,12 @@ from harness.run.processes import ManagedProcess, log_tail, stop_processes
 
 RECORDING_FILE = "run.mcap"
 
+CATCH_UP_MAX_S = 120.0
+"""How long past the usual wait a recorder still writing its file (it grew within the last
+``GROWTH_WINDOW_S``) is left to finish before it is stopped."""
+GROWTH_WINDOW_S = 1.0
+"""A file that grew within this long is still being written (the recorder flushes every 0.5 s)."""
+
 
 @dataclass(frozen=True)
 class RecordingOutcome:
@@ -33,6 +40,13 @@ class RecordingOutcome:
     summary: RunSummary | None
     error: str | None
     report: str | None = None
+
+
+def _size(path: Path) -> int:
+    try:
+        return path.stat().st_size
+    except OSError:
+        return -1
 
 
 def desired_path_of(scenario: Any) -> list[tuple[float, float, float]] | None:
@@ -49,9 +63,19 @@ def finish_recording(proc: ManagedProcess, out_dir: Path, grace_s: float,
     report False: the summary only, from the file all the same (no plots, no HTML; ``tarc-hil report
     DIR/run.mcap`` builds them later, with the same summary)."""
     path = out_dir / RECORDING_FILE
-    deadline = time.monotonic() + grace_s + 1.0
+    now = time.monotonic()
+    deadline, cap = now + grace_s + 1.0, now + grace_s + 1.0 + CATCH_UP_MAX_S
+    size, told = _size(path), False
     while proc.exit_code() is None and time.monotonic() < deadline:
         time.sleep(0.02)
+        grown = _size(path)
+        if grown != size:  # still writing (a backlog after the stop): wait on while it grows, to the cap
+            size = grown
+            now = time.monotonic()
+            if now + GROWTH_WINDOW_S > deadline and not told:
+                say(f"recorder (pid {proc.pid}) still writing {path} (a backlog after the stop): waiting while it grows")
+                told = True
+            deadline = min(cap, max(deadline, now + GROWTH_WINDOW_S))
     if proc.exit_code() is None:
         say(f"recorder (pid {proc.pid}) did not stop after run_end: SIGINT")
         stop_processes([proc], grace_s, first_signal=signal.SIGINT)
