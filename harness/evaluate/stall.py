@@ -94,29 +94,48 @@ def window_counters(data: RunData, node: str, t_start_ns: int | None, t_stop_ns:
     if end is None:
         return {}
     b = base.counters if base is not None else {}
-    return {k: max(0, int(v) - int(b.get(k, 0))) for k, v in end.counters.items()}
+    return {k: min(COUNTER_MAX, max(0, int(v) - int(b.get(k, 0)))) for k, v in end.counters.items()}
 
 
-def cpu_use(data: RunData, t_start_ns: int | None, t_stop_ns: int | None) -> dict[str, float]:
+COUNTER_MAX = 2**63 - 1
+"""Counter gains are clamped to it: NodeStats come from the network, and a bigger integer (the schema
+allows any) would overflow the float arithmetic of the figures here."""
+
+
+def cpu_use(data: RunData, t_start_ns: int | None, t_stop_ns: int | None,
+            cpus: int | None = None) -> dict[str, float]:
     """Each node's CPU use over the run window, in CPUs (1.0: one CPU the whole time): the gain of its
     counter ``cpu_us`` (its process's CPU time, every thread of it, counted from its activation) from
     its start snapshot to its last NodeStats sampled by t_stop_ns, over the time between the two —
     or, its start snapshot lost in transit (NodeStats are dropped, never waited for, under
-    congestion), from zero at the start event. Left out: a node without the counter (lockstep, where
-    the nodes share one process), and one whose span is under half the window (a node the loop left
-    without CPU — the recorder under a 1 kHz loop on two CPUs — took its start late and sent no
-    heartbeat until the stop: its share over the moment it did run would say nothing of the window)."""
+    congestion), from its first NodeStats after the start (both stamps of the node's own clock).
+    Left out: a node without the counter (lockstep, where the nodes share one process); one whose
+    span is under half the window (a node the loop left without CPU — the recorder under a 1 kHz
+    loop on two CPUs — took its start late and sent no heartbeat until the stop: its share over the
+    moment it did run would say nothing of the window); and figures no process can show (a counter
+    that went back, or more CPUs than ``cpus``, the machine's, with 5 % for the stamps)."""
     if t_start_ns is None or t_stop_ns is None:
         return {}
     bases = data.baseline_stats(t_start_ns)
+    firsts: dict[str, NodeStats] = {}
+    for m in data.of_type(NodeStats):
+        if Counter.CPU_US in m.counters and in_window(m.t_sample_ns, t_start_ns, t_stop_ns):
+            cur = firsts.get(m.node)
+            if cur is None or (m.t_sample_ns, m.seq) < (cur.t_sample_ns, cur.seq):
+                firsts[m.node] = m
     out = {}
     for node, end in sorted(_window_end(data, t_stop_ns).items()):
         base = bases.get(node)
-        t0_ns, cpu0_us = ((base.t_sample_ns, base.counters.get(Counter.CPU_US, 0)) if base is not None and base.start
-                          else (t_start_ns, 0))
-        if Counter.CPU_US not in end.counters or end.t_sample_ns - t0_ns < (t_stop_ns - t_start_ns) / 2:
+        base = base if base is not None and base.start else firsts.get(node)
+        if base is None or Counter.CPU_US not in end.counters:
             continue
-        out[node] = round(1000 * max(0, end.counters[Counter.CPU_US] - cpu0_us) / (end.t_sample_ns - t0_ns), 3)
+        span_ns = end.t_sample_ns - base.t_sample_ns
+        gain_us = end.counters[Counter.CPU_US] - base.counters.get(Counter.CPU_US, 0)
+        if span_ns <= 0 or span_ns < (t_stop_ns - t_start_ns) / 2 or not 0 <= gain_us <= COUNTER_MAX:
+            continue
+        share = gain_us / (span_ns / 1000)
+        if cpus is None or share <= 1.05 * cpus:
+            out[node] = round(share, 3)
     return out
 
 
@@ -162,10 +181,11 @@ def stall_report(data: RunData, scenario: Scenario, t_start_ns: int | None, t_st
     load = host.load_average_end if host is not None else None
     cpus = host.cpus if host is not None else None
     busy = host.cpu_busy_fraction if host is not None else None
-    use = cpu_use(data, t_start_ns, t_stop_ns)
-    if parts and busy is not None:
-        parts.append(f"CPUs {busy * 100:.0f} % busy over the run ({cpus or '?'} CPU(s))" + (
-            ": the nodes used " + ", ".join(f"{n} {v:.2f}" for n, v in use.items()) + " CPU" if use else ""))
+    use = cpu_use(data, t_start_ns, t_stop_ns, cpus)
+    if parts and (busy is not None or use):
+        nodes = "the nodes used " + ", ".join(f"{n} {v:.2f}" for n, v in use.items()) + " CPU" if use else ""
+        parts.append(nodes if busy is None else f"CPUs {busy * 100:.0f} % busy over the run ({cpus or '?'} CPU(s))"
+                     + (": " + nodes if nodes else ""))
     if parts and load:
         parts.append(f"load average {load[0]:.2f} on {cpus or '?'} CPU(s) at the end of the run")
     return StallReport(

@@ -90,7 +90,7 @@ class NodeBase:
     """True for the nodes in the control loop (plant, controller, bridge): their process asks for
     ``transport.realtime_priority`` (``harness.nodes.runner``)."""
     max_pending: ClassVar[int | None] = None
-    """The bound of the node's sample queue in a process of its own (None: ``RealtimeExecutor.MAX_PENDING``)."""
+    """The bound of the node's sample queue when ``harness.nodes.runner`` runs it (None: ``RealtimeExecutor.MAX_PENDING``)."""
 
     def __init__(self, ctx: NodeContext) -> None:
         if not ctx.scenario.is_resolved:

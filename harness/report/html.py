@@ -15,7 +15,7 @@ from typing import Any
 from controller.errors import TarcHilError
 from harness.evaluate.summary import RunSummary
 from harness.report.series import TheoryBounds
-from harness.report.text import fmt
+from harness.report.text import cpu_cell, cpu_note, fmt
 
 TITLES = {
     "path": "x–y path vs desired",
@@ -101,13 +101,11 @@ def render_html(summary: RunSummary, plots: Mapping[str, Path], bounds: TheoryBo
         parts.append(_table(["stream", "reason", "count"],
                             [(k, r, c) for k, reasons in s.rejections.items() for r, c in reasons.items()]))
     use = s.stalls.cpu_use if s.stalls is not None else {}
-    busy = s.host.cpu_busy_fraction if s.host is not None else None
+    note = cpu_note(s)
     parts.append("<h2>Processes</h2>" + _table(["node", "pid", "exit code", "external", "CPU"],
-                                                [(k, p.pid, p.exit_code, p.external, f"{use[k]:.2f}" if k in use else "-")
+                                                [(k, p.pid, p.exit_code, p.external, cpu_cell(use.get(k)))
                                                  for k, p in s.processes.items()])
-                 + ("" if busy is None else f"<p>The machine's CPUs were {busy * 100:.0f} % busy over the run window; a "
-                                            "node's CPU is what its process used over it (1.00: one CPU the whole "
-                                            "time).</p>"))
+                 + ("" if note is None else f"<p>{_e(note[0].upper() + note[1:])}.</p>"))
     parts.append("<h2>Events</h2>" + _table(["t (s)", "node", "kind", "detail"],
                                              [(e.t_s, e.node, e.kind, e.detail) for e in s.events]))
     if metadata:

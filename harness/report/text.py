@@ -236,12 +236,11 @@ def summary_table(s: RunSummary) -> str:
                                                     for t, rs in s.rejections.items()))
     use = s.stalls.cpu_use if s.stalls is not None else {}
     procs = table(["process", "pid", "exit code", "scheduling", "CPU"],
-                  [[n, "external" if p.external else p.pid, p.exit_code, _scheduling_cell(p.scheduling), _cpu_cell(use.get(n))]
+                  [[n, "external" if p.external else p.pid, p.exit_code, _scheduling_cell(p.scheduling), cpu_cell(use.get(n))]
                    for n, p in s.processes.items()])
-    busy = s.host.cpu_busy_fraction if s.host is not None else None
-    if busy is not None:
-        notes += _wrapped("  CPU: ", f"the machine's {s.host.cpus or '?'} CPU(s) were {busy * 100:.0f} % busy over the run "
-                                     "window; a node's CPU is what its process used over it (1.00: one CPU the whole time)")
+    note = cpu_note(s)
+    if note is not None:
+        notes += _wrapped("  CPU: ", note)
     for n, p in s.processes.items():
         if p.scheduling is not None and p.scheduling.reason is not None and p.scheduling.requested_priority > 0:
             notes += _wrapped(f"  {n}: ", f"asked for SCHED_FIFO {p.scheduling.requested_priority}: "
@@ -509,8 +508,19 @@ def format_bench(res: dict[str, Any]) -> str:
     return head + "\n" + table(["name", *keys], [[r["name"], *(r.get(k) for k in keys)] for r in rows])
 
 
-def _cpu_cell(cpus: float | None) -> str:
+def cpu_cell(cpus: float | None) -> str:
+    """A node's CPU use (``stalls.cpu_use``) in the process table: ``0.24``, or ``-``."""
     return "-" if cpus is None else f"{cpus:.2f}"
+
+
+def cpu_note(s: RunSummary) -> str | None:
+    """What the process table's CPU column means, with how busy the machine was (None: not measured)."""
+    busy = s.host.cpu_busy_fraction if s.host is not None else None
+    if busy is None:
+        return None
+    cpus = s.host.cpus if s.host is not None else None
+    return (f"the machine's {cpus or '?'} CPU(s) were {busy * 100:.0f} % busy over the run window; a node's CPU is "
+            "what its process used over it (1.00: one CPU the whole time)")
 
 
 def _scheduling_cell(sched: Scheduling | None) -> str:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 pytestmark = pytest.mark.process
@@ -37,11 +39,13 @@ def test_bench_transport_measures_every_row() -> None:
     # issue 12's targets judged on this run's figures (met or not: behaviour, not speed)
     targets = {t["name"]: t for t in res["targets"]}
     assert rows["loop_latency_1khz_recorder_can"]["recorder"] and rows["loop_latency_1khz_recorder_can"]["bus"]
-    # where the CPU went in each loop run: the machine's busy share and each node's use (in CPUs)
+    # where the CPU went in each loop run: the machine's busy share and each node's use (in CPUs); a
+    # node whose NodeStats did not get through a saturated run (dropped under congestion) is left out
     khz = rows["loop_latency_1khz_recorder_can"]
     assert 0.0 < khz["cpu_busy_fraction"] <= 1.0
-    assert {"plant", "bridge", "controller"} <= set(khz["cpu_use"]) <= {"plant", "bridge", "controller", "recorder"}
+    assert set(khz["cpu_use"]) <= {"plant", "bridge", "controller", "recorder"}
     assert set(rows["loop_latency_100hz"]["cpu_use"]) == {"plant", "controller"}
+    assert all(0.0 < v <= 1.05 * (os.cpu_count() or 1) for v in rows["loop_latency_100hz"]["cpu_use"].values())
     assert len(targets) == 11 and all(isinstance(t["met"], bool) for t in targets.values()), targets
     assert targets["100 Hz command path p50"]["limit"] == pytest.approx(1.5 * rows["zenoh_rtt"]["p50_us"])
     assert targets["100 Hz command path p50 (inline round trip)"]["limit"] == pytest.approx(

@@ -82,8 +82,9 @@ def test_the_default_run_reports_every_theory_field_and_passes(default_run) -> N
         assert {"gc_full_collections", "gc_pauses_over_1ms", "gc_max_pause_us"} <= set(counters[node]), node
     # and its CPU time (cpu_us): each node's CPU use over the run window beside how busy the machine was
     assert s.host is not None and s.host.cpu_busy_fraction is not None and 0.0 < s.host.cpu_busy_fraction <= 1.0
-    assert s.stalls is not None and set(s.stalls.cpu_use) == {"plant", "bridge", "controller", "recorder"}
-    assert all(0.0 < v <= 1.1 * (s.host.cpus or 1) for v in s.stalls.cpu_use.values()), s.stalls.cpu_use
+    assert s.stalls is not None and {"plant", "bridge", "controller"} <= set(s.stalls.cpu_use), s.stalls.cpu_use
+    assert set(s.stalls.cpu_use) <= {"plant", "bridge", "controller", "recorder"}  # a starved recorder: left out
+    assert all(0.0 < v <= 1.05 * (s.host.cpus or 1) for v in s.stalls.cpu_use.values()), s.stalls.cpu_use
 
 
 def test_a_stalled_plant_fails_naming_the_stall(tmp_path, orchs) -> None:

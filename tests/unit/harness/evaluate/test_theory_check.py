@@ -257,11 +257,11 @@ def test_a_load_caused_failure_names_the_stall() -> None:
 
 
 def test_a_stall_says_how_busy_the_cpus_were_and_what_each_node_used() -> None:
-    """Machine busy 97 % over the window (the orchestrator's /proc/stat readings); the plant's process
+    """Machine busy 97 % over the window (the orchestrator's readings of every task's CPU time); the plant's process
     used 0.75 CPU-s in the 4 s between its start snapshot and its last NodeStats in the window (the
     final one, at 7 s, is after the stop: not used), the controller 1.2 CPU-s in 3 s; a node whose
     NodeStats carry no cpu_us (lockstep) is left out, and one whose NodeStats span under half the window; one
-    whose start snapshot was lost counts from zero at the start event."""
+    whose start snapshot was lost counts from its first NodeStats after the start."""
     sc = Scenario(duration_s=6.0, rig="unit")
     msgs = stalled_run(sc)
     msgs = [m for m in msgs if not m[0].startswith("stats/")]
@@ -276,9 +276,17 @@ def test_a_stall_says_how_busy_the_cpus_were_and_what_each_node_used() -> None:
                                             counters={"cpu_us": 1_300_000})),
              ("stats/bridge", NodeStats(seq=0, t_sample_ns=T0, t_pub_ns=T0, node="bridge", start=True)),
              ("stats/bridge", NodeStats(seq=1, t_sample_ns=T0 + 4 * S, t_pub_ns=T0 + 4 * S, node="bridge")),
-             # its start snapshot lost: counted from zero at the start event (T0): 1.5 CPU-s in 5 s
-             ("stats/link", NodeStats(seq=1, t_sample_ns=T0 + 5 * S, t_pub_ns=T0 + 5 * S, node="link",
-                                      counters={"cpu_us": 1_500_000})),
+             # its start snapshot lost: from its first NodeStats after the start on, 1.2 CPU-s in 4 s
+             ("stats/link", NodeStats(seq=1, t_sample_ns=T0 + S, t_pub_ns=T0 + S, node="link",
+                                      counters={"cpu_us": 200_000})),
+             ("stats/link", NodeStats(seq=2, t_sample_ns=T0 + 5 * S, t_pub_ns=T0 + 5 * S, node="link",
+                                      counters={"cpu_us": 1_400_000})),
+             # figures no process shows (NodeStats come from the network): a counter gone back, 50 CPUs, a
+             # number of 400 digits — left out, nothing raised
+             *[(f"stats/{n}", NodeStats(seq=i, t_sample_ns=T0 + i * 4 * S, t_pub_ns=T0 + i * 4 * S, node=n, start=i == 0,
+                                        counters={"cpu_us": v}))
+               for n, values in (("back", (900_000, 100)), ("many", (0, 200_000_000)), ("huge", (0, 10**400)))
+               for i, v in enumerate(values)],
              # started 5 s late, one heartbeat 0.5 s on: under half the 6 s window, its share says nothing of it
              ("stats/recorder", NodeStats(seq=0, t_sample_ns=T0 + 5 * S, t_pub_ns=T0 + 5 * S, node="recorder", start=True,
                                           counters={"cpu_us": 0})),
@@ -296,6 +304,16 @@ def test_a_stall_says_how_busy_the_cpus_were_and_what_each_node_used() -> None:
     assert "CPU: the machine's 2 CPU(s) were 97 % busy over the run window" in table
     row = next(line for line in table.splitlines() if line.startswith("plant ") and "exit code" not in line)
     assert row.split()[-1] == "0.19", row
+
+
+def test_counters_of_any_size_from_the_network_do_not_break_the_stall_report() -> None:
+    """A NodeStats counter may hold any integer (the schema bounds none): a dropped_ns of 400 digits is
+    clamped, not a float overflow in the cause's arithmetic."""
+    sc = Scenario(duration_s=6.0, rig="unit")
+    msgs = [m for m in stalled_run(sc) if not m[0].startswith("stats/")]
+    msgs += [("stats/plant", stats(0, T0, start=True)), ("stats/plant", stats(1, T0 + 4 * S, dropped_ns=10**400))]
+    s = summarize(data_of(msgs), scenario=sc, plan=standard_plan("unit"), facts=facts(6.0))
+    assert s.stalls is not None and s.stalls.plant_stalled and s.stalls.dropped_ns == 2**63 - 1
 
 
 def test_a_watchdog_trip_without_a_stall_says_so() -> None:

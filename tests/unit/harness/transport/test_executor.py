@@ -59,8 +59,11 @@ def test_the_queue_bound_is_set_per_executor_and_the_recorders_is_far_larger() -
     seen: list[bytes] = []
     for i in range(5):
         ex.deliver(lambda samples: seen.extend(s.payload for s in samples), Sample("k", bytes([i]), i))
-    assert sum(ex._overflow.values()) == 2 and RealtimeExecutor().MAX_PENDING == RealtimeExecutor.MAX_PENDING
+    assert sum(ex._overflow.values()) == 2
     ex.close()
+    default = RealtimeExecutor()
+    assert default.MAX_PENDING == 10_000
+    default.close()
     for bad in (0, -1, 2.5, True, "10"):
         with pytest.raises(ValueError, match="max_pending"):
             RealtimeExecutor(max_pending=bad)  # type: ignore[arg-type]
