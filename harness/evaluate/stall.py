@@ -22,7 +22,7 @@ spot — when its longest gap is beyond what lost messages explain (plant: longe
 ``transport.max_catch_up_s``; controller and command path: more than three periods: a message
 lost in transit only leaves a gap of two). ``cause`` names every stalled one, e.g. "plant loop
 stalled 162 ms: catch_up_overruns=1, dropped 112 ms, 31 sensing instants missed", then how busy the
-machine's CPUs were over the run window (``cpu_busy_fraction``: every task's CPU time, read by the
+machine's CPUs were over the run window (``cpu_busy_fraction``: the CPUs' idle time, read by the
 orchestrator) with each node's share (``cpu_use``, CPUs, from its counter ``cpu_us``), and the load
 average at the end. The load average alone misleads here: it decays over a minute, so a run of a few
 seconds barely moves it. And where real-time tasks keep a CPU busy, Linux still gives that CPU's

@@ -9,7 +9,7 @@ import time
 from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
-from typing import Mapping
+from typing import Mapping, Sequence
 
 from harness.wire.messages import HostInfo
 
@@ -24,89 +24,70 @@ def load_average() -> list[float] | None:
 
 
 PROC = Path("/proc")
+CPU_SYS = Path("/sys/devices/system/cpu")
 
 
 @dataclass(frozen=True)
 class CpuTimes:
-    """A reading of what the machine's tasks have run: runtime_ns, (thread id, its start time in clock
-    ticks since boot) -> CPU time so far (ns, ``/proc/<pid>/task/<tid>/schedstat``; tasks at
-    SCHED_IDLE left out: their time was the loop's to take); irq_s, the CPUs' interrupt and softirq
-    time (s, /proc/stat: taken out of the tasks' time where the kernel accounts it apart); at t_ns
-    (CLOCK_MONOTONIC, the middle of the reading) and boot_ticks (CLOCK_BOOTTIME in clock ticks, at its
-    start), on ``cpus`` CPUs."""
+    """A reading of the machine's CPU time: idle_s, the time every CPU spent in its idle states so far
+    (s, cpuidle's residencies); background_ns, pid -> CPU time so far of each background process asked
+    for (ns, its threads' schedstat; a process gone is missing); at t_ns (CLOCK_MONOTONIC, the middle of
+    the reading), of ``cpus`` CPUs (those with cpuidle states)."""
 
-    runtime_ns: Mapping[tuple[int, int], int]
-    irq_s: float
+    idle_s: float
+    background_ns: Mapping[int, int]
     t_ns: int
-    boot_ticks: int
     cpus: int
 
 
-def cpu_times(proc: Path = PROC) -> CpuTimes | None:
-    """The CPU time the machine's tasks have run so far (None where no task's can be read).
+def cpu_times(background: Sequence[int] = (), cpu_sys: Path = CPU_SYS, proc: Path = PROC) -> CpuTimes | None:
+    """The machine's idle time now, and the CPU time of the ``background`` processes (the run's own at
+    idle priority: the theory job, whose time the loop could have had); None where cpuidle is missing.
 
-    The scheduler's own count, in ns, of every thread (kernel threads included), not /proc/stat's
-    user and system times: those are samples taken at the clock tick, and so is its idle time while a
-    CPU idles with the tick running (a CPU latency limit, idle stretches shorter than a tick) — a
-    loop woken in step with the tick is missed or counted every time: beside the nodes' own CPU times
-    it read both low and high here. Only what this process can see: in a PID namespace or under
-    hidepid the other tasks are missing (and the CPUs counted are the machine's)."""
-    tck = os.sysconf("SC_CLK_TCK")
-    boot_ticks = int(time.clock_gettime(time.CLOCK_BOOTTIME) * tck)
+    cpuidle's residency of each idle state (µs, ``cpuN/cpuidle/stateK/time``) is measured at each entry
+    to and exit from idle; /proc/stat is not: its user, system and idle times are samples taken at the
+    clock tick (idle too while a CPU idles with the tick running), and beside the nodes' own CPU times
+    they read both low and high here. Nor is a scan of every task's schedstat: the orchestrator that
+    reads it is an ordinary task, and beside SCHED_FIFO nodes that keep the CPUs busy one scan took over
+    a second, reading some tasks a second later than others. The idle stretch in progress at a reading
+    is missed (a few ms in a run, whose nodes wake the CPUs)."""
     t0_ns = time.monotonic_ns()
-    runtime: dict[tuple[int, int], int] = {}
+    idle_us = 0
+    cpus = 0
     try:
-        pids = [d for d in os.listdir(proc) if d.isdigit()]
-    except OSError:
-        return None
-    for pid in pids:
-        try:
-            tids = os.listdir(proc / pid / "task")
-        except OSError:  # exited meanwhile
-            continue
-        for tid in tids:
-            task = proc / pid / "task" / tid
-            try:
-                stat = (task / "stat").read_bytes()
-                fields = stat[stat.rindex(b")") + 2:].split()  # fields 3 … of proc(5); comm may hold spaces
-                if int(fields[38]) == SCHED_IDLE:
-                    continue
-                runtime[(int(tid), int(fields[19]))] = int((task / "schedstat").read_bytes().split()[0])
-            except (OSError, ValueError, IndexError):
+        for cpu in sorted(cpu_sys.glob("cpu[0-9]*")):
+            states = sorted((cpu / "cpuidle").glob("state[0-9]*"))
+            if not states:
                 continue
-    irq_s = 0.0
-    try:
-        cpu = (proc / "stat").read_bytes().split(b"\n", 1)[0].split()
-        if cpu[:1] == [b"cpu"]:
-            irq_s = (int(cpu[6]) + int(cpu[7])) / tck
-    except (OSError, ValueError, IndexError):
-        pass
-    t_ns = (t0_ns + time.monotonic_ns()) // 2
-    if not any(runtime.values()):  # none readable, or a kernel that counts nothing there (all "0 0 0")
+            cpus += 1
+            for state in states:
+                idle_us += int((state / "time").read_bytes())
+    except (OSError, ValueError):
         return None
-    return CpuTimes(runtime_ns=runtime, irq_s=irq_s, t_ns=t_ns, boot_ticks=boot_ticks, cpus=os.cpu_count() or 1)
-
-
-SCHED_IDLE = 5
-"""The policy number of SCHED_IDLE (field 41 of /proc/<pid>/task/<tid>/stat)."""
+    if cpus == 0:
+        return None
+    background_ns: dict[int, int] = {}
+    for pid in background:
+        try:
+            tids = os.listdir(proc / str(pid) / "task")
+            background_ns[pid] = sum(int((proc / str(pid) / "task" / t / "schedstat").read_bytes().split()[0]) for t in tids)
+        except (OSError, ValueError, IndexError):  # gone (or never there)
+            continue
+    t_ns = (t0_ns + time.monotonic_ns()) // 2
+    return CpuTimes(idle_s=idle_us / 1e6, background_ns=background_ns, t_ns=t_ns, cpus=cpus)
 
 
 def busy_fraction(start: CpuTimes | None, end: CpuTimes | None) -> float | None:
-    """The share of the machine's CPU time that its tasks ran between two ``cpu_times`` readings:
-    their CPU time gained (a task started after the first reading: all of it; one that ended in
-    between is missed) and the interrupt time, over wall time × CPUs, in 0..1 (None when either
-    reading is missing or no time passed between them)."""
-    if start is None or end is None or end.t_ns <= start.t_ns:
+    """The share of the machine's CPU time that was busy between two ``cpu_times`` readings: 1 − idle
+    time / (wall time × CPUs), less the time of the background processes alive at both readings (one
+    that ended in between counts as busy up to its end); in 0..1 (None when either reading is missing,
+    the CPUs changed or no time passed between them)."""
+    if start is None or end is None or end.cpus != start.cpus or end.t_ns <= start.t_ns:
         return None
-    before = start.runtime_ns
-    ran_ns = 0
-    for key, ns in end.runtime_ns.items():
-        if key in before:
-            ran_ns += max(0, ns - before[key])
-        elif key[1] >= start.boot_ticks:  # new since the first reading (not one it failed to read)
-            ran_ns += ns
-    ran_ns += max(0.0, end.irq_s - start.irq_s) * 1e9
-    return round(min(1.0, ran_ns / ((end.t_ns - start.t_ns) * end.cpus)), 4)
+    wall_s = (end.t_ns - start.t_ns) / 1e9 * end.cpus
+    background_s = sum(max(0, ns - start.background_ns[pid]) for pid, ns in end.background_ns.items()
+                       if pid in start.background_ns) / 1e9
+    return round(min(1.0, max(0.0, 1.0 - (end.idle_s - start.idle_s + background_s) / wall_s)), 4)
 
 
 def package_versions(names: tuple[str, ...] = PACKAGES) -> dict[str, str]:

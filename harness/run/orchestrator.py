@@ -188,7 +188,7 @@ class Orchestrator:
         self.failed_nodes: set[str] = set()
         self.t_start_ns: int | None = None
         self.t_stop_ns: int | None = None
-        self._cpu_start: CpuTimes | None = None  # every task's CPU time at start and stop (host.cpu_times)
+        self._cpu_start: CpuTimes | None = None  # the machine's idle time at start and stop (host.cpu_times)
         self._cpu_stop: CpuTimes | None = None
         self.signal: str | None = None
         self._seq = 0
@@ -394,9 +394,14 @@ class Orchestrator:
             time.sleep(SUPERVISION_PERIOD_S)
         return not self.failures and not self.stop_flag.is_set()
 
+    def _background_pids(self) -> list[int]:
+        """The run's own processes at idle priority (the theory job): their CPU time was the loop's to take."""
+        job = self.theory.proc if self.theory is not None else None
+        return [job.pid] if job is not None and job.pid is not None else []
+
     def start(self) -> None:
         self.t_start_ns = self._event(EventKind.START, f"run_id={self.run_id} duration_s={self.scenario.duration_s:g}")
-        self._cpu_start = cpu_times()
+        self._cpu_start = cpu_times(self._background_pids())
         self.watch.start(self.t_start_ns)
         if self.live.t0_ns is None:
             self.live.t0_ns = self.t_start_ns
@@ -411,7 +416,7 @@ class Orchestrator:
             now = time.monotonic_ns()
             if self.failures or self.stop_flag.is_set() or now >= end_ns:
                 self.t_stop_ns = now  # when supervision ended the window
-                self._cpu_stop = cpu_times()
+                self._cpu_stop = cpu_times(self._background_pids())
                 break
             self.printer.update(self.live.line((now - self.t_start_ns) / 1e9, duration,
                                                sum(self.collector.undecodable.values()), "run"))
@@ -430,7 +435,7 @@ class Orchestrator:
         self._event(EventKind.STOP, cause)
         if self.t_stop_ns is None:
             self.t_stop_ns = time.monotonic_ns()
-            self._cpu_stop = cpu_times()
+            self._cpu_stop = cpu_times(self._background_pids())
         self.stop_nodes()
 
     def stop_nodes(self) -> None:

@@ -310,7 +310,7 @@ class ProcessInfo(BaseModel):
 class HostInfo(BaseModel):
     """The machine a run ran on (recorded at start; load average again at the end, and how busy its
     CPUs were over the run window: ``cpu_busy_fraction``, all CPUs together, 1.0 = every CPU busy the
-    whole time, from every task's CPU time (``harness.run.host.cpu_times``); None where that cannot be
+    whole time, from the CPUs' idle time (``harness.run.host.cpu_times``); None where that cannot be
     read — unlike the load average, a minute's decaying average, it describes the run's seconds)."""
 
     model_config = ConfigDict(frozen=True)
