@@ -29,65 +29,107 @@ CPU_SYS = Path("/sys/devices/system/cpu")
 
 @dataclass(frozen=True)
 class CpuTimes:
-    """A reading of the machine's CPU time: idle_s, the time every CPU spent in its idle states so far
-    (s, cpuidle's residencies); background_ns, pid -> CPU time so far of each background process asked
-    for (ns, its threads' schedstat; a process gone is missing); at t_ns (CLOCK_MONOTONIC, the middle of
-    the reading), of ``cpus`` CPUs (those with cpuidle states)."""
+    """A reading of the machine's CPU time: idle_us, online CPU -> the time it spent idle so far (µs:
+    cpuidle's residencies, else /proc/stat's idle + iowait; ``source`` says which); background_s,
+    pid -> CPU time so far of each background process asked for (s, its whole thread group's, from
+    /proc/<pid>/stat; a process already reaped is missing); at t_ns (CLOCK_MONOTONIC, the middle of
+    the reading)."""
 
-    idle_s: float
-    background_ns: Mapping[int, int]
+    idle_us: Mapping[int, int]
+    source: str
+    background_s: Mapping[int, float]
     t_ns: int
-    cpus: int
+
+    @property
+    def cpus(self) -> int:
+        return len(self.idle_us)
 
 
 def cpu_times(background: Sequence[int] = (), cpu_sys: Path = CPU_SYS, proc: Path = PROC) -> CpuTimes | None:
-    """The machine's idle time now, and the CPU time of the ``background`` processes (the run's own at
-    idle priority: the theory job, whose time the loop could have had); None where cpuidle is missing.
+    """The idle time of each online CPU now, and the CPU time of the ``background`` processes (the run's
+    own at idle priority: the theory job, whose time the loop could have had); None where neither
+    cpuidle nor /proc/stat can be read.
 
-    cpuidle's residency of each idle state (µs, ``cpuN/cpuidle/stateK/time``) is measured at each entry
-    to and exit from idle; /proc/stat is not: its user, system and idle times are samples taken at the
-    clock tick (idle too while a CPU idles with the tick running), and beside the nodes' own CPU times
-    they read both low and high here. Nor is a scan of every task's schedstat: the orchestrator that
-    reads it is an ordinary task, and beside SCHED_FIFO nodes that keep the CPUs busy one scan took over
-    a second, reading some tasks a second later than others. The idle stretch in progress at a reading
-    is missed (a few ms in a run, whose nodes wake the CPUs)."""
+    cpuidle's residency of each idle state (µs, ``cpuN/cpuidle/stateK/time``, the polling state
+    included: a CPU that polls is free for work) is added when each idle stretch ends: the stretch
+    in progress at a reading is missing from it, so a reading is off by up to one idle stretch per CPU
+    (a few ms in a run, whose nodes wake the CPUs), and interrupts handled on the way out of idle count
+    as idle. Beside the nodes' own CPU times it read consistently here, where /proc/stat's idle gave
+    a 100 Hz run over CAN less busy time than its three nodes used; /proc/stat is the fallback for a
+    machine without cpuidle. Not a scan of every task's schedstat: the orchestrator reading it is an
+    ordinary task, and beside SCHED_FIFO nodes that keep the CPUs busy one scan took over a second."""
     t0_ns = time.monotonic_ns()
-    idle_us = 0
-    cpus = 0
+    online = _online_cpus(cpu_sys)
+    idle_us: dict[int, int] = {}
+    source = "cpuidle"
     try:
-        for cpu in sorted(cpu_sys.glob("cpu[0-9]*")):
-            states = sorted((cpu / "cpuidle").glob("state[0-9]*"))
+        for cpu in online:
+            states = sorted((cpu_sys / f"cpu{cpu}" / "cpuidle").glob("state[0-9]*"))
             if not states:
-                continue
-            cpus += 1
-            for state in states:
-                idle_us += int((state / "time").read_bytes())
+                break
+            idle_us[cpu] = sum(int((state / "time").read_bytes()) for state in states)
     except (OSError, ValueError):
-        return None
-    if cpus == 0:
-        return None
-    background_ns: dict[int, int] = {}
+        idle_us = {}
+    if not online or len(idle_us) != len(online):  # no cpuidle (or not on every online CPU): /proc/stat
+        idle_us, source = _proc_stat_idle_us(proc), "proc_stat"
+        if not idle_us:
+            return None
+    background_s: dict[int, float] = {}
+    tck = os.sysconf("SC_CLK_TCK")
     for pid in background:
         try:
-            tids = os.listdir(proc / str(pid) / "task")
-            background_ns[pid] = sum(int((proc / str(pid) / "task" / t / "schedstat").read_bytes().split()[0]) for t in tids)
-        except (OSError, ValueError, IndexError):  # gone (or never there)
+            stat = (proc / str(pid) / "stat").read_bytes()
+            fields = stat[stat.rindex(b")") + 2:].split()
+            background_s[pid] = (int(fields[11]) + int(fields[12])) / tck  # utime + stime, every thread's
+        except (OSError, ValueError, IndexError):  # reaped (or never there)
             continue
     t_ns = (t0_ns + time.monotonic_ns()) // 2
-    return CpuTimes(idle_s=idle_us / 1e6, background_ns=background_ns, t_ns=t_ns, cpus=cpus)
+    return CpuTimes(idle_us=idle_us, source=source, background_s=background_s, t_ns=t_ns)
+
+
+def _online_cpus(cpu_sys: Path) -> list[int]:
+    """The online CPUs (``online``: e.g. ``0-3,6``); empty where it cannot be read."""
+    try:
+        text = (cpu_sys / "online").read_text().strip()
+        out: list[int] = []
+        for part in filter(None, text.split(",")):
+            lo, _, hi = part.partition("-")
+            out.extend(range(int(lo), int(hi or lo) + 1))
+        return out
+    except (OSError, ValueError):
+        return []
+
+
+def _proc_stat_idle_us(proc: Path) -> dict[int, int]:
+    """Per CPU, idle + iowait of /proc/stat's ``cpuN`` lines (µs); empty where it cannot be read."""
+    tck = os.sysconf("SC_CLK_TCK")
+    out: dict[int, int] = {}
+    try:
+        for line in (proc / "stat").read_bytes().split(b"\n"):
+            f = line.split()
+            if len(f) >= 6 and f[0].startswith(b"cpu") and f[0][3:].isdigit():
+                out[int(f[0][3:])] = (int(f[4]) + int(f[5])) * 1_000_000 // tck
+    except (OSError, ValueError):
+        return {}
+    return out
 
 
 def busy_fraction(start: CpuTimes | None, end: CpuTimes | None) -> float | None:
-    """The share of the machine's CPU time that was busy between two ``cpu_times`` readings: 1 − idle
-    time / (wall time × CPUs), less the time of the background processes alive at both readings (one
-    that ended in between counts as busy up to its end); in 0..1 (None when either reading is missing,
-    the CPUs changed or no time passed between them)."""
-    if start is None or end is None or end.cpus != start.cpus or end.t_ns <= start.t_ns:
+    """The share of the machine's CPU time that was busy between two ``cpu_times`` readings: 1 − (idle
+    time + the background processes' time) / (wall time × CPUs), in 0..1. A background process reaped
+    in between counts as busy up to its end. None when either reading is missing, the online CPUs or
+    the source changed, a CPU's idle time went back (a CPU taken offline and online again), or no time
+    passed between them."""
+    if start is None or end is None or end.t_ns <= start.t_ns or set(end.idle_us) != set(start.idle_us) \
+            or end.source != start.source:
+        return None
+    gained = [end.idle_us[c] - start.idle_us[c] for c in end.idle_us]
+    if min(gained) < 0:
         return None
     wall_s = (end.t_ns - start.t_ns) / 1e9 * end.cpus
-    background_s = sum(max(0, ns - start.background_ns[pid]) for pid, ns in end.background_ns.items()
-                       if pid in start.background_ns) / 1e9
-    return round(min(1.0, max(0.0, 1.0 - (end.idle_s - start.idle_s + background_s) / wall_s)), 4)
+    background_s = sum(max(0.0, v - start.background_s[pid]) for pid, v in end.background_s.items()
+                       if pid in start.background_s)
+    return round(min(1.0, max(0.0, 1.0 - (sum(gained) / 1e6 + background_s) / wall_s)), 4)
 
 
 def package_versions(names: tuple[str, ...] = PACKAGES) -> dict[str, str]:

@@ -397,7 +397,7 @@ class Orchestrator:
     def _background_pids(self) -> list[int]:
         """The run's own processes at idle priority (the theory job): their CPU time was the loop's to take."""
         job = self.theory.proc if self.theory is not None else None
-        return [job.pid] if job is not None and job.pid is not None else []
+        return [job.pid] if job is not None else []
 
     def start(self) -> None:
         self.t_start_ns = self._event(EventKind.START, f"run_id={self.run_id} duration_s={self.scenario.duration_s:g}")

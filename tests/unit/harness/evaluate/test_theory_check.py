@@ -257,7 +257,7 @@ def test_a_load_caused_failure_names_the_stall() -> None:
 
 
 def test_a_stall_says_how_busy_the_cpus_were_and_what_each_node_used() -> None:
-    """Machine busy 97 % over the window (the orchestrator's readings of every task's CPU time); the plant's process
+    """Machine busy 97 % over the window (the orchestrator's readings of the CPUs' idle time); the plant's process
     used 0.75 CPU-s in the 4 s between its start snapshot and its last NodeStats in the window (the
     final one, at 7 s, is after the stop: not used), the controller 1.2 CPU-s in 3 s; a node whose
     NodeStats carry no cpu_us (lockstep) is left out, and one whose NodeStats span under half the window; one
