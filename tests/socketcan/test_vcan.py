@@ -12,7 +12,7 @@ pytestmark = [pytest.mark.socketcan, pytest.mark.slow, pytest.mark.timeout(900)]
 
 def test_frames_cross_vcan0_both_ways_and_the_host_saturates(vcan_results) -> None:
     r = vcan_results["both_ways"]
-    assert r["samples"] == 30 and r["applied"] == 30
+    assert r["samples"] == 30 and r["applied"] == 30, r.get("refused")
     assert r["torques"] == [[6.0, -1.25]]  # 50 N·m asked, 6 N·m applied
     assert r["last_ticks"] == [29000, -29000] and r["robot_time_present"]
     assert vcan_results["host_stats"]["saturated_commands"] == 30

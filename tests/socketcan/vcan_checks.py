@@ -24,9 +24,10 @@ from can_bridge.host import HostCanFront, HostConfig, HostRx
 from can_bridge.outcomes import FrameOutcome
 from can_bridge.robot import RobotCanFront, RobotConfig
 
-WATCHDOG_NS = 1_000_000_000
-"""Long against the emulated guest's slowness (Python runs ~17x slower under TCG): part 1 must not
-trip it; part 2 checks the trip by its count's increase, whatever part 1 did."""
+WATCHDOG_NS = 3_000_000_000
+"""Long against the emulated guest's slowness (Python runs ~17x slower under TCG, and the guest stalls
+on a loaded host: a clean-clone CI run with 1 s saw one of part 1's 30 commands not applied): part 1
+must not trip it; part 2 checks the trip by its count's increase, whatever part 1 did."""
 STATUS_NS = 50_000_000
 DEADLINE_S = 30.0
 
@@ -95,6 +96,7 @@ def run(bus_name: str) -> dict[str, Any]:
         # 1. frames both ways: 30 samples up, 30 saturated torque commands down
         applied = 0
         torques = set()
+        refused: list[str] = []  # why a command was not applied (the test prints it)
         for k in range(30):
             rig.robot_cycle(ticks=1000 * k)
             rx = rig.host_until(lambda r: r.sample is not None)
@@ -106,8 +108,11 @@ def run(bus_name: str) -> dict[str, Any]:
             if got is not None and got.applied:
                 applied += 1
                 torques.add(robot.torque_nm(time.monotonic_ns()))
+            else:
+                refused.append("no frame in 5 s" if got is None else f"{got.outcome}: {got.detail}")
         last = [r.sample for r in rig.host_seen if r.sample is not None][-1]
         out["both_ways"] = {"samples": sum(r.sample is not None for r in rig.host_seen), "applied": applied,
+                            "refused": refused,
                             "torques": sorted(torques), "last_ticks": list(last.ticks) if last else None,
                             "robot_time_present": last.robot_time_ns is not None if last else False,
                             "state": robot.state.name}
