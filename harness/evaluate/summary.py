@@ -61,7 +61,7 @@ class RunSummary(BaseModel):
     messages: per-stream accounting over the run window (``harness.evaluate.accounting``).
     watchdog_trips: plant watchdog trips inside the run window. rejections: stream → reason →
     count. events: every event of the run. host: the machine, with the load average at start
-    and end. links: what each impaired link did (``harness.evaluate.links``: measured delays,
+    and end and how busy its CPUs were over the run window (``cpu_busy_fraction``). links: what each impaired link did (``harness.evaluate.links``: measured delays,
     sent / delivered / lost / duplicated / reordered). safe_stop: the first watchdog trip and a
     divergence stop, with their times, and the torque at the plant's last truth sample
     (``harness.evaluate.safety``). can: the CAN link's
@@ -74,7 +74,7 @@ class RunSummary(BaseModel):
     exact distribution over time is ``theory_check.timing.effective_delay_s``.
     theory_check: the run against Theorem 1, the exact sampled region and UUB, with the tracking
     bounds (``harness.evaluate.theory_check``); stalls: what stalled in the plant, the controller
-    or the command path (``harness.evaluate.stall``); warnings: what did not fail the run but must
+    or the command path, with each node's CPU use (``cpu_use``, in CPUs) (``harness.evaluate.stall``); warnings: what did not fail the run but must
     not pass silently (e.g. skipped physics time with verdict.fail_on_dropped_time = false).
     """
 
