@@ -100,10 +100,9 @@ def render_html(summary: RunSummary, plots: Mapping[str, Path], bounds: TheoryBo
     if s.rejections:
         parts.append(_table(["stream", "reason", "count"],
                             [(k, r, c) for k, reasons in s.rejections.items() for r, c in reasons.items()]))
-    use = s.stalls.cpu_use if s.stalls is not None else {}
     note = cpu_note(s)
     parts.append("<h2>Processes</h2>" + _table(["node", "pid", "exit code", "external", "CPU"],
-                                                [(k, p.pid, p.exit_code, p.external, cpu_cell(use.get(k)))
+                                                [(k, p.pid, p.exit_code, p.external, cpu_cell(s, k))
                                                  for k, p in s.processes.items()])
                  + ("" if note is None else f"<p>{_e(note[0].upper() + note[1:])}.</p>"))
     parts.append("<h2>Events</h2>" + _table(["t (s)", "node", "kind", "detail"],

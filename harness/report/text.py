@@ -234,9 +234,8 @@ def summary_table(s: RunSummary) -> str:
     if s.rejections:
         notes += _wrapped("  rejected: ", "; ".join(f"{t}: " + ", ".join(f"{r} {n}" for r, n in rs.items())
                                                     for t, rs in s.rejections.items()))
-    use = s.stalls.cpu_use if s.stalls is not None else {}
     procs = table(["process", "pid", "exit code", "scheduling", "CPU"],
-                  [[n, "external" if p.external else p.pid, p.exit_code, _scheduling_cell(p.scheduling), cpu_cell(use.get(n))]
+                  [[n, "external" if p.external else p.pid, p.exit_code, _scheduling_cell(p.scheduling), cpu_cell(s, n)]
                    for n, p in s.processes.items()])
     note = cpu_note(s)
     if note is not None:
@@ -508,8 +507,9 @@ def format_bench(res: dict[str, Any]) -> str:
     return head + "\n" + table(["name", *keys], [[r["name"], *(r.get(k) for k in keys)] for r in rows])
 
 
-def cpu_cell(cpus: float | None) -> str:
+def cpu_cell(s: RunSummary, node: str) -> str:
     """A node's CPU use (``stalls.cpu_use``) in the process table: ``0.24``, or ``-``."""
+    cpus = s.stalls.cpu_use.get(node) if s.stalls is not None else None
     return "-" if cpus is None else f"{cpus:.2f}"
 
 

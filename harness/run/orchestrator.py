@@ -399,6 +399,11 @@ class Orchestrator:
         job = self.theory.proc if self.theory is not None else None
         return [job.pid] if job is not None else []
 
+    def _end_window(self, t_ns: int) -> None:
+        """The run window ends at t_ns: its stop time, and the machine's idle time then."""
+        self.t_stop_ns = t_ns
+        self._cpu_stop = cpu_times(self._background_pids())
+
     def start(self) -> None:
         self.t_start_ns = self._event(EventKind.START, f"run_id={self.run_id} duration_s={self.scenario.duration_s:g}")
         self._cpu_start = cpu_times(self._background_pids())
@@ -415,8 +420,7 @@ class Orchestrator:
             self._tick()
             now = time.monotonic_ns()
             if self.failures or self.stop_flag.is_set() or now >= end_ns:
-                self.t_stop_ns = now  # when supervision ended the window
-                self._cpu_stop = cpu_times(self._background_pids())
+                self._end_window(now)  # when supervision ended the window
                 break
             self.printer.update(self.live.line((now - self.t_start_ns) / 1e9, duration,
                                                sum(self.collector.undecodable.values()), "run"))
@@ -434,8 +438,7 @@ class Orchestrator:
         cause = "failure" if self.failures else ("interrupted" if self.stop_flag.is_set() else "completed")
         self._event(EventKind.STOP, cause)
         if self.t_stop_ns is None:
-            self.t_stop_ns = time.monotonic_ns()
-            self._cpu_stop = cpu_times(self._background_pids())
+            self._end_window(time.monotonic_ns())
         self.stop_nodes()
 
     def stop_nodes(self) -> None:

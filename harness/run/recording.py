@@ -3,11 +3,11 @@
 The recorder stops by itself shortly after it recorded the orchestrator's ``run_end`` event
 (``harness.nodes.recorder``); ``finish_recording`` waits for that (``grace_s`` + 1 s — longer while
 the file still grows: a recorder the real-time loop starved writes its backlog after the stop, up
-to ``CATCH_UP_MAX_S``), then SIGINT, SIGTERM, SIGKILL (``stop_processes``). A recorder that did not exit with code 0, or a
-file that does not read back, is an error naming the recorder, its exit code and the file: the
-run fails loudly with it (the summary then comes from the orchestrator's collector). Otherwise
-the summary and the report are built from the file (``harness.report.build.build_report``), the
-same code as ``tarc-hil report``.
+to ``CATCH_UP_MAX_S``), then SIGINT, SIGTERM, SIGKILL (``stop_processes``). A recorder that did
+not exit with code 0, or a file that does not read back, is an error naming the recorder, its
+exit code and the file: the run fails loudly with it (the summary then comes from the
+orchestrator's collector). Otherwise the summary and the report are built from the file
+(``harness.report.build.build_report``), the same code as ``tarc-hil report``.
 """
 
 from __future__ import annotations
