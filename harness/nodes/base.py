@@ -91,6 +91,9 @@ class NodeBase:
     ``transport.realtime_priority`` (``harness.nodes.runner``)."""
     max_pending: ClassVar[int | None] = None
     """The bound of the node's sample queue when ``harness.nodes.runner`` runs it (None: ``RealtimeExecutor.MAX_PENDING``)."""
+    wake_period_ns: ClassVar[int | None] = None
+    """Samples wait up to this long for the node's executor to wake (``RealtimeExecutor``; None: each
+    sample wakes it)."""
 
     def __init__(self, ctx: NodeContext) -> None:
         if not ctx.scenario.is_resolved:

@@ -127,11 +127,17 @@ RECORDER_MAX_PENDING = 200_000
 (the loop's nodes at SCHED_FIFO keep every CPU busy, as a 1 kHz run over CAN on two CPUs does) holds
 what arrives until the loop stops and it catches up, rather than losing it. About 20 s of every
 stream of a 1 kHz run (~10 000 messages/s), ~600 bytes each queued: ~120 MB at most."""
+RECORDER_WAKE_PERIOD_NS = 20_000_000
+"""The recorder takes its samples in batches, waking every 20 ms rather than for each sample
+(``RealtimeExecutor``'s ``wake_period_ns``): three alternating pairs of default 20 s runs gave the
+recorder 0.252-0.308 CPU waking per sample and 0.197-0.215 so (``stalls.cpu_use``). A recording
+loses nothing by the wait: every sample keeps its receive time."""
 
 
 class RecorderNode(NodeBase):
     role = Role.RECORDER
     max_pending = RECORDER_MAX_PENDING
+    wake_period_ns = RECORDER_WAKE_PERIOD_NS
 
     def on_configure(self) -> None:
         run_dir = self.ctx.run_dir if self.ctx.run_dir is not None else Path.cwd()

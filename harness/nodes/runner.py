@@ -120,7 +120,8 @@ def _run_node(cls: type[NodeBase], scenario: Scenario, zargs: ZenohArgs, plan: R
     transport = ZenohTransport(zargs.with_transport(scenario.transport))
     gc_watch = GcPauses() if own_process else None  # freezes the heap: only a process of its own
     # the nodes of the control loop take a sample on the receive thread when idle (transport.delivery)
-    executor = RealtimeExecutor(inline=cls.realtime and scenario.transport.delivery == "inline", max_pending=cls.max_pending)
+    executor = RealtimeExecutor(inline=cls.realtime and scenario.transport.delivery == "inline", max_pending=cls.max_pending,
+                                wake_period_ns=cls.wake_period_ns)
     ctx = NodeContext(scenario=scenario, plan=plan, name=node_name, transport=transport, executor=executor,
                       run_id=run_id, pid=os.getpid(), log=log, run_dir=None if run_dir is None else Path(run_dir),
                       scheduling=scheduling, gc=gc_watch, cpu_time_ns=time.process_time_ns if own_process else None)

@@ -6,7 +6,8 @@ implementations run the same node code:
 
 - ``RealtimeExecutor`` (one per node process): a single thread that sleeps in ``select`` until
   the next timer or until a sample arrives (a self-pipe written by the transport's callback
-  thread), so wake-ups never poll. ``request_stop`` is safe from any thread and from a signal
+  thread), so wake-ups never poll (but for a node that asks to take its samples in batches,
+  ``wake_period_ns``: the recorder). ``request_stop`` is safe from any thread and from a signal
   handler (it only sets a flag and writes one byte to the pipe). With ``inline=True`` a sample
   that arrives while the executor is idle (nothing queued, no node code running) is handed to its
   handler at once on the transport's callback thread, without waking the executor thread (a
@@ -82,6 +83,12 @@ class RealtimeExecutor:
     waiting); else it is queued as always. The handler then gets a batch of one. An exception in
     an inline handler is raised by the executor thread, as if the handler had run there; a timer
     an inline handler schedules before the executor's next wake-up wakes it.
+
+    ``wake_period_ns`` (None: off): a delivery does not wake the executor; it wakes at least every
+    ``wake_period_ns`` (and for its timers, and for a stop) and takes what queued meanwhile in one
+    batch — for a node whose samples may wait that long (the recorder): each wake-up is a thread
+    switch and a cold pass through the node's code, per sample at hundreds of samples per second.
+    A queue half full (``max_pending``) still wakes it at once.
     """
 
     MAX_SLEEP_S = 1.0
@@ -91,8 +98,13 @@ class RealtimeExecutor:
 
     simulated = False
 
-    def __init__(self, clock: Clock | None = None, inline: bool = False, max_pending: int | None = None) -> None:
+    def __init__(self, clock: Clock | None = None, inline: bool = False, max_pending: int | None = None,
+                 wake_period_ns: int | None = None) -> None:
         self.clock: Clock = clock if clock is not None else MonotonicClock()
+        if wake_period_ns is not None and (isinstance(wake_period_ns, bool) or not isinstance(wake_period_ns, int)
+                                           or wake_period_ns < 1):
+            raise ValueError(f"wake_period_ns = {wake_period_ns!r}: must be an integer >= 1 (or None: off)")
+        self.wake_period_s = None if wake_period_ns is None else wake_period_ns / 1e9
         if max_pending is not None:
             if isinstance(max_pending, bool) or not isinstance(max_pending, int) or max_pending < 1:
                 raise ValueError(f"max_pending = {max_pending!r}: must be an integer >= 1")
@@ -145,7 +157,8 @@ class RealtimeExecutor:
             except IndexError:
                 pass
         self._inbox.append((handler, sample))
-        self._wake()
+        if self.wake_period_s is None or len(self._inbox) >= self.MAX_PENDING // 2:
+            self._wake()
 
     def _deliver_inline(self, handler: SampleHandler, sample: Sample) -> None:
         """Run ``handler([sample])`` here; the caller took the node lock (released here)."""
@@ -253,7 +266,7 @@ class RealtimeExecutor:
             return 0.0
         if self._inbox:
             return None
-        timeout = self.MAX_SLEEP_S
+        timeout = self.MAX_SLEEP_S if self.wake_period_s is None else self.wake_period_s
         if heap:
             timeout = min(timeout, max(0.0, (heap[0][0] - clock.now_ns()) / 1e9))
         return timeout

@@ -71,6 +71,50 @@ def test_the_queue_bound_is_set_per_executor_and_the_recorders_is_far_larger() -
     assert RecorderNode.max_pending == RECORDER_MAX_PENDING >= 20 * RealtimeExecutor.MAX_PENDING
 
 
+def _pipe_has_a_byte(ex: RealtimeExecutor) -> bool:
+    import os
+    try:
+        return bool(os.read(ex._rfd, 4096))
+    except BlockingIOError:
+        return False
+
+
+def test_with_a_wake_period_a_sample_waits_for_the_executor_and_none_is_lost() -> None:
+    from harness.nodes.recorder import RECORDER_WAKE_PERIOD_NS, RecorderNode
+
+    small = RealtimeExecutor(wake_period_ns=2_000_000, max_pending=8)
+    small.deliver(lambda samples: None, Sample("k", b"\x00", 0))
+    assert not _pipe_has_a_byte(small)  # queued without waking the executor
+    for i in range(1, 4):
+        small.deliver(lambda samples: None, Sample("k", bytes([i]), i))
+    assert _pipe_has_a_byte(small)  # a queue half full (4 of 8) wakes it at once
+    small.close()
+
+    ex = RealtimeExecutor(wake_period_ns=2_000_000)
+    seen: list[bytes] = []
+
+    def handler(samples: list[Sample]) -> None:
+        seen.extend(s.payload for s in samples)
+        if len(seen) == 200:
+            ex.request_stop()
+
+    def feed() -> None:
+        for i in range(200):
+            ex.deliver(handler, Sample("k", str(i).encode(), i))
+
+    ex.call_at(ex.clock.now_ns() + 60_000_000_000, lambda t: ex.request_stop())  # a hang ends the test, not CI
+    t = threading.Thread(target=feed)
+    t.start()
+    ex.run()  # no timer due: the executor still wakes every 2 ms and takes the queue
+    t.join()
+    ex.close()
+    assert seen == [str(i).encode() for i in range(200)]
+    for bad in (0, -5, 1.5, True):
+        with pytest.raises(ValueError, match="wake_period_ns"):
+            RealtimeExecutor(wake_period_ns=bad)  # type: ignore[arg-type]
+    assert RecorderNode.wake_period_ns == RECORDER_WAKE_PERIOD_NS  # the runner hands it to the recorder's executor
+
+
 def test_realtime_queue_is_bounded_and_counts_overflow_per_handler() -> None:
     ex = RealtimeExecutor()
     ex.MAX_PENDING = 5
