@@ -69,7 +69,7 @@ from harness.run.theory_job import TheoryJob
 from harness.scenario import Scenario, write_scenario
 from harness.transport.lifecycle import on_signals
 from harness.transport.security import ORCHESTRATOR, direct_links, with_scheme
-from harness.transport.zenoh_backend import ZenohTransport, on_free_port, open_router
+from harness.transport.zenoh_backend import ZenohTransport, check_cfg_items, on_free_port, open_router
 from harness.wire.codec import encode
 from harness.wire.enums import EventKind, Role
 from harness.wire.messages import Event, ProcessInfo, RunInfo
@@ -287,12 +287,14 @@ class Orchestrator:
     def open(self) -> None:
         mode = self.security.mode
         cfg = str(self.security.configs[ORCHESTRATOR]) if mode != "off" else None
+        items = list(self.scenario.transport.zenoh_cfg)
+        check_cfg_items(items)  # a setting Zenoh refuses: a configuration error before any session opens
         if self.opts.listen:
             self.listen = [with_scheme(e, mode) for e in self.opts.listen]
-            self.transport = open_router(self.listen, list(self.opts.connect), config_file=cfg)
+            self.transport = open_router(self.listen, list(self.opts.connect), cfg=items, config_file=cfg)
         else:
             self.transport, ep = on_free_port(lambda e: open_router([with_scheme(e, mode)], list(self.opts.connect),
-                                                                    config_file=cfg))
+                                                                    cfg=items, config_file=cfg))
             self.listen = [with_scheme(ep, mode)]
         self.endpoint = self.listen[0]
         self.collector = Collector(self.transport, self.rig)

@@ -81,6 +81,15 @@ class SimSection(ValidatedModel):
                              "(zero-order hold; the previous command is held until then), s (finite, >= 0)")
 
 
+HARNESS_ZENOH_KEYS = {
+    "mode": "use transport.mode",
+    "connect": "use transport.connect",
+    "listen": "use transport.listen",
+    "scouting": "runs never scout (multicast off, so that runs on one network never meet)",
+}
+"""Zenoh config roots that ``transport.zenoh_cfg`` may not set, and what to use instead."""
+
+
 class TransportSection(ValidatedModel):
     """Timing and Zenoh set-up of distributed runs: peer mode, scouting off, explicit endpoints.
 
@@ -146,12 +155,27 @@ class TransportSection(ValidatedModel):
     security_dir: str | None = Field(
         None, description="directory with the credentials to use (a bundle from `python -m harness.run.security`); "
         "None = fresh credentials generated in the run directory for every run")
+    zenoh_cfg: list[str] = Field(
+        default_factory=list,
+        description="Zenoh config items KEY:VALUE (KEY a config path, VALUE JSON5) applied to every session of the "
+        "run, the orchestrator's router included, after the harness's own settings (README Limits: Zenoh's "
+        "low-latency transport, measured). Endpoints, mode and scouting stay the harness's (transport.connect, "
+        "transport.listen, transport.mode)")
 
     @model_validator(mode="after")
     def _check_priority(self) -> "TransportSection":
         p = self.realtime_priority
         if isinstance(p, bool) or not 0 <= p <= 99:
             raise ConfigError("realtime_priority", p, "must be 0 (off) or a SCHED_FIFO priority 1..99")
+        for item in self.zenoh_cfg:
+            path, sep, value = item.partition(":")
+            if not sep or not path.strip() or not value.strip():
+                raise ConfigError("transport.zenoh_cfg", item, "each item must be KEY:VALUE (a Zenoh config path "
+                                  "and a JSON5 value), e.g. transport/unicast/lowlatency:true")
+            root = path.strip().strip("/").split("/")[0]
+            if root in HARNESS_ZENOH_KEYS:
+                raise ConfigError("transport.zenoh_cfg", item, f"{root!r} is set by the harness: "
+                                  f"{HARNESS_ZENOH_KEYS[root]}")
         return self
 
 

@@ -9,7 +9,8 @@ Session set-up (``ZenohArgs`` → ``zenoh_config`` → ``ZenohTransport``), zeno
 3. ``--connect`` / ``--listen`` endpoints; when no listen endpoint is given and no config file,
    a node listens on ``tcp/127.0.0.1:0`` if every connect endpoint is loopback (so peers reach
    each other directly over loopback, never on other interfaces), else on Zenoh's default;
-4. each ``--cfg KEY:VALUE`` (VALUE is JSON5) inserted last, so it wins.
+4. each item of the scenario's ``transport.zenoh_cfg``, then each ``--cfg KEY:VALUE`` (VALUE is
+   JSON5), inserted last, so they win (the orchestrator's router takes ``transport.zenoh_cfg`` too).
 
 Transport security (``harness.transport.security``): the orchestrator writes each node's session
 config (user/password or TLS certificate, access control, listen endpoints) and passes it as
@@ -71,8 +72,9 @@ class ZenohArgs:
     mode: str | None = None
 
     def with_transport(self, transport: Any) -> "ZenohArgs":
-        """Merge a scenario ``TransportSection``: its endpoints are appended to the flags';
-        its mode applies unless a mode flag or a config file decides it."""
+        """Merge a scenario ``TransportSection``: its endpoints are appended to the flags'; its mode
+        applies unless a mode flag or a config file decides it; its ``zenoh_cfg`` items come before
+        the ``--cfg`` flags (so a flag wins)."""
         mode = self.mode
         if mode is None and self.config_file is None:
             mode = getattr(transport, "mode", None)
@@ -80,6 +82,7 @@ class ZenohArgs:
             self,
             connect=[*self.connect, *getattr(transport, "connect", [])],
             listen=[*self.listen, *getattr(transport, "listen", [])],
+            cfg=[*getattr(transport, "zenoh_cfg", []), *self.cfg],
             mode=mode,
         )
 
@@ -118,6 +121,17 @@ def parse_cfg_item(item: str) -> tuple[str, str]:
     if not sep or not k.strip() or not v.strip():
         raise TransportConfigError("--cfg", item, "must be KEY:VALUE with a Zenoh config path and a JSON5 value")
     return k.strip(), v.strip()
+
+
+def check_cfg_items(items: list[str], what: str = "transport.zenoh_cfg") -> None:
+    """Each ``KEY:VALUE`` item as Zenoh takes it (path and value); TransportConfigError naming ``what``
+    and the first item it refuses."""
+    conf = zenoh.Config()
+    for item in items:
+        k, sep, v = item.partition(":")
+        if not sep or not k.strip() or not v.strip():
+            raise TransportConfigError(what, item, "must be KEY:VALUE with a Zenoh config path and a JSON5 value")
+        _insert(conf, k.strip(), v.strip(), what, item)
 
 
 def zenoh_config(args: ZenohArgs) -> zenoh.Config:
@@ -319,6 +333,8 @@ class ZenohTransport:
     def describe(self) -> str:
         a = self.args
         text = f"zenoh mode={a.mode or 'peer'} connect={','.join(a.connect) or '-'} listen={','.join(a.listen) or self._listen}"
+        if a.cfg:
+            text += " cfg=" + ";".join(a.cfg)
         return text if self.security == "off" else f"{text} security={self.security}"
 
     @property

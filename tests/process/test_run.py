@@ -256,6 +256,18 @@ def test_two_concurrent_runs_with_different_rigs_both_pass(tmp_path, orchs):
     assert set(p.pid for p in sa.processes.values()).isdisjoint(p.pid for p in sb.processes.values())
 
 
+@pytest.mark.process
+def test_zenoh_settings_of_the_scenario_reach_every_session_of_a_run_that_passes(tmp_path, orchs):
+    items = ["transport/link/tx/lease:12000", "transport/link/tx/keep_alive:3"]  # harmless: a longer lease
+    o = Orch(tmp_path, "--set", "transport.zenoh_cfg=" + json.dumps(items), duration_s=4.0)
+    orchs.append(o)
+    assert o.finish() == 0, "".join(o.stderr) + o.stdout
+    s = o.summary()
+    assert s.verdict == "pass" and s.scenario["transport"]["zenoh_cfg"] == items
+    for node in ("plant", "bridge", "controller", "recorder"):  # each node's session, as its ready line describes it
+        assert "cfg=" + ";".join(items) in (o.out / f"{node}.log").read_text(), node
+
+
 class _NeverDoneTheory:
     """Stands in for the theory job: never finishes; ``on_wait`` runs when the run starts waiting (once)."""
 
@@ -331,6 +343,8 @@ def test_a_signal_after_the_run_window_still_interrupts(tmp_path, monkeypatch, w
     (["--no-emulator"], ["--no-emulator", "socketcan:can0"]),
     (["--can-log", "frames.txt"], ["--can-log", ".log"]),
     (["--plant", "arm2", "--can", "udp_multicast"], ["--can", "32.767"]),
+    (["--set", 'transport.zenoh_cfg=["transport/unicast/no_such_key:1"]'], ["transport.zenoh_cfg", "no_such_key"]),
+    (["--set", 'transport.zenoh_cfg=["mode:\\"client\\""]'], ["transport.zenoh_cfg", "transport.mode"]),
 ])
 def test_invalid_configuration_exits_2_naming_the_value(tmp_path, args, needles):
     res = subprocess.run([sys.executable, "-m", "harness.cli", "run", "--out", str(tmp_path / "x"), *args],

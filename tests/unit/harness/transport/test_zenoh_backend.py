@@ -118,6 +118,30 @@ def test_flags_round_trip_and_scenario_merge() -> None:
     assert ZenohArgs(config_file="f.json5").with_transport(TransportSection()).mode is None
 
 
+def test_the_scenarios_zenoh_cfg_reaches_every_session_and_a_flag_still_wins() -> None:
+    tr = TransportSection(zenoh_cfg=["transport/unicast/lowlatency:true", "transport/unicast/qos/enabled:false",
+                                     "transport/unicast/max_links:2"])
+    merged = ZenohArgs(cfg=["transport/unicast/max_links:3"]).with_transport(tr)
+    assert merged.cfg == [*tr.zenoh_cfg, "transport/unicast/max_links:3"]
+    conf = zenoh_config(merged)
+    assert _get(conf, "transport/unicast/lowlatency") is True and _get(conf, "transport/unicast/qos/enabled") is False
+    assert _get(conf, "transport/unicast/max_links") == 3  # the node's own --cfg flag comes last
+    assert _get(conf, "scouting/multicast/enabled") is False
+    with pytest.raises(TransportConfigError, match="no/such/key"):  # Zenoh itself judges the path and the value
+        zenoh_config(ZenohArgs().with_transport(TransportSection(zenoh_cfg=["no/such/key:1"])))
+
+
+@pytest.mark.parametrize("item, rule", [
+    ("nocolon", "KEY:VALUE"), ("transport/unicast/lowlatency:", "KEY:VALUE"), (":true", "KEY:VALUE"),
+    ("mode:\"client\"", "transport.mode"), ('connect/endpoints:["tcp/10.0.0.1:7447"]', "transport.connect"),
+    ("/listen/endpoints:[]", "transport.listen"), ("scouting/multicast/enabled:true", "never scout"),
+])
+def test_zenoh_cfg_refuses_malformed_items_and_the_harnesss_own_settings(item: str, rule: str) -> None:
+    with pytest.raises(ConfigError, match="transport.zenoh_cfg") as info:
+        TransportSection(zenoh_cfg=[item])
+    assert rule in str(info.value) and item in str(info.value)
+
+
 def test_free_tcp_endpoint_is_bindable() -> None:
     ep = free_tcp_endpoint()
     assert ep.startswith("tcp/127.0.0.1:")
