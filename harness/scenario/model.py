@@ -167,11 +167,15 @@ class TransportSection(ValidatedModel):
         p = self.realtime_priority
         if isinstance(p, bool) or not 0 <= p <= 99:
             raise ConfigError("realtime_priority", p, "must be 0 (off) or a SCHED_FIFO priority 1..99")
+        return self
+
+    @model_validator(mode="after")
+    def _check_zenoh_cfg(self) -> "TransportSection":
         for item in self.zenoh_cfg:
             path, sep, value = item.partition(":")
             if not sep or not path.strip() or not value.strip():
                 raise ConfigError("transport.zenoh_cfg", item, "each item must be KEY:VALUE (a Zenoh config path "
-                                  "and a JSON5 value), e.g. transport/unicast/lowlatency:true")
+                                  "and a JSON5 value), e.g. transport/link/tx/lease:12000")
             root = path.strip().strip("/").split("/")[0]
             if root in HARNESS_ZENOH_KEYS:
                 raise ConfigError("transport.zenoh_cfg", item, f"{root!r} is set by the harness: "

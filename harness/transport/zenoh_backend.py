@@ -115,11 +115,11 @@ def _short(exc: BaseException) -> str:
     return (text[:cut] if cut > 0 else text)[:300]
 
 
-def parse_cfg_item(item: str) -> tuple[str, str]:
-    """Split ``KEY:VALUE`` at the first colon; raise TransportConfigError if malformed."""
+def parse_cfg_item(item: str, what: str = "--cfg") -> tuple[str, str]:
+    """Split ``KEY:VALUE`` at the first colon; raise TransportConfigError (naming ``what``) if malformed."""
     k, sep, v = item.partition(":")
     if not sep or not k.strip() or not v.strip():
-        raise TransportConfigError("--cfg", item, "must be KEY:VALUE with a Zenoh config path and a JSON5 value")
+        raise TransportConfigError(what, item, "must be KEY:VALUE with a Zenoh config path and a JSON5 value")
     return k.strip(), v.strip()
 
 
@@ -128,10 +128,7 @@ def check_cfg_items(items: list[str], what: str = "transport.zenoh_cfg") -> None
     and the first item it refuses."""
     conf = zenoh.Config()
     for item in items:
-        k, sep, v = item.partition(":")
-        if not sep or not k.strip() or not v.strip():
-            raise TransportConfigError(what, item, "must be KEY:VALUE with a Zenoh config path and a JSON5 value")
-        _insert(conf, k.strip(), v.strip(), what, item)
+        _insert(conf, *parse_cfg_item(item, what), what, item)
 
 
 def zenoh_config(args: ZenohArgs) -> zenoh.Config:
