@@ -131,7 +131,8 @@ RECORDER_WAKE_PERIOD_NS = 20_000_000
 """The recorder takes its samples in batches, waking every 20 ms rather than for each sample
 (``RealtimeExecutor``'s ``wake_period_ns``): three alternating pairs of default 20 s runs gave the
 recorder 0.252-0.308 CPU waking per sample and 0.197-0.215 so (``stalls.cpu_use``). A recording
-loses nothing by the wait: every sample keeps its receive time."""
+loses nothing by the wait: every sample keeps its receive time, and what is queued at a stop is
+handed over before the recorder stops."""
 
 
 class RecorderNode(NodeBase):

@@ -81,13 +81,20 @@ class SimSection(ValidatedModel):
                              "(zero-order hold; the previous command is held until then), s (finite, >= 0)")
 
 
-HARNESS_ZENOH_KEYS = {
-    "mode": "use transport.mode",
-    "connect": "use transport.connect",
-    "listen": "use transport.listen",
-    "scouting": "runs never scout (multicast off, so that runs on one network never meet)",
+_SECURITY = "use transport.security (it writes every session's credentials and access control)"
+HARNESS_ZENOH_KEYS: dict[tuple[str, ...], str] = {
+    ("mode",): "use transport.mode",
+    ("connect",): "use transport.connect",
+    ("listen",): "use transport.listen",
+    ("scouting",): "the harness sets it (multicast off, so that runs on one network never meet; gossip finds the peers)",
+    ("id",): "each session needs its own (Zenoh draws one)",
+    ("access_control",): _SECURITY,
+    ("transport", "auth"): _SECURITY,
+    ("transport", "link", "tls"): _SECURITY,
+    ("transport", "link", "protocols"): _SECURITY,
+    ("adminspace",): "the admin space stays off: it would let any session read and change the others' configs",
 }
-"""Zenoh config roots that ``transport.zenoh_cfg`` may not set, and what to use instead."""
+"""Zenoh config paths (by leading segments) that ``transport.zenoh_cfg`` may not set, and what to use instead."""
 
 
 class TransportSection(ValidatedModel):
@@ -176,10 +183,10 @@ class TransportSection(ValidatedModel):
             if not sep or not path.strip() or not value.strip():
                 raise ConfigError("transport.zenoh_cfg", item, "each item must be KEY:VALUE (a Zenoh config path "
                                   "and a JSON5 value), e.g. transport/link/tx/lease:12000")
-            root = path.strip().strip("/").split("/")[0]
-            if root in HARNESS_ZENOH_KEYS:
-                raise ConfigError("transport.zenoh_cfg", item, f"{root!r} is set by the harness: "
-                                  f"{HARNESS_ZENOH_KEYS[root]}")
+            segments = tuple(p.strip() for p in path.split("/") if p.strip())
+            for prefix, instead in HARNESS_ZENOH_KEYS.items():
+                if segments[:len(prefix)] == prefix:
+                    raise ConfigError("transport.zenoh_cfg", item, f"{'/'.join(prefix)!r} is not for zenoh_cfg: {instead}")
         return self
 
 

@@ -84,11 +84,12 @@ class RealtimeExecutor:
     an inline handler is raised by the executor thread, as if the handler had run there; a timer
     an inline handler schedules before the executor's next wake-up wakes it.
 
-    ``wake_period_ns`` (None: off): a delivery does not wake the executor; it wakes at least every
-    ``wake_period_ns`` (and for its timers, and for a stop) and takes what queued meanwhile in one
-    batch — for a node whose samples may wait that long (the recorder): each wake-up is a thread
-    switch and a cold pass through the node's code, per sample at hundreds of samples per second.
-    A queue half full (``max_pending``) still wakes it at once.
+    ``wake_period_ns`` (None: off; not with ``inline``): a delivery does not wake the executor; it
+    wakes at least every ``wake_period_ns`` (at most ``MAX_SLEEP_S``; and for its timers, and for a
+    stop) and takes what queued meanwhile in one batch — for a node whose samples may wait that long
+    (the recorder): each wake-up is a thread switch and a cold pass through the node's code, per
+    sample at hundreds of samples per second. A queue half full (``max_pending``) still wakes it at
+    once; at a stop, what is queued is handed over before ``on_stop``.
     """
 
     MAX_SLEEP_S = 1.0
@@ -104,7 +105,9 @@ class RealtimeExecutor:
         if wake_period_ns is not None and (isinstance(wake_period_ns, bool) or not isinstance(wake_period_ns, int)
                                            or wake_period_ns < 1):
             raise ValueError(f"wake_period_ns = {wake_period_ns!r}: must be an integer >= 1 (or None: off)")
-        self.wake_period_s = None if wake_period_ns is None else wake_period_ns / 1e9
+        if wake_period_ns is not None and inline:
+            raise ValueError("wake_period_ns and inline exclude each other: a batched node takes nothing inline")
+        self.wake_period_s = None if wake_period_ns is None else min(self.MAX_SLEEP_S, wake_period_ns / 1e9)
         if max_pending is not None:
             if isinstance(max_pending, bool) or not isinstance(max_pending, int) or max_pending < 1:
                 raise ValueError(f"max_pending = {max_pending!r}: must be an integer >= 1")
@@ -215,8 +218,8 @@ class RealtimeExecutor:
             handler, sample = self._inbox.popleft()
             batches.setdefault(handler, []).append(sample)
         for handler, samples in batches.items():
-            if self._stop_requested:
-                return
+            if self._stop_requested and self.wake_period_s is None:
+                return  # (batched: what was taken from the queue is handed over, stop or not)
             handler(samples)
 
     def run(self) -> None:
@@ -248,6 +251,8 @@ class RealtimeExecutor:
         with lock:  # an inline handler still running (it asked for the stop, then failed) finishes first
             if self._inline_error is not None:  # failed inline, then a stop came before this thread woke
                 raise self._inline_error
+            if self.wake_period_s is not None:
+                self._drain()  # batched: what waited for the next wake-up is handed over before on_stop
 
     def _turn(self, clock: Clock, heap: list[tuple[int, int, Timer]]) -> float | None:
         """One pass of the loop, under the node lock: queued samples, then due timers. Returns the time

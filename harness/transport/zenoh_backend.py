@@ -161,9 +161,10 @@ def zenoh_config(args: ZenohArgs) -> zenoh.Config:
         listen = ["tcp/127.0.0.1:0"]
     if listen:
         _insert(conf, "listen/endpoints", json.dumps(listen), "--listen", listen)
-    for item in args.cfg:
-        path, value = parse_cfg_item(item)
-        _insert(conf, path, value, "--cfg", item)
+    for item in args.cfg:  # the scenario's transport.zenoh_cfg items, then the --cfg flags
+        what = "--cfg/transport.zenoh_cfg"
+        path, value = parse_cfg_item(item, what)
+        _insert(conf, path, value, what, item)
     return conf
 
 
@@ -364,5 +365,6 @@ def open_router(listen: list[str], connect: list[str] | None = None, cfg: list[s
         return ZenohTransport(ZenohArgs(connect=list(connect or []), listen=list(listen), cfg=list(cfg or []),
                                         mode="router", config_file=config_file))
     except TransportError as exc:
-        raise ConfigError("--listen/--connect", list(listen) + list(connect or []),
+        what = "--listen/--connect" + ("/transport.zenoh_cfg" if cfg else "")
+        raise ConfigError(what, list(listen) + list(connect or []) + list(cfg or []),
                           f"the orchestrator's Zenoh session must open ({exc})") from None

@@ -257,7 +257,7 @@ def test_two_concurrent_runs_with_different_rigs_both_pass(tmp_path, orchs):
 
 
 @pytest.mark.process
-def test_zenoh_settings_of_the_scenario_reach_every_session_of_a_run_that_passes(tmp_path, orchs):
+def test_zenoh_settings_of_the_scenario_reach_every_nodes_session_of_a_run_that_passes(tmp_path, orchs):
     items = ["transport/link/tx/lease:12000", "transport/link/tx/keep_alive:3"]  # harmless: a longer lease
     o = Orch(tmp_path, "--set", "transport.zenoh_cfg=" + json.dumps(items), duration_s=4.0)
     orchs.append(o)
@@ -345,6 +345,8 @@ def test_a_signal_after_the_run_window_still_interrupts(tmp_path, monkeypatch, w
     (["--plant", "arm2", "--can", "udp_multicast"], ["--can", "32.767"]),
     (["--set", 'transport.zenoh_cfg=["transport/unicast/no_such_key:1"]'], ["transport.zenoh_cfg", "no_such_key"]),
     (["--set", 'transport.zenoh_cfg=["mode:\\"client\\""]'], ["transport.zenoh_cfg", "transport.mode"]),
+    # accepted item by item, refused together (lowlatency needs qos off): named when the router opens
+    (["--set", 'transport.zenoh_cfg=["transport/unicast/lowlatency:true"]'], ["transport.zenoh_cfg", "lowlatency"]),
 ])
 def test_invalid_configuration_exits_2_naming_the_value(tmp_path, args, needles):
     res = subprocess.run([sys.executable, "-m", "harness.cli", "run", "--out", str(tmp_path / "x"), *args],

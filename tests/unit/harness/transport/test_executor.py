@@ -109,10 +109,43 @@ def test_with_a_wake_period_a_sample_waits_for_the_executor_and_none_is_lost() -
     t.join()
     ex.close()
     assert seen == [str(i).encode() for i in range(200)]
+    idle = RealtimeExecutor(wake_period_ns=2_000_000)
+    idle.call_at(idle.clock.now_ns() + 60_000_000_000, lambda t: None)
+    assert idle._turn(idle.clock, idle._heap) == pytest.approx(0.002)  # the sleep, capped by the period
+    idle.close()
     for bad in (0, -5, 1.5, True):
         with pytest.raises(ValueError, match="wake_period_ns"):
             RealtimeExecutor(wake_period_ns=bad)  # type: ignore[arg-type]
-    assert RecorderNode.wake_period_ns == RECORDER_WAKE_PERIOD_NS  # the runner hands it to the recorder's executor
+    with pytest.raises(ValueError, match="inline"):
+        RealtimeExecutor(wake_period_ns=1_000_000, inline=True)
+    assert RecorderNode.wake_period_ns == RECORDER_WAKE_PERIOD_NS and not RecorderNode.realtime  # never inline
+
+
+def test_with_a_wake_period_a_stop_hands_over_what_is_queued_before_on_stop() -> None:
+    ex = RealtimeExecutor(wake_period_ns=50_000_000)
+    order: list[str] = []
+
+    def handler(samples: list[Sample]) -> None:
+        order.extend(s.payload.decode() for s in samples)
+
+    def stop_handler(samples: list[Sample]) -> None:  # in the pass, before handler's batch: queue one more, stop
+        order.append("stop")
+        ex.deliver(handler, Sample("k", b"late", 0))
+        ex.request_stop()
+
+    ex.deliver(stop_handler, Sample("s", b"", 0))
+    for i in range(5):
+        ex.deliver(handler, Sample("k", str(i).encode(), i))
+    ex.on_stop = lambda: order.append("on_stop")
+    ex.run()
+    # the batch taken in the stopping pass, then what was queued after it, all before on_stop
+    assert order == ["stop", "0", "1", "2", "3", "4", "late", "on_stop"], order
+    plain = RealtimeExecutor()  # without a wake period a stop still ends dispatching at once, as ever
+    seen: list[str] = []
+    plain.deliver(lambda s: (seen.append("stop"), plain.request_stop()), Sample("s", b"", 0))
+    plain.deliver(lambda s: seen.append("after"), Sample("k", b"", 0))
+    plain.run()
+    assert seen == ["stop"]
 
 
 def test_realtime_queue_is_bounded_and_counts_overflow_per_handler() -> None:

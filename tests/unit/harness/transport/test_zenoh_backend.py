@@ -134,7 +134,10 @@ def test_the_scenarios_zenoh_cfg_reaches_every_session_and_a_flag_still_wins() -
 @pytest.mark.parametrize("item, rule", [
     ("nocolon", "KEY:VALUE"), ("transport/unicast/lowlatency:", "KEY:VALUE"), (":true", "KEY:VALUE"),
     ("mode:\"client\"", "transport.mode"), ('connect/endpoints:["tcp/10.0.0.1:7447"]', "transport.connect"),
-    ("/listen/endpoints:[]", "transport.listen"), ("scouting/multicast/enabled:true", "never scout"),
+    ("/listen/endpoints:[]", "transport.listen"), ("scouting/multicast/enabled:true", "never meet"),
+    ("//mode/:\"router\"", "transport.mode"), ('id:"ab"', "its own"), ("access_control/enabled:false", "transport.security"),
+    ('transport/auth/usrpwd/user:"x"', "transport.security"), ('transport/link/tls/root_ca_certificate:"x"', "transport.security"),
+    ('transport/link/protocols:["tcp"]', "transport.security"), ("adminspace/enabled:true", "admin space"),
 ])
 def test_zenoh_cfg_refuses_malformed_items_and_the_harnesss_own_settings(item: str, rule: str) -> None:
     with pytest.raises(ConfigError, match="transport.zenoh_cfg") as info:
