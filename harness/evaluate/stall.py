@@ -32,7 +32,7 @@ kernels from 6.12: by default 50 ms in each second), and the real-time ones wait
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict
@@ -74,14 +74,20 @@ def _max_gap_s(times_ns: Sequence[int]) -> float | None:
     return float(np.max(np.diff(t))) / 1e9 if t.size >= 2 else None
 
 
-def _window_end(data: RunData, t_stop_ns: int | None) -> dict[str, NodeStats]:
-    """Per node, its last NodeStats sampled by t_stop_ns."""
+def _per_node(data: RunData, keep: Callable[[NodeStats], bool], latest: bool) -> dict[str, NodeStats]:
+    """Per node, its latest (``latest``; else its earliest) NodeStats that ``keep`` takes, by (t_sample_ns, seq)."""
     out: dict[str, NodeStats] = {}
     for m in data.of_type(NodeStats):
-        end = out.get(m.node)
-        if in_window(m.t_sample_ns, None, t_stop_ns) and (end is None or (m.t_sample_ns, m.seq) >= (end.t_sample_ns, end.seq)):
-            out[m.node] = m
+        if keep(m):
+            cur = out.get(m.node)
+            if cur is None or ((m.t_sample_ns, m.seq) >= (cur.t_sample_ns, cur.seq)) == latest:
+                out[m.node] = m
     return out
+
+
+def _window_end(data: RunData, t_stop_ns: int | None) -> dict[str, NodeStats]:
+    """Per node, its last NodeStats sampled by t_stop_ns."""
+    return _per_node(data, lambda m: in_window(m.t_sample_ns, None, t_stop_ns), latest=True)
 
 
 def window_counters(data: RunData, node: str, t_start_ns: int | None, t_stop_ns: int | None) -> dict[str, int]:
@@ -117,12 +123,8 @@ def cpu_use(data: RunData, t_start_ns: int | None, t_stop_ns: int | None,
     if t_start_ns is None or t_stop_ns is None:
         return {}
     bases = data.baseline_stats(t_start_ns)
-    firsts: dict[str, NodeStats] = {}
-    for m in data.of_type(NodeStats):
-        if Counter.CPU_US in m.counters and in_window(m.t_sample_ns, t_start_ns, t_stop_ns):
-            cur = firsts.get(m.node)
-            if cur is None or (m.t_sample_ns, m.seq) < (cur.t_sample_ns, cur.seq):
-                firsts[m.node] = m
+    firsts = _per_node(data, lambda m: Counter.CPU_US in m.counters and in_window(m.t_sample_ns, t_start_ns, t_stop_ns),
+                       latest=False)
     out = {}
     for node, end in sorted(_window_end(data, t_stop_ns).items()):
         base = bases.get(node)
