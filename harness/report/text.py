@@ -515,10 +515,9 @@ def cpu_cell(s: RunSummary, node: str) -> str:
 
 def cpu_note(s: RunSummary) -> str | None:
     """What the process table's CPU column means, with how busy the machine was (None: not measured)."""
-    busy = s.host.cpu_busy_fraction if s.host is not None else None
-    if busy is None:
+    if s.host is None or s.host.cpu_busy_fraction is None:
         return None
-    cpus = s.host.cpus if s.host is not None else None
+    busy, cpus = s.host.cpu_busy_fraction, s.host.cpus
     return (f"the machine's {cpus or '?'} CPU(s) were {busy * 100:.0f} % busy over the run window; a node's CPU is "
             "what its process used over it (1.00: one CPU the whole time)")
 
