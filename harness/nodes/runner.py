@@ -84,6 +84,14 @@ def node_scenario(scenario: Scenario, plan: RunPlan) -> Scenario:
     return scenario.resolved()
 
 
+def node_executor(cls: type[NodeBase], scenario: Scenario) -> RealtimeExecutor:
+    """The executor a node of ``cls`` runs on in its own process: the nodes of the control loop take a
+    sample on the receive thread when idle (``transport.delivery = "inline"``), the others queue it;
+    the class's ``max_pending`` and ``wake_period_ns`` (the recorder's batched wake-ups) as it sets them."""
+    return RealtimeExecutor(inline=cls.realtime and scenario.transport.delivery == "inline", max_pending=cls.max_pending,
+                            wake_period_ns=cls.wake_period_ns)
+
+
 def run_node(role: str, scenario: Scenario, zargs: ZenohArgs, *, plan: RunPlan | None = None, name: str | None = None,
              run_id: str | None = None, handle_signals: bool = True, stop: threading.Event | None = None,
              run_dir: str | os.PathLike[str] | None = None) -> int:
@@ -119,9 +127,7 @@ def _run_node(cls: type[NodeBase], scenario: Scenario, zargs: ZenohArgs, plan: R
     own_process = handle_signals and threading.current_thread() is threading.main_thread()
     transport = ZenohTransport(zargs.with_transport(scenario.transport))
     gc_watch = GcPauses() if own_process else None  # freezes the heap: only a process of its own
-    # the nodes of the control loop take a sample on the receive thread when idle (transport.delivery)
-    executor = RealtimeExecutor(inline=cls.realtime and scenario.transport.delivery == "inline", max_pending=cls.max_pending,
-                                wake_period_ns=cls.wake_period_ns)
+    executor = node_executor(cls, scenario)
     ctx = NodeContext(scenario=scenario, plan=plan, name=node_name, transport=transport, executor=executor,
                       run_id=run_id, pid=os.getpid(), log=log, run_dir=None if run_dir is None else Path(run_dir),
                       scheduling=scheduling, gc=gc_watch, cpu_time_ns=time.process_time_ns if own_process else None)
