@@ -13,11 +13,12 @@ subscribes to; a node declares its token after its subscriptions). Exit codes: 0
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import threading
 from typing import Any
 
-from controller.errors import RecordingError
+from controller.errors import ConfigError, RecordingError
 from harness.cli.common import EXIT_CONFIG, EXIT_FAIL, EXIT_OK, Formatter, add_zenoh_flags, zenoh_args_from
 
 
@@ -27,6 +28,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from harness.transport.lifecycle import on_signals
     from harness.transport.zenoh_backend import ZenohTransport
 
+    if not (math.isfinite(args.wait_timeout) and args.wait_timeout > 0):
+        raise ConfigError("--wait-timeout", args.wait_timeout, "must be a finite number of seconds > 0")
     try:
         rec = open_recording(args.mcap)
     except RecordingError as exc:

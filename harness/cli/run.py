@@ -62,9 +62,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.rig is not None:
         scenario = scenario.with_overrides({"rig": args.rig})
     if args.plan:
-        print(build_plan(scenario.resolved(), args.can, tuple(args.external), record=not args.no_record,
-                         emulator=not args.no_emulator, can_log=args.can_log,
-                         clear_estop=args.can_clear_estop, can_sample_time=args.can_sample_time).describe())
+        plan = build_plan(scenario.resolved(), args.can, tuple(args.external), record=not args.no_record,
+                          emulator=not args.no_emulator, can_log=args.can_log,
+                          clear_estop=args.can_clear_estop, can_sample_time=args.can_sample_time)
+        print(plan.model_dump_json(indent=2) if args.json else plan.describe())  # --json: the plan.json a run writes
         return EXIT_OK
     out = Path(args.out) if args.out else default_out_dir(scenario.rig)
     opts = RunOptions(external=tuple(args.external), listen=tuple(args.listen), connect=tuple(args.connect),
@@ -130,7 +131,8 @@ def register(sub: Any) -> None:
                         "`tarc-hil report DIR/run.mcap` builds the report later")
     p.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",
                    help="serve the live topics to the Foxglove app on ws://127.0.0.1:PORT (default port 8765; 0: free)")
-    p.add_argument("--plan", action="store_true", help="print the run's plan (nodes, keys, publishers, consumers) and exit")
+    p.add_argument("--plan", action="store_true", help="print the run's plan (nodes, keys, publishers, consumers) and exit; "
+                                                       "with --json the plan as DIR/plan.json holds it")
     p.add_argument("--quiet", action="store_true", help="no live progress line on stderr (lifecycle messages stay)")
     add_json_flag(p)
     p.set_defaults(func=cmd_run)

@@ -91,16 +91,32 @@ class RecoverReport:
     def total_messages(self) -> int:
         return sum(self.messages.values())
 
+    @property
+    def holes(self) -> list[LostPart]:
+        """The lost parts with salvaged records after them (a damaged chunk): gaps inside the recording,
+        not a cut-off end."""
+        return [p for p in self.lost if p.offset + p.length < self.bytes_total]
+
+    @property
+    def bytes_lost(self) -> int:
+        return sum(p.length for p in self.lost)
+
     def text(self) -> str:
         """A human-readable account (what ``tarc-hil recover`` prints)."""
-        lines = [f"recovered {self.total_messages} messages from {self.source} into {self.out}"
-                 + (" (the source was complete)" if self.complete else "")]
+        if self.complete and not self.lost and not self.orphan_messages:
+            state = " (the source was complete: nothing lost)"
+        elif self.complete:
+            state = " (read to the source's end; parts of it lost, below)"
+        else:
+            state = " (the source ends early; parts of it lost, below)"
+        lines = [f"recovered {self.total_messages} messages from {self.source} into {self.out}{state}"]
         for topic, n in sorted(self.messages.items()):
             lines.append(f"  {topic}: {n}")
         if self.last_log_time_ns is not None:
             lines.append(f"  log time {self.first_log_time_ns} .. {self.last_log_time_ns} ns")
         lines.append(f"  metadata: {', '.join(self.metadata) or 'none'}; attachments: {', '.join(self.attachments) or 'none'}")
-        lines.append(f"  salvaged {self.bytes_salvaged} of {self.bytes_total} bytes")
+        lines.append(f"  read {self.bytes_salvaged} of {self.bytes_total} bytes; lost {self.bytes_lost} bytes in "
+                     f"{len(self.lost)} part(s)")
         for part in self.lost:
             lines.append(f"  lost at byte {part.offset} ({part.length} bytes): {part.what}")
         if self.orphan_messages:
@@ -195,7 +211,7 @@ def recover(path: str | os.PathLike[str], out_path: str | os.PathLike[str], *, o
         try:
             fout = open(dst, "wb" if overwrite else "xb")
         except FileExistsError:
-            raise RecordingError(f"{dst}: already exists (pass overwrite=True to replace it)") from None
+            raise RecordingError(f"{dst}: already exists: recover replaces a file only when told to (`tarc-hil recover --force`)") from None
         except OSError as exc:
             raise RecordingError(f"{dst}: cannot create: {exc.strerror or exc}") from None
         with fout:
@@ -215,7 +231,8 @@ def _walk(fin: BinaryIO, total: int, copier: _Copier) -> None:
         copier.start(header)
         copier.w.add_metadata(METADATA_RECOVERED, {
             "source": str(report.source), "complete": str(report.complete).lower(),
-            "lost_parts": str(len(report.lost)), "orphan_messages": str(report.orphan_messages),
+            "lost_parts": str(len(report.lost)), "holes": str(len(report.holes)),
+            "orphan_messages": str(report.orphan_messages),
             "bytes_salvaged": str(report.bytes_salvaged), "bytes_total": str(report.bytes_total)})
         copier.w.finish()
 

@@ -196,7 +196,7 @@ class RecordingWriter:
             self._file = open(self.path, "wb" if self._overwrite else "xb")
         except FileExistsError:
             self._state = "failed"
-            raise RecordingError(f"{self.path}: already exists; a recording is never overwritten (pass overwrite=True)") from None
+            raise RecordingError(f"{self.path}: already exists; a recording is never overwritten: record into another run directory") from None
         except OSError as exc:
             self._state = "failed"
             raise RecordingError(f"{self.path}: cannot create the recording: {exc.strerror or exc}") from None

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -26,6 +27,7 @@ from harness.evaluate.data import RunData
 from harness.evaluate.facts import record_from_events
 from harness.evaluate.summary import RunSummary, summarize
 from harness.record import Recording, open_recording
+from harness.record.recover import METADATA_RECOVERED
 from harness.report.series import ReportSeries, report_series
 from harness.wire.enums import EventKind, Role
 from harness.wire.messages import Event, ProcessInfo
@@ -69,6 +71,9 @@ def summary_from_recording(rec: Recording, artifacts: dict[str, str | None] | No
                                                           f"(the recording ends at log time {last} ns: the recorder "
                                                           f"stopped before the run ended, e.g. a recovered file); "
                                                           f"the run's end and outcome are unknown"])
+    hole = recovered_holes(rec.metadata.get(METADATA_RECOVERED))
+    if hole is not None:
+        facts = replace(facts, failures=[*facts.failures, hole])
     done = rec.metadata.get(RECORDER_RECORD, {}).get("finished") == "true"
     rp = facts.processes.get(Role.RECORDER)
     if done and rp is not None and rp.exit_code is None and not rp.external:
@@ -76,6 +81,30 @@ def summary_from_recording(rec: Recording, artifacts: dict[str, str | None] | No
         procs[Role.RECORDER] = ProcessInfo(pid=rp.pid, exit_code=0, external=False)
         facts = replace(facts, processes=procs)
     return summarize(data, scenario=record.scenario, plan=record.plan, facts=facts, artifacts=artifacts)
+
+
+def recovered_holes(meta: Mapping[str, str] | None) -> str | None:
+    """The failure of a recording ``tarc-hil recover`` salvaged with parts lost inside it (a damaged
+    chunk: its messages are missing, and every figure across the gap — delays, tracking, counts — is
+    not the run's); None for any other recording. A cut-off end alone is not one: the run_end check
+    names it. Recovered files from before ``holes`` was recorded: the lost parts, less a cut-off end."""
+    if meta is None:
+        return None
+
+    def count(name: str) -> int:
+        try:
+            return max(0, int(meta.get(name, "0")))
+        except ValueError:
+            return 0
+
+    holes = count("holes") if "holes" in meta else count("lost_parts") - (meta.get("complete") != "true")
+    orphans = count("orphan_messages")
+    if holes <= 0 and orphans == 0:
+        return None
+    return (f"recovered recording with gaps: {max(holes, 0)} damaged part(s) of the source lost inside it"
+            + (f", {orphans} messages dropped with their lost channel definitions" if orphans else "")
+            + ": the messages in them are missing, so the figures across the gaps are not the run's "
+              f"(metadata {METADATA_RECOVERED}; `tarc-hil recover` printed where)")
 
 
 def _prepare(out: Path) -> Path:

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from controller.errors import ConfigError
+from harness.impairment import load_trace_files
 from harness.impairment.config import DIRECTIONS, JITTER_DISTRIBUTIONS, LinkConfig
 from harness.scenario import Scenario
 
@@ -77,3 +78,16 @@ def absolute_trace_paths(scenario: Scenario, base_dir: str | Path) -> Scenario:
             changed = True
         links.append(data)
     return scenario.with_overrides({"links": links}) if changed else scenario
+
+
+def check_trace_files(scenario: Scenario) -> None:
+    """Read every link's trace file as the link node will (``load_trace_files``): ConfigError naming the
+    link, the file and the rule when one is missing or malformed — before a run starts any node."""
+    for link in scenario.links:
+        trace = link.trace
+        if trace is None or trace.csv_path is None or trace.delays_s is not None:
+            continue
+        try:
+            load_trace_files(link.impairment())
+        except ConfigError as exc:
+            raise ConfigError(f"links[{link.name!r}].trace.csv_path", trace.csv_path, exc.rule) from None

@@ -58,6 +58,7 @@ from harness.evaluate.safety import DivergenceWatch
 from harness.evaluate.summary import RunSummary, summarize
 from harness.run.collector import Collector
 from harness.run.contention import CpuBurn, start_burners
+from harness.run.links import check_trace_files
 from harness.run.host import CpuTimes, busy_fraction, cpu_times, host_info, load_average
 from harness.run.can_plan import can_line, with_can_defaults
 from harness.run.plan import build_plan
@@ -136,6 +137,17 @@ class RunOptions:
             raise ConfigError("theory_wait_s", self.theory_wait_s, "must be a finite number >= 0 s")
         if self.foxglove_port is not None and not 0 <= self.foxglove_port <= 65535:
             raise ConfigError("--foxglove", self.foxglove_port, "must be a TCP port 0..65535 (0: a free port)")
+        for ep in self.listen:
+            if _endpoint_port(ep) == 0:
+                raise ConfigError("--listen", ep, "must name its port: the nodes connect to this endpoint as given, and "
+                                                  "port 0 is no address (omit --listen for a free loopback port)")
+
+
+def _endpoint_port(endpoint: str) -> int | None:
+    """The port of ``<proto>/<host>:<port>[?…][#…]``; None when there is none to read."""
+    addr = endpoint.partition("/")[2].split("#", 1)[0].split("?", 1)[0]
+    _, sep, port = addr.rpartition(":")
+    return int(port) if sep and port.isdigit() else None
 
 
 def default_out_dir(rig: str, base: str | Path = "runs") -> Path:
@@ -149,10 +161,20 @@ def default_out_dir(rig: str, base: str | Path = "runs") -> Path:
     return p
 
 
-def prepare_out_dir(path: Path) -> Path:
-    """Create the run directory; ConfigError naming the path when it is a file or cannot be created."""
+RUN_FILES = ("summary.json", "run.mcap", "plan.json", "scenario.toml")
+"""What a run writes into its directory: a directory holding one of them holds an earlier run."""
+
+
+def prepare_out_dir(path: Path, fresh: bool = False) -> Path:
+    """Create the run directory; ConfigError naming the path when it is a file or cannot be created,
+    and with ``fresh`` when it holds an earlier run (``RUN_FILES``): a run never overwrites one."""
     if path.exists() and not path.is_dir():
         raise ConfigError("--out", str(path), "must be a directory (it names an existing file)")
+    if fresh and path.is_dir():
+        found = [name for name in RUN_FILES if (path / name).is_file()]
+        if found:
+            raise ConfigError("--out", str(path), f"must not hold an earlier run (it has {', '.join(found)}): a run never "
+                                                  "overwrites one; choose another --out or remove that directory")
     try:
         path.mkdir(parents=True, exist_ok=True)
         probe = path / ".write-test"
@@ -273,7 +295,8 @@ class Orchestrator:
 
     # ================================================================ phases
     def configure(self) -> None:
-        prepare_out_dir(self.out_dir)
+        prepare_out_dir(self.out_dir, fresh=True)
+        check_trace_files(self.scenario)  # a link's trace that cannot be read: before any node starts
         self.scenario_path = write_scenario(self.scenario, self.out_dir / "scenario.toml")
         self.plan_path = self.out_dir / "plan.json"
         self.plan_path.write_text(self.plan.model_dump_json(indent=2), encoding="utf-8")

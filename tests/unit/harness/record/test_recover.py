@@ -79,6 +79,7 @@ def test_truncation_anywhere_keeps_every_complete_chunk_before_the_cut(tmp_path:
         assert got == original[:expected], cut
         assert report.total_messages == expected
         assert report.complete == (cut >= data_end), cut  # complete: the DataEnd record survived
+        assert report.holes == []  # a cut-off end is not a gap inside the recording
         assert report.last_log_time_ns == (original[expected - 1][2] if expected else None)
         assert open_recording(out).rig == RIG  # the salvaged file is a valid recording
         inside = [off for off, length in chunk_spans(data) if off < cut < off + length]
@@ -104,6 +105,12 @@ def test_a_damaged_chunk_is_skipped_and_the_rest_salvaged(tmp_path: Path) -> Non
     assert _messages(tmp_path / "out.mcap") == original[:first] + original[first + n:]
     assert [p.offset for p in report.lost] == [off] and "damaged chunk" in report.lost[0].what
     assert report.complete  # the walk went on to the end after the damaged chunk
+    assert report.holes == report.lost and report.bytes_lost == length  # the whole chunk record, header included
+    text = report.text()  # read to the end, but not complete: the account says what was lost
+    assert "nothing lost" not in text and "parts of it lost" in text
+    assert f"lost {report.bytes_lost} bytes in 1 part(s)" in text
+    meta = open_recording(tmp_path / "out.mcap").metadata["tarc_hil.recovered"]
+    assert meta["holes"] == "1" and meta["lost_parts"] == "1" and meta["complete"] == "true"
 
 
 def test_messages_whose_channel_was_lost_are_counted_as_orphans(tmp_path: Path) -> None:

@@ -14,13 +14,14 @@ from harness.wire.plan import RunPlan
 
 
 def lockstep_recording(path: Path, scenario: Scenario | None = None,
-                       plan: RunPlan | None = None) -> tuple[LockstepResult, Path]:
+                       plan: RunPlan | None = None, chunk_size_bytes: int | None = None) -> tuple[LockstepResult, Path]:
     """Run ``scenario`` in lockstep (on ``plan``) and record every message it carried into ``path``,
     the bridge's ``can/frames`` as CAN frame records, as the recorder node does."""
     sc = scenario if scenario is not None else Scenario(rig="rep0", duration_s=1.0)
     res = run_lockstep(sc, plan=plan)
     t_first = min(r.t_recv_ns for r in res.source.items)
-    with RecordingWriter(path, rig=sc.rig, clock=lambda: 0) as w:
+    sizes = {} if chunk_size_bytes is None else {"chunk_size_bytes": chunk_size_bytes}
+    with RecordingWriter(path, rig=sc.rig, clock=lambda: 0, **sizes) as w:
         dp = desired_path(sc.resolved())
         if dp is not None:
             w.add_desired_path(dp, t_first)

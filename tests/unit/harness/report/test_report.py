@@ -123,6 +123,30 @@ def test_recover_cli_salvages_a_truncated_recording(run, tmp_path: Path, capsys:
     assert main(["recover", str(tmp_path / "nope.mcap")]) == 2
 
 
+def test_a_recovered_recording_with_a_lost_chunk_fails_naming_the_gap(tmp_path: Path) -> None:
+    """A damaged chunk in the middle: recover skips it and the report's verdict names the gap (its delays
+    and counts across it are not the run's); a recovered file with nothing lost keeps the run's verdict."""
+    from harness.record import recover
+    from tests.unit.harness.record.samples import chunk_spans
+
+    res, path = lockstep_recording(tmp_path / "run.mcap", chunk_size_bytes=20_000)
+    whole = tmp_path / "whole.recovered.mcap"
+    recover(path, whole)
+    assert build_report(whole, tmp_path / "r0", theory=False).summary.verdict == res.summary.verdict == "pass"
+    data = bytearray(path.read_bytes())
+    spans = chunk_spans(bytes(data))
+    assert len(spans) >= 4
+    off, length = spans[2 * len(spans) // 3]  # neither the run's start nor its end
+    data[off + length - 20] ^= 0x55
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    report = recover(bad, tmp_path / "bad.recovered.mcap")
+    assert len(report.holes) == 1
+    summary = build_report(tmp_path / "bad.recovered.mcap", tmp_path / "r1", theory=False).summary
+    assert summary.verdict == "fail"
+    assert any("recovered recording with gaps: 1 damaged part(s)" in r for r in summary.reasons), summary.reasons
+
+
 def test_the_process_table_shows_the_scheduling_and_the_cpu_latency_limit_a_node_held() -> None:
     from harness.report.text import _scheduling_cell
     from harness.wire.messages import Scheduling

@@ -1,0 +1,72 @@
+"""What a run refuses before it starts anything: a directory holding an earlier run, a --listen
+endpoint on port 0, a link trace file that cannot be read (exit 2, nothing written or started)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from controller.errors import ConfigError
+from harness.cli.main import main
+from harness.run.links import check_trace_files
+from harness.run.orchestrator import RUN_FILES, RunOptions, prepare_out_dir
+from harness.scenario import Scenario
+
+
+@pytest.mark.parametrize("name", RUN_FILES)
+def test_a_run_never_writes_into_the_directory_of_an_earlier_one(tmp_path: Path, name: str,
+                                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    old = tmp_path / "old"
+    old.mkdir()
+    (old / name).write_text("the earlier run's", encoding="utf-8")
+    with pytest.raises(ConfigError, match=f"must not hold an earlier run \\(it has {name}\\)"):
+        prepare_out_dir(old, fresh=True)
+    assert prepare_out_dir(old) == old  # a directory that is not a run's (a sweep's, a report's): as before
+    assert main(["run", "--duration", "1", "--can", "none", "--no-theory", "--quiet", "--out", str(old)]) == 2
+    assert "must not hold an earlier run" in capsys.readouterr().err
+    assert sorted(p.name for p in old.iterdir()) == [name]  # nothing written beside it
+    assert (old / name).read_text(encoding="utf-8") == "the earlier run's"
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    (empty / "notes.txt").write_text("mine", encoding="utf-8")
+    assert prepare_out_dir(empty, fresh=True) == empty  # other files do not make it a run's
+
+
+@pytest.mark.parametrize("ep", ["tcp/127.0.0.1:0", "tls/127.0.0.1:0#iface=lo", "udp/[::1]:0?x=1"])
+def test_a_listen_endpoint_on_port_0_is_refused(ep: str) -> None:
+    with pytest.raises(ConfigError, match="--listen.*port 0 is no address"):
+        RunOptions(listen=(ep,)).check()
+    RunOptions(listen=("tcp/127.0.0.1:7447", "tcp/10.0.0.1:10")).check()  # named ports pass
+
+
+def test_a_link_trace_file_that_cannot_be_read_is_refused_naming_the_link(tmp_path: Path) -> None:
+    missing = tmp_path / "missing.csv"
+    sc = Scenario(links=[{"name": "tr", "direction": "sensors", "trace": {"csv_path": str(missing), "column": "delay_s"}}])
+    with pytest.raises(ConfigError, match=r"links\['tr'\]\.trace\.csv_path.*must name an existing CSV file"):
+        check_trace_files(sc)
+    bad = tmp_path / "bad.csv"
+    bad.write_text("delay_s\n0.001\nabc\n", encoding="utf-8")
+    with pytest.raises(ConfigError, match=r"links\['tr'\]"):
+        check_trace_files(Scenario(links=[{"name": "tr", "direction": "sensors",
+                                           "trace": {"csv_path": str(bad), "column": "delay_s"}}]))
+    good = tmp_path / "good.csv"
+    good.write_text("delay_s\n0.001\n0.002\n", encoding="utf-8")
+    check_trace_files(Scenario(links=[{"name": "tr", "direction": "sensors",
+                                       "trace": {"csv_path": str(good), "column": "delay_s"}}]))
+
+
+def test_run_plan_json_prints_the_plan_a_run_writes(capsys: pytest.CaptureFixture[str]) -> None:
+    from harness.wire.plan import RunPlan
+
+    assert main(["run", "--plan", "--json", "--can", "none"]) == 0
+    plan = RunPlan.model_validate_json(capsys.readouterr().out)
+    assert [n.name for n in plan.nodes] == ["plant", "controller", "recorder"]
+    assert main(["run", "--plan", "--can", "none"]) == 0
+    assert not capsys.readouterr().out.lstrip().startswith("{")  # the table without --json
+
+
+@pytest.mark.parametrize("bad", ["-5", "0", "nan", "inf"])
+def test_replay_refuses_a_wait_timeout_that_is_no_time(tmp_path: Path, bad: str, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["replay", str(tmp_path / "none.mcap"), "--wait-for", "plant", f"--wait-timeout={bad}"]) == 2
+    assert "--wait-timeout" in capsys.readouterr().err
