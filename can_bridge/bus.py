@@ -80,6 +80,8 @@ def parse_bus_name(name: str) -> BusSpec:
         raise BusNameError(name, "a bus name is 'socketcan:<channel>', 'udp_multicast[:<group>][:<port>][?ttl=N]', "
                                  "'virtual[:<channel>]' or 'auto'")
     kind, _, rest = name.partition(":")
+    if kind.startswith("udp_multicast?"):  # options straight after the kind: udp_multicast?ttl=1
+        kind, rest = "udp_multicast", name[len("udp_multicast"):]
     if kind == "socketcan":
         if not rest or any(c.isspace() for c in rest) or "/" in rest or len(rest) > 15:
             raise BusNameError(name, "socketcan needs an interface name, e.g. socketcan:vcan0 or socketcan:can0")

@@ -7,13 +7,13 @@ import contextlib
 import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Protocol, get_args
 
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import BaseModel, ConfigDict, ValidationError
+from pydantic import BaseModel, ConfigDict, ValidationError, model_validator
 
-from controller.errors import config_error_from_validation
+from controller.errors import ConfigError, config_error_from_validation
 
 FloatArray = NDArray[np.float64]
 
@@ -32,6 +32,41 @@ class ValidatedModel(BaseModel):
             super().__init__(**data)
         except ValidationError as exc:
             raise config_error_from_validation(exc) from None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_booleans_for_numbers(cls, data: Any) -> Any:
+        """A boolean where a field takes numbers and no boolean (``h_s = true``) is refused: pydantic's lax
+        mode would read it as 1 or 0, a value nobody wrote."""
+        if not isinstance(data, dict):
+            return data
+        for name, value in data.items():
+            f = cls.model_fields.get(name) if isinstance(name, str) else None
+            if f is None or not _numbers_without_bool(f.annotation):
+                continue
+            if isinstance(value, bool) or (isinstance(value, (list, tuple)) and _holds_bool(value)):
+                raise ConfigError(name, value, "must be a number (or numbers), not a boolean")
+        return data
+
+
+def _types_in(annotation: object) -> set[object]:
+    """Every type an annotation names, through unions, Optional and containers."""
+    args = get_args(annotation)
+    if not args:
+        return {annotation}
+    out: set[object] = set()
+    for a in args:
+        out |= _types_in(a)
+    return out
+
+
+def _numbers_without_bool(annotation: object) -> bool:
+    types = _types_in(annotation)
+    return bool(types & {int, float}) and bool not in types and Any not in types
+
+
+def _holds_bool(values: list[Any] | tuple[Any, ...]) -> bool:
+    return any(isinstance(v, bool) or (isinstance(v, (list, tuple)) and _holds_bool(v)) for v in values)
 
 
 @dataclass(frozen=True)

@@ -32,7 +32,8 @@ def cmd_node(args: argparse.Namespace) -> int:
         except OSError as exc:
             raise ConfigError("--plan", args.plan, f"must be a readable plan file ({exc.strerror})") from None
         except ValueError as exc:
-            raise ConfigError("--plan", args.plan, f"must be a plan JSON file ({str(exc).splitlines()[0]})") from None
+            raise ConfigError("--plan", args.plan, f"must be a plan JSON file as `tarc-hil run` writes DIR/plan.json "
+                                                   f"({_first_problems(exc)})") from None
     if args.scenario is None:
         print(f"tarc-hil node {args.role}: no --scenario given: using the built-in default scenario", flush=True)
     return int(run_node(args.role, scenario, zenoh_args_from(args), plan=plan, run_id=args.run_id,
@@ -56,3 +57,16 @@ def register(sub: Any) -> None:
     p = sub.add_parser("node", help="start one node by itself", description=__doc__, formatter_class=Formatter)
     add_node_arguments(p)
     p.set_defaults(func=cmd_node)
+
+
+def _first_problems(exc: ValueError, most: int = 3) -> str:
+    """What is wrong with a plan file, by field: the first ``most`` of pydantic's errors (and how many more)."""
+    errors = getattr(exc, "errors", None)
+    if not callable(errors):
+        return str(exc).splitlines()[0]
+    found = errors()
+    if not found:
+        return str(exc).splitlines()[0]
+    parts = [f"{'.'.join(map(str, e.get('loc', ()))) or 'the file'}: {e.get('msg')}" for e in found[:most]]
+    more = f"; and {len(found) - most} more" if len(found) > most else ""
+    return "; ".join(parts) + more

@@ -57,7 +57,11 @@ def cmd_sim(args: argparse.Namespace) -> int:
         raise ConfigError("--seeds", args.seeds, "need at least 1 seed")
     seeded = args.seeds is not None or args.match is not None or bool(args.law_gains) or len(args.sweep or []) > 1
     if seeded and not (args.compare or args.sweep):
-        raise ConfigError("--seeds/--match/--law-gains", True, "belong to --compare or --sweep")
+        given = [(flag, value) for flag, value, on in (
+            ("--seeds", args.seeds, args.seeds is not None), ("--match", args.match, args.match is not None),
+            ("--law-gains", args.law_gains, bool(args.law_gains))) if on]
+        raise ConfigError.collect([ConfigError(flag, value, "belongs to --compare or --sweep: add one of them")
+                                   for flag, value in given])
     for g in args.law_gains:
         from harness.compare import parse_law_gains
 

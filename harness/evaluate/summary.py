@@ -236,6 +236,12 @@ def summarize(source: MessageSource | RunData, scenario: Scenario | None = None,
         reasons.append(f"plant watchdog first tripped at t = {safe.first_watchdog_trip_s:.3f} s after start "
                        f"(zero torque from then until a fresh command): {safe.first_watchdog_trip}")
     warnings: list[str] = []
+    if not real_robot and commands_applied > 0 and tracking.rms_tracking_error_rad is None:
+        ran = "" if facts.t_start_ns is None or facts.t_stop_ns is None else \
+            f" (the run window lasted {(facts.t_stop_ns - facts.t_start_ns) / 1e9:.3g} s)"
+        warnings.append(f"tracking not judged: no plant samples at t >= sim.transient_s = {scenario.sim.transient_s:g} s"
+                        f"{ran}: the error, cross-track and saturation limits were not checked; run longer than the "
+                        "transient or lower sim.transient_s")
     dropped = dropped_time_text(stalls, scenario)
     if dropped is not None:
         (reasons if scenario.verdict.fail_on_dropped_time else warnings).append(

@@ -110,7 +110,11 @@ def _insert(conf: zenoh.Config, path: str, value_json5: str, what: str, shown: o
 
 
 def _short(exc: BaseException) -> str:
-    text = str(exc).replace("\n", " ")
+    raw = str(exc)
+    if raw.startswith("Json5Err("):  # the Rust parser's debug dump: keep what it expected
+        expected = raw.split("= ", 1)[1].split('"', 1)[0] if "= " in raw else "a JSON5 value"
+        return f"the value is not JSON5 ({expected.strip()}; a string is written in quotes: '\"text\"')"
+    text = raw.replace("\n", " ")
     cut = text.find(" at /")
     return (text[:cut] if cut > 0 else text)[:300]
 

@@ -57,6 +57,7 @@ def recv_until(bus: can.BusABC, want, timeout_s: float = 5.0) -> list[CanFrame]:
     ("udp_multicast", "udp_multicast:239.74.163.2:43113"),
     ("udp_multicast:45000", "udp_multicast:239.74.163.2:45000"),
     ("udp_multicast:239.1.2.3:45000?ttl=1", "udp_multicast:239.1.2.3:45000?ttl=1"),
+    ("udp_multicast?ttl=1", "udp_multicast:239.74.163.2:43113?ttl=1"),  # options straight after the kind
     ("udp_multicast:[ff15::1]:4500", "udp_multicast:[ff15::1]:4500"),
     ("virtual", "virtual:tarc-hil"), ("virtual:a", "virtual:a"), ("socketcan:can0", "socketcan:can0"),
 ])

@@ -54,7 +54,7 @@ def test_cli_flags(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["sim", "--sweep", "h_s=0.005,0.01", "--seeds", "1", "--duration", "3", "--json"]) == 0
     res = json.loads(capsys.readouterr().out)
     assert res["distinct_scenarios"] == 2 and res["rows"][0]["results"][0]["rms_e_rad"]["n"] == 1
-    for bad, needle in ((["--seeds", "0", "--compare"], "--seeds=0"), (["--seeds", "2"], "belong to --compare"),
+    for bad, needle in ((["--seeds", "0", "--compare"], "--seeds=0"), (["--seeds", "2"], "--seeds=2: belongs to --compare"),
                         (["--compare", "--law-gains", "pid=1,2"], "--law-gains='pid=1,2'"),
                         (["--compare", "--law-gains", "ftdc=1"], "two numbers"),
                         (["--compare", "--match", "torque", "--set", "controller.k1=[25.0, 30.0]"], "scalar gains"),

@@ -689,3 +689,16 @@ def test_over_can_a_zero_torque_frame_of_the_bridge_applies_no_command() -> None
     assert commands_fate(d, T0, T0 + S, over_can=True) == (2, 1)
     path = can_command_path(d, None, None)
     assert path is not None and path.n == 1  # the zero-torque frame answers no command
+
+
+def test_a_run_that_ends_within_the_transient_warns_that_tracking_was_not_judged() -> None:
+    from harness.run.lockstep import run_lockstep
+    from harness.scenario import Scenario
+
+    short = run_lockstep(Scenario(duration_s=1.0)).summary  # sim.transient_s = 2 s by default
+    assert short.rms_tracking_error_rad is None
+    assert any(w.startswith("tracking not judged: no plant samples at t >= sim.transient_s = 2 s") for w in short.warnings), \
+        short.warnings
+    judged = run_lockstep(Scenario(duration_s=1.0, sim={"transient_s": 0.5})).summary
+    assert judged.rms_tracking_error_rad is not None
+    assert not any(w.startswith("tracking not judged") for w in judged.warnings)

@@ -165,9 +165,23 @@ def test_a_cpu_latency_limit_outside_its_range_or_not_an_integer_is_refused_nami
 
 @pytest.mark.parametrize("priority", [True, "5", 1.0])
 def test_a_realtime_priority_that_is_not_an_integer_is_refused_not_converted(priority: object) -> None:
-    with pytest.raises(ConfigError, match="Input should be a valid integer") as info:
+    rule = "not a boolean" if isinstance(priority, bool) else "Input should be a valid integer"
+    with pytest.raises(ConfigError, match=rule) as info:
         load_scenario(overrides={"transport.realtime_priority": priority})
     assert f"transport.realtime_priority={priority!r}" in str(info.value)
+
+
+@pytest.mark.parametrize("key, value", [("h_s", True), ("seed", False), ("duration_s", True), ("controller.k1", [True, 1.0]),
+                                        ("pioneer3dx.payload_kg", True), ("transport.clock_sync_rounds", True)])
+def test_a_boolean_where_a_number_goes_is_refused_not_read_as_1_or_0(key: str, value: object) -> None:
+    with pytest.raises(ConfigError, match="must be a number \\(or numbers\\), not a boolean") as info:
+        load_scenario(overrides={key: value})
+    assert f"{key}={value!r}" in str(info.value)
+
+
+def test_booleans_still_go_where_a_field_takes_them() -> None:
+    sc = load_scenario(overrides={"verdict.fail_on_watchdog_trip": False, "transport.run_ahead": True})
+    assert sc.verdict.fail_on_watchdog_trip is False and sc.transport.run_ahead is True
 
 
 def test_the_cpu_latency_limit_is_off_by_default_and_0_asks_for_polling_idle_cpus() -> None:

@@ -239,3 +239,17 @@ def test_loop_publishers_never_block() -> None:
         assert cc[Qos.RELIABLE] == zenoh.CongestionControl.BLOCK
     finally:
         tr.close()
+
+
+def test_a_value_zenoh_cannot_parse_is_named_without_the_parsers_debug_dump(capsys: pytest.CaptureFixture[str]) -> None:
+    from harness.cli.main import main
+
+    with pytest.raises(TransportConfigError) as info:
+        zenoh_config(ZenohArgs(cfg=["transport/unicast/max_links:abc"]))
+    text = str(info.value)
+    assert "the value is not JSON5 (expected array, boolean, null, number, object, or string" in text
+    assert "Json5Err" not in text and "Location" not in text
+    # a node refuses it before it asks for real-time scheduling or opens anything: exit 2
+    assert main(["node", "plant", "--cfg", "transport/unicast/max_links:abc"]) == 2
+    err = capsys.readouterr().err
+    assert "not JSON5" in err and "scheduling" not in err
