@@ -6,6 +6,8 @@ and it imports nothing. Messages name the offending value and the rule it broke.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 
 class TarcHilError(Exception):
     """Root of every error raised on purpose by tarc-hil."""
@@ -66,12 +68,15 @@ def _clean_loc(loc: tuple[object, ...]) -> str:
     return ".".join(parts)
 
 
-def config_error_from_validation(exc: Exception, where: str = "") -> ConfigError:
+def config_error_from_validation(exc: Exception, where: str = "",
+                                 keys_at: Callable[[tuple[object, ...]], list[str] | None] | None = None) -> ConfigError:
     """Turn a pydantic ``ValidationError`` into one ConfigError naming every field, value and rule.
 
     A ConfigError raised by a nested validator keeps its own names, prefixed with the location of
     the model that raised it (``controller.tarc`` + ``alpha``). Union members that fail the same
-    field are reported once. ``where`` prefixes every name (e.g. a file's role).
+    field are reported once. ``where`` prefixes every name (e.g. a file's role). ``keys_at``: the
+    keys a model takes at a location (``ValidatedModel`` walks its own fields), named in the rule of an
+    unknown key.
     """
     errors = getattr(exc, "errors", None)
     if not callable(errors):
@@ -91,6 +96,12 @@ def config_error_from_validation(exc: Exception, where: str = "") -> ConfigError
         if isinstance(inner, ConfigError):
             for name, value, rule in inner.problems:
                 add(name if not loc or name.startswith(loc + ".") else f"{loc}.{name}", value, rule)
+        elif err.get("type") == "extra_forbidden":
+            known = keys_at(tuple(err.get("loc", ()))[:-1]) if keys_at is not None else None
+            add(loc, err.get("input"), "unknown key" + (f": the keys here are {', '.join(known)}" if known else ""))
+        elif err.get("type") == "model_type":
+            add(loc, err.get("input"), "must be a table of settings (a TOML [section] or {key = value}), "
+                                       "not a single value")
         else:
             add(loc, err.get("input"), str(err.get("msg")))
     return ConfigError.collect(found) if found else ConfigError(where or "config", None, str(exc))

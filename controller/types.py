@@ -31,7 +31,24 @@ class ValidatedModel(BaseModel):
         try:
             super().__init__(**data)
         except ValidationError as exc:
-            raise config_error_from_validation(exc) from None
+            raise config_error_from_validation(exc, keys_at=type(self).keys_at) from None
+
+    @classmethod
+    def keys_at(cls, loc: tuple[object, ...]) -> list[str] | None:
+        """The keys of the model at ``loc`` below this one (through nested models and lists of them);
+        None where no single model lies there."""
+        model: type[BaseModel] = cls
+        for part in loc:
+            if isinstance(part, int):
+                continue  # an item of a list of models
+            f = model.model_fields.get(str(part))
+            if f is None:
+                return None
+            nested = [t for t in _types_in(f.annotation) if isinstance(t, type) and issubclass(t, BaseModel)]
+            if len(nested) != 1:
+                return None
+            model = nested[0]
+        return sorted(model.model_fields)
 
     @model_validator(mode="before")
     @classmethod

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 import tomllib
 from typing import Any
 
@@ -71,6 +72,10 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
         scalar_gains(load_from_args(args))
     scenario = load_from_args(args)
+    if scenario.links:
+        print(f"tarc-hil sim: note: the scenario's links ({', '.join(link.name for link in scenario.links)}) are not "
+              "applied: sim runs the law and the plant in one loop, with no transport to impair (`tarc-hil run` and "
+              "`tarc-hil sweep` apply them)", file=sys.stderr)
     if seeded:
         return cmd_seeded(args, scenario)
     if args.sweep:

@@ -180,8 +180,10 @@ def summary_table(s: RunSummary) -> str:
         head += _wrapped("  - ", r)
     for w in s.warnings:
         head += _wrapped("  warning: ", w)
-    head += _wrapped("run ", f"{s.run_id}  rig={s.rig}  plant={s.plant}  controller={s.controller}  h={s.h_s:g} s  "
-                             f"duration={fmt(s.duration_s)} s")
+    nbsp = "\u00a0"  # a value and its unit stay on one line (textwrap breaks at spaces only)
+    head += [line.replace(nbsp, " ") for line in _wrapped(
+        "run ", f"{s.run_id}  rig={s.rig}  plant={s.plant}  controller={s.controller}  h={s.h_s:g}{nbsp}s  "
+                f"duration={fmt(s.duration_s)}{nbsp}s")]
     head += _wrapped("topology: ", s.topology)
     theory = s.theory or {}
     metrics = table(["metric", "value"], [

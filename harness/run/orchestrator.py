@@ -137,6 +137,9 @@ class RunOptions:
             raise ConfigError("theory_wait_s", self.theory_wait_s, "must be a finite number >= 0 s")
         if self.foxglove_port is not None and not 0 <= self.foxglove_port <= 65535:
             raise ConfigError("--foxglove", self.foxglove_port, "must be a TCP port 0..65535 (0: a free port)")
+        twice = sorted({n for n in self.external if list(self.external).count(n) > 1})
+        if twice:
+            raise ConfigError("--external", ",".join(twice), "names each node once")
         for ep in self.listen:
             if _endpoint_port(ep) == 0:
                 raise ConfigError("--listen", ep, "must name its port: the nodes connect to this endpoint as given, and "

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -699,6 +700,12 @@ def test_a_run_that_ends_within_the_transient_warns_that_tracking_was_not_judged
     assert short.rms_tracking_error_rad is None
     assert any(w.startswith("tracking not judged: no plant samples at t >= sim.transient_s = 2 s") for w in short.warnings), \
         short.warnings
+    from harness.report.text import summary_table
+
+    assert "tracking not judged" in summary_table(short)
+    for n in range(40, 80):  # run ids of every length that wraps the header near its units
+        head = summary_table(short.model_copy(update={"run_id": "r" * n})).split("topology:")[0]
+        assert re.search(r"h=0\.01 s\s+duration=[0-9.]+ s", head), head  # a value keeps its unit on its line
     judged = run_lockstep(Scenario(duration_s=1.0, sim={"transient_s": 0.5})).summary
     assert judged.rms_tracking_error_rad is not None
     assert not any(w.startswith("tracking not judged") for w in judged.warnings)

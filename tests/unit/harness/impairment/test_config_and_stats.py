@@ -45,7 +45,7 @@ def _error(**kwargs: object) -> ConfigError:
     ({"loss_correlation_pct": 5, "loss_model": {"kind": "four_state", "p13_pct": 1}}, "loss_correlation_pct", "own memory"),
     ({"delay_s": 0.01, "trace": {"delays_s": [0.001]}}, "trace", "replaces the delay"),
     ({"jitter_dist": "lognormal"}, "jitter_dist", "uniform"),
-    ({"delay_ms": 5}, "delay_ms", "Extra inputs"),
+    ({"delay_ms": 5}, "delay_ms", "unknown key: the keys here are correlation_model, delay_s,"),
     ({"loss_pct": "lots"}, "loss_pct", "number"),
     ({"rate": {"rate_bytes_per_s": 0}}, "rate.rate_bytes_per_s", ">= 1 byte/s"),
     ({"outages": [{"start_s": -1, "duration_s": 0}]}, "outages.0.start_s", ">= 0"),

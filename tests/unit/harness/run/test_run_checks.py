@@ -70,3 +70,9 @@ def test_run_plan_json_prints_the_plan_a_run_writes(capsys: pytest.CaptureFixtur
 def test_replay_refuses_a_wait_timeout_that_is_no_time(tmp_path: Path, bad: str, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["replay", str(tmp_path / "none.mcap"), "--wait-for", "plant", f"--wait-timeout={bad}"]) == 2
     assert "--wait-timeout" in capsys.readouterr().err
+
+
+def test_a_node_named_external_twice_is_refused() -> None:
+    with pytest.raises(ConfigError, match="--external='plant': names each node once"):
+        RunOptions(external=("plant", "controller", "plant")).check()
+    RunOptions(external=("plant", "controller")).check()

@@ -192,3 +192,28 @@ def test_the_cpu_latency_limit_is_off_by_default_and_0_asks_for_polling_idle_cpu
 def test_realtime_priority_is_on_by_default_and_0_turns_it_off() -> None:
     assert load_scenario().transport.realtime_priority == 50
     assert load_scenario(overrides={"transport.realtime_priority": 0}).transport.realtime_priority == 0
+
+
+@pytest.mark.parametrize("key, where_keys", [
+    ("nosuch", ["controller", "duration_s", "h_s", "transport"]),
+    ("controller.kk1", ["k1", "k2", "kind", "tarc"]),
+    ("controller.tarc.zz", ["alpha", "c_hat0", "gamma"]),
+    ("transport.zenohcfg", ["zenoh_cfg", "sampling"]),
+])
+def test_an_unknown_key_is_named_with_the_keys_that_go_there(key: str, where_keys: list[str]) -> None:
+    with pytest.raises(ConfigError, match="unknown key: the keys here are") as info:
+        load_scenario(overrides={key: 1})
+    text = str(info.value)
+    assert text.startswith(f"{key}=1: unknown key")
+    listed = text.split("the keys here are ", 1)[1].split(", ")
+    assert set(where_keys) <= set(listed) and key.rsplit(".", 1)[-1] not in listed
+
+
+def test_a_link_key_unknown_is_named_with_the_link_keys() -> None:
+    with pytest.raises(ConfigError, match=r"links\.0\.delay_ms=3: unknown key: the keys here are .*delay_s"):
+        load_scenario(overrides={"links": [{"name": "a", "direction": "both", "delay_ms": 3}]})
+
+
+def test_a_single_value_where_a_section_goes_says_so() -> None:
+    with pytest.raises(ConfigError, match="controller=1: must be a table of settings"):
+        load_scenario(overrides={"controller": 1})
