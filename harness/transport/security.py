@@ -40,6 +40,8 @@ Schema verified on real sessions of eclipse-zenoh 1.10 (tests/unit/harness/trans
 from __future__ import annotations
 
 import base64
+import ipaddress
+import re
 from dataclasses import dataclass
 from typing import Any, Literal, Mapping
 
@@ -260,6 +262,101 @@ def with_scheme(endpoint: str, mode: SecurityMode) -> str:
     if proto in ("tcp", "tls") and proto != want:
         return f"{want}/{rest}"
     return endpoint
+
+
+_DNS_LABEL = re.compile(r"[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?")
+
+
+def check_host(name: str, host: str) -> str:
+    """``host`` if it is an IP address or a DNS name (RFC 1123 labels), else a ConfigError naming it."""
+    try:
+        ipaddress.ip_address(host)
+        return host
+    except ValueError:
+        pass
+    labels = host.split(".")
+    if not host or len(host) > 253 or not all(_DNS_LABEL.fullmatch(label) for label in labels):
+        raise ConfigError(name, host, "must be an IP address or a DNS name (letters, digits, '-' and '.', "
+                                      "e.g. 10.0.0.7 or plant.lab)")
+    return host
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    """A parsed Zenoh endpoint ``<proto>/<host>:<port>[?metadata][#config]`` (IPv6 hosts in brackets)."""
+
+    proto: str
+    host: str
+    port: int
+
+    @property
+    def loopback(self) -> bool:
+        """True for 127.x, ::1 and localhost: reachable from this host only."""
+        if self.host == "localhost":
+            return True
+        try:
+            return ipaddress.ip_address(self.host).is_loopback
+        except ValueError:
+            return False
+
+    @property
+    def unspecified(self) -> bool:
+        """True for 0.0.0.0 and ::: a listener on every address, not an address to connect to."""
+        try:
+            return ipaddress.ip_address(self.host).is_unspecified
+        except ValueError:
+            return False
+
+
+def parse_endpoint(name: str, endpoint: str) -> Endpoint:
+    """``endpoint`` split into protocol, host and port; a ConfigError naming ``name`` and the value if
+    it is not ``PROTO/HOST:PORT`` with a valid host and a port in 0..65535."""
+    form = "must be PROTO/HOST:PORT, e.g. tcp/10.0.0.7:7450 (IPv6: tcp/[fd00::7]:7450)"
+    proto, sep, rest = endpoint.partition("/")
+    address = re.split(r"[?#]", rest, maxsplit=1)[0]
+    host, colon, port = address.rpartition(":")
+    if not sep or not proto or not colon or not port.isdigit():
+        raise ConfigError(name, endpoint, form)
+    if host.startswith("[") and host.endswith("]"):
+        host = host[1:-1]
+        try:
+            ipaddress.IPv6Address(host)
+        except ValueError:
+            raise ConfigError(name, endpoint, f"{form}: {host!r} is not an IPv6 address") from None
+    elif ":" in host:
+        raise ConfigError(name, endpoint, f"{form}: an IPv6 host goes in brackets")
+    else:
+        try:
+            check_host(name, host)
+        except ConfigError as exc:
+            raise ConfigError(name, endpoint, f"{form}: its host {exc.rule}") from None
+    if int(port) > 65535:
+        raise ConfigError(name, endpoint, f"{form}: the port must be 0..65535")
+    return Endpoint(proto, host, int(port))
+
+
+def check_endpoint(name: str, endpoint: str, mode: SecurityMode, *, connected_to: bool) -> Endpoint:
+    """``endpoint`` parsed (``parse_endpoint``) and checked for ``mode``: its protocol is the mode's
+    (tcp/ for acl, tls/ for tls); ``connected_to``: other sessions connect to exactly this endpoint
+    (an acl direct link, the router), so it needs a real port and an address, not 0.0.0.0 or ::."""
+    ep = parse_endpoint(name, endpoint)
+    want = scheme(mode)
+    if ep.proto != want:
+        raise ConfigError(name, endpoint, f"must use the {want}/ protocol in {mode} mode (e.g. "
+                                          f"{want}/{endpoint.partition('/')[2]})")
+    if connected_to and ep.port == 0:
+        raise ConfigError(name, endpoint, "must name a port (1..65535): other nodes connect to this endpoint")
+    if connected_to and ep.unspecified:
+        raise ConfigError(name, endpoint, "must name an address other nodes can connect to, not 0.0.0.0 or ::")
+    return ep
+
+
+def listening_nodes(plan: RunPlan, mode: SecurityMode) -> list[str]:
+    """The plan's nodes that listen: acl, the accepting side of a direct link (``direct_links``; the
+    others have no listener); tls, every node."""
+    if mode == "acl":
+        return sorted({a for a, _ in direct_links(plan)})
+    return [n.name for n in plan.nodes] if mode == "tls" else []
 
 
 def redacted(conf: dict[str, Any]) -> dict[str, Any]:
