@@ -1,6 +1,9 @@
 """`tarc-hil security`: make a credentials bundle for multi-host runs with transport security
 (``transport.security = "acl" | "tls"``) and print every node's command line (docs/security.md).
 
+Each printed line (after its label) works pasted into a shell and runs the plan the bundle was made
+for.
+
 Single-machine runs need none of this: the orchestrator generates fresh credentials for every run
 in DIR/security/."""
 

@@ -44,6 +44,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shlex
 import signal
 import threading
 import time
@@ -349,7 +350,7 @@ class Orchestrator:
                                  + ")")
             for name in self.external:
                 if self.security.mode != "off":
-                    self.printer.message(f"  {name} needs: {' '.join(self.security.node_args(name))}")
+                    self.printer.message(f"  {name} needs: {shlex.join(self.security.node_args(name))}")
         first = [n for n in self.spawned if n == Role.RECORDER]  # ready before any other node publishes
         for name in first + [n for n in self.spawned if n not in first]:
             proc = ManagedProcess(name, self._node_argv(name), self.out_dir / f"{name}.log").start()

@@ -10,7 +10,8 @@ file). The configs are built by ``harness.transport.security`` (pure); secrets n
 the ready events or summary.json (the scenario holds only the mode and the directory).
 
 ``python -m harness.run.security --scenario FILE --out DIR [--mode tls] [--listen NODE=ENDPOINT]…``
-makes such a bundle and prints the command line of every node (docs/security.md).
+makes such a bundle (with ``plan.json``, the plan it was made for) and prints the orchestrator's and
+every node's command line, shell-quoted, that run that plan (docs/security.md).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import argparse
 import json
 import os
 import secrets
+import shlex
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,6 +42,9 @@ from harness.transport.zenoh_backend import free_tcp_endpoint
 from harness.wire.plan import RunPlan
 
 MANIFEST = "manifest.json"
+PLAN = "plan.json"
+"""The bundle command writes the plan the bundle was made for beside it (no secret): the printed node
+command lines pass it as ``--plan`` (a node on a CAN run needs the plan's CAN link)."""
 RETRY = "#exit_on_failure=false;retry_period_init_ms=100;retry_period_max_ms=1000"
 """Appended to a direct-link endpoint: the acceptor may start later than its connector."""
 
@@ -108,8 +113,9 @@ def prepare_security(plan: RunPlan, mode: str, directory: str | os.PathLike[str]
                      hosts: Sequence[str] = ("127.0.0.1", "::1", "localhost")) -> SecurityFiles:
     """Generate and write the credentials of a run (module docstring); ``mode`` "off" writes nothing.
 
-    listen: acl mode, node -> the endpoint it accepts its direct links on (default: a free loopback
-    port per accepting node); hosts: TLS subject alternative names of every certificate."""
+    listen: node -> the endpoint it listens on: acl, an accepting node's endpoint for its direct
+    links (default: a free loopback port); tls, any node's (default ``tls/127.0.0.1:0``); hosts:
+    TLS subject alternative names of every certificate."""
     m = check_mode(mode)
     d = Path(directory)
     if m == "off":
@@ -221,24 +227,47 @@ def bundle(args: argparse.Namespace) -> int:
     mode = args.mode or scenario.transport.security
     if mode == "off":
         raise ConfigError("--mode", mode, "must be acl or tls (the scenario's transport.security is off)")
+    plan = build_plan(scenario, args.can, record=not args.no_record)  # the plan the runs will have
+    out = Path(args.out).resolve()
     listen = {}
     for item in args.listen:
         node, sep, ep = item.partition("=")
         if not sep or not ep:
             raise ConfigError("--listen", item, "must be NODE=ENDPOINT")
         listen[node] = ep
-    plan = build_plan(scenario, args.can, record=not args.no_record)  # the plan the runs will have
-    files = prepare_security(plan, mode, args.out, zenoh_mode=scenario.transport.mode, listen=listen,
+    router = with_scheme(args.router, mode)
+    files = prepare_security(plan, mode, out, zenoh_mode=scenario.transport.mode, listen=listen,
                              hosts=("127.0.0.1", "::1", "localhost", *args.host))
-    router = with_scheme(args.router, files.mode)
-    print(files.describe())
-    print(f"orchestrator: tarc-hil run --scenario SCENARIO --set transport.security={mode} "
-          f"--set transport.security_dir={Path(args.out).resolve()} --listen {router} --external NODE ...")
-    for n in plan.nodes:
-        extra = " ".join(files.node_args(n.name))
-        print(f"{n.name}: tarc-hil node {n.name} --scenario SCENARIO --rig {plan.rig} {extra} --connect {router}")
-    print("copy each node's file (and, in acl mode, its .users dictionary) to its host at the same path; keep them 0600")
+    _write_secret(out / PLAN, plan.model_dump_json(indent=2).encode())
+    for line in command_lines(plan, files, router, scenario_file=args.scenario, record=not args.no_record):
+        print(line)
     return 0
+
+
+def command_lines(plan: RunPlan, files: SecurityFiles, router: str, *, scenario_file: str | None,
+                  record: bool) -> list[str]:
+    """What the bundle command prints: what the bundle is, the orchestrator's and every node's command
+    line (``LABEL: COMMAND``, each argument shell-quoted, no placeholder: pasted, the run's plan is
+    the bundle's), then what to copy where."""
+    scen = ["--scenario", str(Path(scenario_file).resolve())] if scenario_file else []
+    can = plan.can.bus if plan.can is not None else "none"
+    orch = ["tarc-hil", "run", *scen, "--rig", plan.rig, "--can", can, *([] if record else ["--no-record"]),
+            "--set", f"transport.security={files.mode}", "--set", f"transport.security_dir={files.directory}",
+            "--listen", router, *[a for n in plan.nodes for a in ("--external", n.name)]]
+    lines = [files.describe(), f"orchestrator: {shlex.join(orch)}"]
+    for n in plan.nodes:
+        argv = ["tarc-hil", "node", n.name, *scen, "--plan", str(files.directory / PLAN), "--rig", plan.rig,
+                *files.node_args(n.name), "--connect", router]
+        lines.append(f"{n.name}: {shlex.join(argv)}")
+    lines.append("note: the orchestrator's line marks every node --external (each started by hand with its line); "
+                 "drop the --external of a node the orchestrator should start on its own host")
+    d = files.directory
+    lines.append(f"copy to each host, at the same paths: {d / PLAN}"
+                 + (f", {scen[1]}" if scen else "")
+                 + f" and the files of who runs there, {d}/NAME.json5"
+                 + (f" and {d}/NAME.users where there is one" if files.mode == "acl" else "")
+                 + " (the orchestrator's too); keep them 0600")
+    return lines
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -133,7 +133,7 @@ def test_the_bundle_command_prints_every_nodes_command_line(tmp_path: Path, caps
                  "--router", "tcp/10.0.0.2:7447"])
     out = capsys.readouterr().out
     assert code == 0
-    assert "controller: tarc-hil node controller" in out and "--connect tcp/10.0.0.7:7450#exit_on_failure=false" in out
+    assert "controller: tarc-hil node controller" in out and "--connect 'tcp/10.0.0.7:7450#exit_on_failure=false" in out
     assert "--connect tcp/10.0.0.2:7447" in out
     assert json.loads((tmp_path / "b" / "plant.json5").read_text())["listen"]["endpoints"] == ["tcp/10.0.0.7:7450"]
     assert main(["--out", str(tmp_path / "c")]) == 2  # the default scenario's security is off: say so

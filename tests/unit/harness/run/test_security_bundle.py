@@ -1,0 +1,107 @@
+"""The bundle command (`tarc-hil security`): what it prints must work when pasted into a shell."""
+
+from __future__ import annotations
+
+import io
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from harness.cli.main import build_parser
+from harness.cli.run import scenario_with_links
+from harness.run.orchestrator import Orchestrator, RunOptions
+from harness.run.security import MANIFEST, PLAN, load_security, main, run_security
+from harness.scenario import load_scenario
+from harness.wire.plan import RunPlan
+
+from tests.conftest import REPO
+
+
+def bundle_lines(capsys: pytest.CaptureFixture[str], *argv: str) -> dict[str, str]:
+    """Run the bundle command; its printed lines by label (``LABEL: TEXT``; notes and warnings are
+    lists under their label)."""
+    assert main(list(argv)) == 0, capsys.readouterr().err
+    lines: dict[str, str] = {}
+    for line in capsys.readouterr().out.splitlines():
+        label, _, text = line.partition(": ")
+        lines[label] = f"{lines[label]}\n{text}" if label in lines else text
+    return lines
+
+
+def shell_argv(command: str) -> list[str]:
+    """The argv a POSIX shell gives ``tarc-hil`` for a pasted ``command`` line."""
+    sh = shutil.which("sh")
+    assert sh is not None
+    out = subprocess.run([sh, "-c", 'tarc_hil() { printf "%s\\0" "$@"; }\n' + command.replace("tarc-hil", "tarc_hil", 1)],
+                         capture_output=True, text=True, check=True).stdout
+    return ["tarc-hil", *out.split("\0")[:-1]]
+
+
+def orchestrator_of(argv: list[str], tmp: Path) -> Orchestrator:
+    """The orchestrator ``tarc-hil run ARGV`` configures (as harness.cli.run.cmd_run builds it)."""
+    assert argv[:2] == ["tarc-hil", "run"]
+    args = build_parser().parse_args(argv[1:])
+    scenario = scenario_with_links(args)
+    if args.rig is not None:
+        scenario = scenario.with_overrides({"rig": args.rig})
+    return Orchestrator(scenario, tmp / "run", RunOptions(
+        external=tuple(args.external), listen=tuple(args.listen), can=args.can, record=not args.no_record,
+        handle_signals=False, report=False, theory=False))
+
+
+@pytest.mark.parametrize("flags", [
+    ["--mode", "tls", "--router", "tls/10.0.0.2:7447"],  # the README's example (--can none, a recorder)
+    ["--mode", "acl", "--router", "tcp/10.0.0.2:7447", "--no-record"],
+    ["--mode", "tls", "--can", "udp_multicast", "--router", "tls/10.0.0.2:7447"],  # a bridge
+    ["--scenario", str(REPO / "scenarios" / "secure.toml"), "--router", "tls/10.0.0.2:7447"],  # the scenario's mode
+])
+def test_the_printed_lines_run_the_plan_the_bundle_was_made_for(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                               flags: list[str]) -> None:
+    bundle = tmp_path / "sec dir"  # a space: the lines must quote it
+    out = bundle_lines(capsys, "--rig", "lab1", "--out", str(bundle), *flags)
+    made_for = RunPlan.model_validate_json((bundle / PLAN).read_text())
+    orch = orchestrator_of(shell_argv(out["orchestrator"]), tmp_path)
+    assert orch.rig == "lab1" and [n.name for n in orch.plan.nodes] == [n.name for n in made_for.nodes]
+    assert orch.plan.can == made_for.can or (orch.plan.can is not None and made_for.can is not None
+                                             and orch.plan.can.bus == made_for.can.bus)
+    assert set(orch.external) == {n.name for n in made_for.nodes}
+    files = run_security(orch.scenario, orch.plan, tmp_path / "run")  # what the orchestrator loads: no ConfigError
+    assert files.directory == bundle and files.mode == json.loads((bundle / MANIFEST).read_text())["mode"]
+    assert orch.opts.listen == (out["orchestrator"].split("--listen ")[1].split()[0],)
+    for node in made_for.nodes:
+        argv = shell_argv(out[node.name])
+        args = build_parser().parse_args(argv[1:])
+        assert args.role == node.name and args.rig == "lab1"
+        assert RunPlan.model_validate_json(Path(args.plan).read_text()) == made_for
+        assert Path(args.zenoh_config) == files.configs[node.name] and args.zenoh_config.startswith("/")
+        assert args.connect == [*files.connect[node.name], orch.opts.listen[0]]
+        assert args.scenario == (flags[1] if flags[0] == "--scenario" else None)
+
+
+def test_acl_connect_endpoints_survive_a_shell(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = bundle_lines(capsys, "--rig", "r7", "--out", str(tmp_path / "b"), "--mode", "acl",
+                       "--listen", "plant=tcp/10.0.0.7:7450", "--listen", "recorder=tcp/10.0.0.9:7451",
+                       "--router", "tcp/10.0.0.2:7447")
+    files = load_security(tmp_path / "b", RunPlan.model_validate_json((tmp_path / "b" / PLAN).read_text()), "acl")
+    argv = shell_argv(out["controller"])
+    connects = [argv[i + 1] for i, a in enumerate(argv) if a == "--connect"]
+    assert connects == [*files.connect["controller"], "tcp/10.0.0.2:7447"]
+    assert connects[0] == "tcp/10.0.0.7:7450#exit_on_failure=false;retry_period_init_ms=100;retry_period_max_ms=1000"
+    assert shell_argv(out["plant"])[-4:] == ["--connect", files.connect["plant"][0], "--connect", "tcp/10.0.0.2:7447"]
+
+
+def test_the_orchestrators_hint_for_an_external_node_survives_a_shell(tmp_path: Path) -> None:
+    """`tarc-hil run` with acl and an external controller prints the flags that node needs."""
+    shown = io.StringIO()
+    scenario = load_scenario(None, {"rig": "r11", "transport.security": "acl"})
+    orch = Orchestrator(scenario, tmp_path / "run", RunOptions(
+        external=("plant", "controller"), can="none", record=False, theory=False, handle_signals=False, report=False,
+        progress=shown, progress_line=False))
+    orch.configure()
+    orch.spawn()  # every node external: it only says what they need
+    hint = next(line for line in shown.getvalue().splitlines() if "controller needs: " in line)
+    argv = shell_argv("tarc-hil " + hint.split("controller needs: ", 1)[1])
+    assert argv[1:] == orch.security.node_args("controller") and any(";" in a for a in argv)
