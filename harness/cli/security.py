@@ -2,7 +2,8 @@
 (``transport.security = "acl" | "tls"``) and print every node's command line (docs/security.md).
 
 Each printed line (after its label) works pasted into a shell and runs the plan the bundle was made
-for.
+for. On separate hosts every endpoint must be reachable from the others: give --router and, in acl
+mode, --listen NODE=tcp/HOST:PORT for each accepting node (the output warns of loopback endpoints).
 
 Single-machine runs need none of this: the orchestrator generates fresh credentials for every run
 in DIR/security/."""

@@ -34,7 +34,10 @@ from harness.transport.security import (
     check_mode,
     direct_links,
     identities,
+    listening_nodes,
     new_zid,
+    parse_endpoint,
+    scheme,
     session_config,
     with_scheme,
 )
@@ -208,12 +211,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="where to write the bundle (created 0700)")
     p.add_argument("--mode", choices=["acl", "tls"], help="default: the scenario's transport.security")
     p.add_argument("--listen", action="append", default=[], metavar="NODE=ENDPOINT",
-                   help="acl: where an accepting node (the plant) listens for its direct links, e.g. "
-                        "plant=tcp/10.0.0.7:7450; tls: where a node listens, e.g. plant=tls/10.0.0.7:7450")
+                   help="where a node listens (repeatable). acl: each accepting node (the recorder, and the plant "
+                        "or, on a CAN run, the bridge), e.g. plant=tcp/10.0.0.7:7450 — its connectors connect there, so "
+                        "give one for every accepting node on a multi-host run (default: a loopback port); tls: any "
+                        "node, e.g. plant=tls/10.0.0.7:7450 (default tls/127.0.0.1:0: reached through the router only)")
     p.add_argument("--host", action="append", default=[], metavar="ADDRESS",
                    help="tls: an address or DNS name to put in every certificate (repeatable; loopback always)")
     p.add_argument("--router", default="tcp/127.0.0.1:7447", metavar="ENDPOINT",
-                   help="the orchestrator's endpoint, for the printed command lines")
+                   help="the orchestrator's endpoint, where every node connects (for the printed command lines; "
+                        "tcp/ or tls/ follows the mode; a multi-host run needs an address the nodes' hosts reach)")
     p.add_argument("--can", default="none", metavar="MODE", help="the runs' CAN path (as tarc-hil run --can)")
     p.add_argument("--no-record", action="store_true", help="the runs have no recorder (as tarc-hil run --no-record)")
 
@@ -239,16 +245,17 @@ def bundle(args: argparse.Namespace) -> int:
     files = prepare_security(plan, mode, out, zenoh_mode=scenario.transport.mode, listen=listen,
                              hosts=("127.0.0.1", "::1", "localhost", *args.host))
     _write_secret(out / PLAN, plan.model_dump_json(indent=2).encode())
-    for line in command_lines(plan, files, router, scenario_file=args.scenario, record=not args.no_record):
+    for line in command_lines(plan, files, router, scenario_file=args.scenario, record=not args.no_record,
+                              given_listen=listen):
         print(line)
     return 0
 
 
-def command_lines(plan: RunPlan, files: SecurityFiles, router: str, *, scenario_file: str | None,
-                  record: bool) -> list[str]:
+def command_lines(plan: RunPlan, files: SecurityFiles, router: str, *, scenario_file: str | None, record: bool,
+                  given_listen: Mapping[str, str]) -> list[str]:
     """What the bundle command prints: what the bundle is, the orchestrator's and every node's command
     line (``LABEL: COMMAND``, each argument shell-quoted, no placeholder: pasted, the run's plan is
-    the bundle's), then what to copy where."""
+    the bundle's), then warnings for loopback endpoints (given or defaulted) and what to copy where."""
     scen = ["--scenario", str(Path(scenario_file).resolve())] if scenario_file else []
     can = plan.can.bus if plan.can is not None else "none"
     orch = ["tarc-hil", "run", *scen, "--rig", plan.rig, "--can", can, *([] if record else ["--no-record"]),
@@ -261,6 +268,24 @@ def command_lines(plan: RunPlan, files: SecurityFiles, router: str, *, scenario_
         lines.append(f"{n.name}: {shlex.join(argv)}")
     lines.append("note: the orchestrator's line marks every node --external (each started by hand with its line); "
                  "drop the --external of a node the orchestrator should start on its own host")
+    proto = scheme(files.mode)
+    if parse_endpoint("--router", router).loopback:
+        lines.append(f"warning: the router endpoint {router} is loopback: nodes on other hosts cannot reach it; "
+                     f"give --router {proto}/HOST:PORT for a multi-host run")
+    loopback = [node for node in listening_nodes(plan, files.mode)
+                if parse_endpoint(node, files.listen[node][0]).loopback]
+    if files.mode == "acl":
+        for node in loopback:
+            who = ", ".join(conn for acc, conn in direct_links(plan) if acc == node)
+            lines.append(f"warning: {node} listens on {files.listen[node][0]}, loopback"
+                         + ("" if node in given_listen else " (the default)")
+                         + f": {who} cannot connect to it from another host; give --listen {node}={proto}/HOST:PORT "
+                         "for a multi-host run")
+    elif loopback:
+        lines.append(f"note: {', '.join(loopback)} listen on loopback"
+                     + (" (the default, tls/127.0.0.1:0)" if all(n not in given_listen for n in loopback) else "")
+                     + f": other hosts reach them through the router only; --listen NODE={proto}/HOST:PORT lets "
+                     "them link directly")
     d = files.directory
     lines.append(f"copy to each host, at the same paths: {d / PLAN}"
                  + (f", {scen[1]}" if scen else "")

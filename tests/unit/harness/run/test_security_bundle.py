@@ -1,4 +1,5 @@
-"""The bundle command (`tarc-hil security`): what it prints must work when pasted into a shell."""
+"""The bundle command (`tarc-hil security`): what it prints must work when pasted into a shell, and
+it says which endpoints are loopback."""
 
 from __future__ import annotations
 
@@ -91,6 +92,32 @@ def test_acl_connect_endpoints_survive_a_shell(tmp_path: Path, capsys: pytest.Ca
     assert connects == [*files.connect["controller"], "tcp/10.0.0.2:7447"]
     assert connects[0] == "tcp/10.0.0.7:7450#exit_on_failure=false;retry_period_init_ms=100;retry_period_max_ms=1000"
     assert shell_argv(out["plant"])[-4:] == ["--connect", files.connect["plant"][0], "--connect", "tcp/10.0.0.2:7447"]
+
+
+def test_every_listening_node_can_be_placed_and_loopback_defaults_are_warned(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = bundle_lines(capsys, "--rig", "r8", "--out", str(tmp_path / "a"), "--mode", "acl",
+                       "--listen", "plant=tcp/10.0.0.7:7450")
+    warnings = out["warning"]
+    assert "recorder listens on tcp/127.0.0.1:" in warnings and "--listen recorder=tcp/HOST:PORT" in warnings
+    assert "router endpoint tcp/127.0.0.1:7447 is loopback" in warnings and "plant listens" not in warnings
+
+    out = bundle_lines(capsys, "--rig", "r8", "--out", str(tmp_path / "b"), "--mode", "acl", "--router",
+                       "tcp/10.0.0.2:7447", "--listen", "plant=tcp/10.0.0.7:7450", "--listen", "recorder=tcp/10.0.0.9:7451")
+    assert "warning" not in out
+    manifest = json.loads((tmp_path / "b" / MANIFEST).read_text())["identities"]
+    assert manifest["recorder"]["listen"] == ["tcp/10.0.0.9:7451"]
+    assert [c.split("#")[0] for c in manifest["plant"]["connect"]] == ["tcp/10.0.0.9:7451"]
+    assert [c.split("#")[0] for c in manifest["controller"]["connect"]] == ["tcp/10.0.0.7:7450", "tcp/10.0.0.9:7451"]
+
+    out = bundle_lines(capsys, "--rig", "r8", "--out", str(tmp_path / "c"), "--mode", "tls", "--router",
+                       "tls/10.0.0.2:7447", "--listen", "plant=tls/10.0.0.7:7450")
+    assert "warning" not in out and "controller, recorder listen on loopback" in out["note"]
+
+    out = bundle_lines(capsys, "--rig", "r8", "--out", str(tmp_path / "d"), "--mode", "acl", "--router",
+                       "tcp/10.0.0.2:7447", "--listen", "plant=tcp/127.0.0.1:7450", "--listen", "recorder=tcp/10.0.0.9:7451")
+    assert out["warning"] == ("plant listens on tcp/127.0.0.1:7450, loopback: controller cannot connect to it from "
+                              "another host; give --listen plant=tcp/HOST:PORT for a multi-host run")
 
 
 def test_the_orchestrators_hint_for_an_external_node_survives_a_shell(tmp_path: Path) -> None:
