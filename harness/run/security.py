@@ -11,7 +11,8 @@ the ready events or summary.json (the scenario holds only the mode and the direc
 
 ``python -m harness.run.security --scenario FILE --out DIR [--mode tls] [--listen NODE=ENDPOINT]…``
 makes such a bundle (with ``plan.json``, the plan it was made for) and prints the orchestrator's and
-every node's command line, shell-quoted, that run that plan (docs/security.md).
+every node's command line, shell-quoted, that run that plan (docs/security.md); every bad value is a
+ConfigError before anything is written.
 """
 
 from __future__ import annotations
@@ -31,6 +32,8 @@ from harness.transport.security import (
     ORCHESTRATOR,
     SecurityMode,
     TlsMaterial,
+    check_endpoint,
+    check_host,
     check_mode,
     direct_links,
     identities,
@@ -116,19 +119,22 @@ def prepare_security(plan: RunPlan, mode: str, directory: str | os.PathLike[str]
                      hosts: Sequence[str] = ("127.0.0.1", "::1", "localhost")) -> SecurityFiles:
     """Generate and write the credentials of a run (module docstring); ``mode`` "off" writes nothing.
 
-    listen: node -> the endpoint it listens on: acl, an accepting node's endpoint for its direct
-    links (default: a free loopback port); tls, any node's (default ``tls/127.0.0.1:0``); hosts:
-    TLS subject alternative names of every certificate."""
+    listen: node -> the endpoint it listens on (``check_listen``): acl, an accepting node's endpoint
+    for its direct links (default: a free loopback port); tls, any node's (default
+    ``tls/127.0.0.1:0``); hosts: TLS subject alternative names of every certificate."""
     m = check_mode(mode)
     d = Path(directory)
     if m == "off":
         return SecurityFiles("off", d)
+    chosen = dict(listen or {})
+    problems = check_listen(plan, m, chosen)
+    if problems:
+        raise ConfigError.collect(problems)
     _private_dir(d)
     links = direct_links(plan) if m == "acl" else []
-    acceptors = sorted({a for a, _ in links})
+    acceptors = listening_nodes(plan, m) if m == "acl" else []
     listen_of: dict[str, list[str]] = {}
     connect_of: dict[str, list[str]] = {n.name: [] for n in plan.nodes}
-    chosen = dict(listen or {})
     for a in acceptors:
         ep = chosen.get(a) or free_tcp_endpoint()
         listen_of[a] = [ep]
@@ -162,6 +168,32 @@ def prepare_security(plan: RunPlan, mode: str, directory: str | os.PathLike[str]
         for who in identities(plan)}}
     _write_secret(d / MANIFEST, json.dumps(manifest, indent=2).encode())
     return SecurityFiles(m, d, configs, listen_of, connect_of)
+
+
+def check_listen(plan: RunPlan, mode: SecurityMode, listen: Mapping[str, str],
+                 what: str = "--listen") -> list[ConfigError]:
+    """The problems of a node -> listen endpoint mapping (none: it is fine), each naming ``what`` and
+    ``NODE=ENDPOINT``: the node must listen in ``mode`` (``listening_nodes``), the endpoint must be
+    one of the mode's protocol, and in acl mode one that its connectors can connect to."""
+    nodes = listening_nodes(plan, mode)
+    problems = []
+    for node, ep in listen.items():
+        item = f"{node}={ep}"
+        if node not in nodes:
+            if node == ORCHESTRATOR:
+                why = " (the orchestrator listens on the router endpoint, --router)"
+            elif node in identities(plan):
+                why = f" ({node} accepts no direct link in acl mode: it has no listener)"
+            else:
+                why = ""
+            problems.append(ConfigError(what, item, f"must name a node that listens in {mode} mode: "
+                                                    f"{', '.join(nodes) or 'none'}{why}"))
+            continue
+        try:
+            check_endpoint(what, ep, mode, connected_to=mode == "acl")
+        except ConfigError as exc:
+            problems.append(ConfigError(what, item, exc.rule))
+    return problems
 
 
 def load_security(directory: str | os.PathLike[str], plan: RunPlan, mode: str) -> SecurityFiles:
@@ -224,26 +256,55 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-record", action="store_true", help="the runs have no recorder (as tarc-hil run --no-record)")
 
 
+def parse_listen(items: Sequence[str], what: str = "--listen") -> tuple[dict[str, str], list[ConfigError]]:
+    """``NODE=ENDPOINT`` items as a mapping, and the problems of the malformed or repeated ones."""
+    listen: dict[str, str] = {}
+    problems = []
+    for item in items:
+        node, sep, ep = item.partition("=")
+        if not sep or not node or not ep:
+            problems.append(ConfigError(what, item, "must be NODE=ENDPOINT, e.g. plant=tcp/10.0.0.7:7450"))
+        elif node in listen:
+            problems.append(ConfigError(what, item, f"gives {node} a second endpoint (it has {listen[node]})"))
+        else:
+            listen[node] = ep
+    return listen, problems
+
+
 def bundle(args: argparse.Namespace) -> int:
-    """Write a bundle and print every node's command line; raises ConfigError on bad input."""
+    """Write a bundle and print every node's command line; raises ConfigError on bad input (every
+    problem found, before anything is written)."""
     from harness.run.plan import build_plan
     from harness.scenario import load_scenario
 
     scenario = load_scenario(args.scenario, {"rig": args.rig}).resolved()
-    mode = args.mode or scenario.transport.security
+    mode = check_mode(args.mode or scenario.transport.security)
     if mode == "off":
         raise ConfigError("--mode", mode, "must be acl or tls (the scenario's transport.security is off)")
     plan = build_plan(scenario, args.can, record=not args.no_record)  # the plan the runs will have
     out = Path(args.out).resolve()
-    listen = {}
-    for item in args.listen:
-        node, sep, ep = item.partition("=")
-        if not sep or not ep:
-            raise ConfigError("--listen", item, "must be NODE=ENDPOINT")
-        listen[node] = ep
-    router = with_scheme(args.router, mode)
+    listen, problems = parse_listen(args.listen)
+    problems += check_listen(plan, mode, listen)
+    hosts: list[str] = []
+    for h in args.host:
+        try:
+            hosts.append(check_host("--host", h))
+        except ConfigError as exc:
+            problems.append(exc)
+    if hosts and mode != "tls":
+        problems.append(ConfigError("--host", hosts[0], "is for tls mode only (it names the certificates' hosts; "
+                                                         f"{mode} mode has no certificate)"))
+    try:
+        parse_endpoint("--router", args.router)
+        router = with_scheme(args.router, mode)
+        check_endpoint("--router", router, mode, connected_to=True)
+    except ConfigError as exc:
+        problems.append(ConfigError("--router", args.router, exc.rule))
+        router = args.router
+    if problems:
+        raise ConfigError.collect(problems)
     files = prepare_security(plan, mode, out, zenoh_mode=scenario.transport.mode, listen=listen,
-                             hosts=("127.0.0.1", "::1", "localhost", *args.host))
+                             hosts=("127.0.0.1", "::1", "localhost", *hosts))
     _write_secret(out / PLAN, plan.model_dump_json(indent=2).encode())
     for line in command_lines(plan, files, router, scenario_file=args.scenario, record=not args.no_record,
                               given_listen=listen):

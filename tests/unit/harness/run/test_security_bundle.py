@@ -1,5 +1,5 @@
 """The bundle command (`tarc-hil security`): what it prints must work when pasted into a shell, and
-it says which endpoints are loopback."""
+bad values are configuration errors before anything is written."""
 
 from __future__ import annotations
 
@@ -118,6 +118,39 @@ def test_every_listening_node_can_be_placed_and_loopback_defaults_are_warned(
                        "tcp/10.0.0.2:7447", "--listen", "plant=tcp/127.0.0.1:7450", "--listen", "recorder=tcp/10.0.0.9:7451")
     assert out["warning"] == ("plant listens on tcp/127.0.0.1:7450, loopback: controller cannot connect to it from "
                               "another host; give --listen plant=tcp/HOST:PORT for a multi-host run")
+
+
+@pytest.mark.parametrize("flags, value, rule", [
+    (["--mode", "acl", "--listen", "bogus=tcp/1.2.3.4:1"], "bogus=tcp/1.2.3.4:1", "must name a node that listens"),
+    (["--mode", "acl", "--listen", "controller=tcp/1.2.3.4:1"], "controller=tcp/1.2.3.4:1", "controller accepts no"),
+    (["--mode", "tls", "--listen", "orchestrator=tls/1.2.3.4:1"], "orchestrator=tls/1.2.3.4:1", "--router"),
+    (["--mode", "acl", "--listen", "plant=garbage"], "plant=garbage", "must be PROTO/HOST:PORT"),
+    (["--mode", "acl", "--listen", "plant"], "plant", "must be NODE=ENDPOINT"),
+    (["--mode", "tls", "--listen", "plant=tcp/1.2.3.4:1"], "plant=tcp/1.2.3.4:1", "must use the tls/ protocol"),
+    (["--mode", "acl", "--listen", "plant=tls/1.2.3.4:1"], "plant=tls/1.2.3.4:1", "must use the tcp/ protocol"),
+    (["--mode", "acl", "--listen", "plant=tcp/1.2.3.4:0"], "plant=tcp/1.2.3.4:0", "must name a port"),
+    (["--mode", "acl", "--listen", "plant=tcp/1.2.3.4:1", "--listen", "plant=tcp/1.2.3.4:2"], "plant=tcp/1.2.3.4:2",
+     "second endpoint"),
+    (["--mode", "tls", "--host", ""], "", "must be an IP address or a DNS name"),
+    (["--mode", "tls", "--host", "not a host!"], "not a host!", "must be an IP address or a DNS name"),
+    (["--mode", "acl", "--host", "plant.lab"], "plant.lab", "is for tls mode only"),
+    (["--mode", "acl", "--router", "udp/1.2.3.4:7447"], "udp/1.2.3.4:7447", "must use the tcp/ protocol"),
+    (["--mode", "tls", "--router", "garbage"], "garbage", "must be PROTO/HOST:PORT"),
+])
+def test_bad_values_are_config_errors_before_anything_is_written(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], flags: list[str], value: str, rule: str) -> None:
+    out = tmp_path / "b"
+    assert main(["--rig", "r9", "--out", str(out), *flags]) == 2
+    err = capsys.readouterr().err
+    assert f"={value!r}: " in err and rule in err, err
+    assert not out.exists()
+
+
+def test_every_problem_is_named_at_once(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["--out", str(tmp_path / "b"), "--mode", "tls", "--listen", "bogus=tls/h:1", "--host", "",
+                 "--router", "udp/h:1"]) == 2
+    err = capsys.readouterr().err
+    assert "--listen='bogus=tls/h:1'" in err and "--host=''" in err and "--router='udp/h:1'" in err
 
 
 def test_the_orchestrators_hint_for_an_external_node_survives_a_shell(tmp_path: Path) -> None:
