@@ -9,10 +9,10 @@ made beforehand (``transport.security_dir``: multi-host runs, where every host n
 file). The configs are built by ``harness.transport.security`` (pure); secrets never reach a log,
 the ready events or summary.json (the scenario holds only the mode and the directory).
 
-``python -m harness.run.security --scenario FILE --out DIR [--mode tls] [--listen NODE=ENDPOINT]…``
+``python -m harness.run.security --scenario FILE --out DIR [--mode tls] [--listen NODE=ENDPOINT]… [--force]``
 makes such a bundle (with ``plan.json``, the plan it was made for) and prints the orchestrator's and
 every node's command line, shell-quoted, that run that plan (docs/security.md); every bad value is a
-ConfigError before anything is written.
+ConfigError before anything is written, and an ``--out`` holding a bundle is kept unless ``--force``.
 """
 
 from __future__ import annotations
@@ -254,6 +254,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "tcp/ or tls/ follows the mode; a multi-host run needs an address the nodes' hosts reach)")
     p.add_argument("--can", default="none", metavar="MODE", help="the runs' CAN path (as tarc-hil run --can)")
     p.add_argument("--no-record", action="store_true", help="the runs have no recorder (as tarc-hil run --no-record)")
+    p.add_argument("--force", action="store_true",
+                   help="replace a bundle DIR already holds (new CA, keys and passwords: every copy of the old one "
+                        "on other hosts stops working); without it an existing bundle is refused")
 
 
 def parse_listen(items: Sequence[str], what: str = "--listen") -> tuple[dict[str, str], list[ConfigError]]:
@@ -301,6 +304,10 @@ def bundle(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         problems.append(ConfigError("--router", args.router, exc.rule))
         router = args.router
+    if (out / MANIFEST).exists() and not args.force:
+        problems.append(ConfigError("--out", str(out), f"already holds a bundle ({MANIFEST}): a new one replaces its "
+                                                       "CA, keys and passwords, and the copies on other hosts stop "
+                                                       "working; give --force to replace it, or another --out"))
     if problems:
         raise ConfigError.collect(problems)
     files = prepare_security(plan, mode, out, zenoh_mode=scenario.transport.mode, listen=listen,

@@ -1,5 +1,5 @@
-"""The bundle command (`tarc-hil security`): what it prints must work when pasted into a shell, and
-bad values are configuration errors before anything is written."""
+"""The bundle command (`tarc-hil security`): what it prints must work when pasted into a shell, bad
+values are configuration errors before anything is written, and an existing bundle is kept."""
 
 from __future__ import annotations
 
@@ -151,6 +151,26 @@ def test_every_problem_is_named_at_once(tmp_path: Path, capsys: pytest.CaptureFi
                  "--router", "udp/h:1"]) == 2
     err = capsys.readouterr().err
     assert "--listen='bogus=tls/h:1'" in err and "--host=''" in err and "--router='udp/h:1'" in err
+
+
+@pytest.mark.parametrize("mode", ["acl", "tls"])
+def test_an_existing_bundle_is_kept_unless_forced(tmp_path: Path, capsys: pytest.CaptureFixture[str], mode: str) -> None:
+    out = tmp_path / "b"
+    assert main(["--rig", "r10", "--out", str(out), "--mode", mode]) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    capsys.readouterr()
+    assert main(["--rig", "r10", "--out", str(out), "--mode", mode]) == 2
+    err = capsys.readouterr().err
+    assert f"--out={str(out)!r}: already holds a bundle" in err and "--force" in err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # nothing regenerated
+    assert main(["--rig", "r10", "--out", str(out), "--mode", mode, "--force"]) == 0
+    assert (out / "plant.json5").read_bytes() != before["plant.json5"]  # new credentials
+
+
+def test_force_is_documented_in_the_help(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["security", "--help"])
+    assert "--force" in capsys.readouterr().out
 
 
 def test_the_orchestrators_hint_for_an_external_node_survives_a_shell(tmp_path: Path) -> None:
