@@ -9,8 +9,10 @@ made beforehand (``transport.security_dir``: multi-host runs, where every host n
 file). The configs are built by ``harness.transport.security`` (pure); secrets never reach a log,
 the ready events or summary.json (the scenario holds only the mode and the directory).
 
-``python -m harness.run.security --scenario FILE --out DIR [--mode tls] [--listen NODE=ENDPOINT]…``
-makes such a bundle and prints the command line of every node (docs/security.md).
+``python -m harness.run.security --scenario FILE --out DIR [--mode tls] [--listen NODE=ENDPOINT]… [--force]``
+makes such a bundle (with ``plan.json``, the plan it was made for) and prints the orchestrator's and
+every node's command line, shell-quoted, that run that plan (docs/security.md); every bad value is a
+ConfigError before anything is written, and an ``--out`` holding a bundle is kept unless ``--force``.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import argparse
 import json
 import os
 import secrets
+import shlex
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,10 +32,15 @@ from harness.transport.security import (
     ORCHESTRATOR,
     SecurityMode,
     TlsMaterial,
+    check_endpoint,
+    check_host,
     check_mode,
     direct_links,
     identities,
+    listening_nodes,
     new_zid,
+    parse_endpoint,
+    scheme,
     session_config,
     with_scheme,
 )
@@ -40,6 +48,9 @@ from harness.transport.zenoh_backend import free_tcp_endpoint
 from harness.wire.plan import RunPlan
 
 MANIFEST = "manifest.json"
+PLAN = "plan.json"
+"""The bundle command writes the plan the bundle was made for beside it (no secret): the printed node
+command lines pass it as ``--plan`` (a node on a CAN run needs the plan's CAN link)."""
 RETRY = "#exit_on_failure=false;retry_period_init_ms=100;retry_period_max_ms=1000"
 """Appended to a direct-link endpoint: the acceptor may start later than its connector."""
 
@@ -108,18 +119,22 @@ def prepare_security(plan: RunPlan, mode: str, directory: str | os.PathLike[str]
                      hosts: Sequence[str] = ("127.0.0.1", "::1", "localhost")) -> SecurityFiles:
     """Generate and write the credentials of a run (module docstring); ``mode`` "off" writes nothing.
 
-    listen: acl mode, node -> the endpoint it accepts its direct links on (default: a free loopback
-    port per accepting node); hosts: TLS subject alternative names of every certificate."""
+    listen: node -> the endpoint it listens on (``check_listen``): acl, an accepting node's endpoint
+    for its direct links (default: a free loopback port); tls, any node's (default
+    ``tls/127.0.0.1:0``); hosts: TLS subject alternative names of every certificate."""
     m = check_mode(mode)
     d = Path(directory)
     if m == "off":
         return SecurityFiles("off", d)
+    chosen = dict(listen or {})
+    problems = check_listen(plan, m, chosen)
+    if problems:
+        raise ConfigError.collect(problems)
     _private_dir(d)
     links = direct_links(plan) if m == "acl" else []
-    acceptors = sorted({a for a, _ in links})
+    acceptors = listening_nodes(plan, m) if m == "acl" else []
     listen_of: dict[str, list[str]] = {}
     connect_of: dict[str, list[str]] = {n.name: [] for n in plan.nodes}
-    chosen = dict(listen or {})
     for a in acceptors:
         ep = chosen.get(a) or free_tcp_endpoint()
         listen_of[a] = [ep]
@@ -153,6 +168,32 @@ def prepare_security(plan: RunPlan, mode: str, directory: str | os.PathLike[str]
         for who in identities(plan)}}
     _write_secret(d / MANIFEST, json.dumps(manifest, indent=2).encode())
     return SecurityFiles(m, d, configs, listen_of, connect_of)
+
+
+def check_listen(plan: RunPlan, mode: SecurityMode, listen: Mapping[str, str],
+                 what: str = "--listen") -> list[ConfigError]:
+    """The problems of a node -> listen endpoint mapping (none: it is fine), each naming ``what`` and
+    ``NODE=ENDPOINT``: the node must listen in ``mode`` (``listening_nodes``), the endpoint must be
+    one of the mode's protocol, and in acl mode one that its connectors can connect to."""
+    nodes = listening_nodes(plan, mode)
+    problems = []
+    for node, ep in listen.items():
+        item = f"{node}={ep}"
+        if node not in nodes:
+            if node == ORCHESTRATOR:
+                why = " (the orchestrator listens on the router endpoint, --router)"
+            elif node in identities(plan):
+                why = f" ({node} accepts no direct link in acl mode: it has no listener)"
+            else:
+                why = ""
+            problems.append(ConfigError(what, item, f"must name a node that listens in {mode} mode: "
+                                                    f"{', '.join(nodes) or 'none'}{why}"))
+            continue
+        try:
+            check_endpoint(what, ep, mode, connected_to=mode == "acl")
+        except ConfigError as exc:
+            problems.append(ConfigError(what, item, exc.rule))
+    return problems
 
 
 def load_security(directory: str | os.PathLike[str], plan: RunPlan, mode: str) -> SecurityFiles:
@@ -202,43 +243,124 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="where to write the bundle (created 0700)")
     p.add_argument("--mode", choices=["acl", "tls"], help="default: the scenario's transport.security")
     p.add_argument("--listen", action="append", default=[], metavar="NODE=ENDPOINT",
-                   help="acl: where an accepting node (the plant) listens for its direct links, e.g. "
-                        "plant=tcp/10.0.0.7:7450; tls: where a node listens, e.g. plant=tls/10.0.0.7:7450")
+                   help="where a node listens (repeatable). acl: each accepting node (the recorder, and the plant "
+                        "or, on a CAN run, the bridge), e.g. plant=tcp/10.0.0.7:7450 — its connectors connect there, so "
+                        "give one for every accepting node on a multi-host run (default: a loopback port); tls: any "
+                        "node, e.g. plant=tls/10.0.0.7:7450 (default tls/127.0.0.1:0: reached through the router only)")
     p.add_argument("--host", action="append", default=[], metavar="ADDRESS",
                    help="tls: an address or DNS name to put in every certificate (repeatable; loopback always)")
     p.add_argument("--router", default="tcp/127.0.0.1:7447", metavar="ENDPOINT",
-                   help="the orchestrator's endpoint, for the printed command lines")
+                   help="the orchestrator's endpoint, where every node connects (for the printed command lines; "
+                        "tcp/ or tls/ follows the mode; a multi-host run needs an address the nodes' hosts reach)")
     p.add_argument("--can", default="none", metavar="MODE", help="the runs' CAN path (as tarc-hil run --can)")
     p.add_argument("--no-record", action="store_true", help="the runs have no recorder (as tarc-hil run --no-record)")
+    p.add_argument("--force", action="store_true",
+                   help="replace a bundle DIR already holds (new CA, keys and passwords: every copy of the old one "
+                        "on other hosts stops working); without it an existing bundle is refused")
+
+
+def parse_listen(items: Sequence[str], what: str = "--listen") -> tuple[dict[str, str], list[ConfigError]]:
+    """``NODE=ENDPOINT`` items as a mapping, and the problems of the malformed or repeated ones."""
+    listen: dict[str, str] = {}
+    problems = []
+    for item in items:
+        node, sep, ep = item.partition("=")
+        if not sep or not node or not ep:
+            problems.append(ConfigError(what, item, "must be NODE=ENDPOINT, e.g. plant=tcp/10.0.0.7:7450"))
+        elif node in listen:
+            problems.append(ConfigError(what, item, f"gives {node} a second endpoint (it has {listen[node]})"))
+        else:
+            listen[node] = ep
+    return listen, problems
 
 
 def bundle(args: argparse.Namespace) -> int:
-    """Write a bundle and print every node's command line; raises ConfigError on bad input."""
+    """Write a bundle and print every node's command line; raises ConfigError on bad input (every
+    problem found, before anything is written)."""
     from harness.run.plan import build_plan
     from harness.scenario import load_scenario
 
     scenario = load_scenario(args.scenario, {"rig": args.rig}).resolved()
-    mode = args.mode or scenario.transport.security
+    mode = check_mode(args.mode or scenario.transport.security)
     if mode == "off":
         raise ConfigError("--mode", mode, "must be acl or tls (the scenario's transport.security is off)")
-    listen = {}
-    for item in args.listen:
-        node, sep, ep = item.partition("=")
-        if not sep or not ep:
-            raise ConfigError("--listen", item, "must be NODE=ENDPOINT")
-        listen[node] = ep
     plan = build_plan(scenario, args.can, record=not args.no_record)  # the plan the runs will have
-    files = prepare_security(plan, mode, args.out, zenoh_mode=scenario.transport.mode, listen=listen,
-                             hosts=("127.0.0.1", "::1", "localhost", *args.host))
-    router = with_scheme(args.router, files.mode)
-    print(files.describe())
-    print(f"orchestrator: tarc-hil run --scenario SCENARIO --set transport.security={mode} "
-          f"--set transport.security_dir={Path(args.out).resolve()} --listen {router} --external NODE ...")
-    for n in plan.nodes:
-        extra = " ".join(files.node_args(n.name))
-        print(f"{n.name}: tarc-hil node {n.name} --scenario SCENARIO --rig {plan.rig} {extra} --connect {router}")
-    print("copy each node's file (and, in acl mode, its .users dictionary) to its host at the same path; keep them 0600")
+    out = Path(args.out).resolve()
+    listen, problems = parse_listen(args.listen)
+    problems += check_listen(plan, mode, listen)
+    hosts: list[str] = []
+    for h in args.host:
+        try:
+            hosts.append(check_host("--host", h))
+        except ConfigError as exc:
+            problems.append(exc)
+    if hosts and mode != "tls":
+        problems.append(ConfigError("--host", hosts[0], "is for tls mode only (it names the certificates' hosts; "
+                                                         f"{mode} mode has no certificate)"))
+    try:
+        parse_endpoint("--router", args.router)
+        router = with_scheme(args.router, mode)
+        check_endpoint("--router", router, mode, connected_to=True)
+    except ConfigError as exc:
+        problems.append(ConfigError("--router", args.router, exc.rule))
+        router = args.router
+    if (out / MANIFEST).exists() and not args.force:
+        problems.append(ConfigError("--out", str(out), f"already holds a bundle ({MANIFEST}): a new one replaces its "
+                                                       "CA, keys and passwords, and the copies on other hosts stop "
+                                                       "working; give --force to replace it, or another --out"))
+    if problems:
+        raise ConfigError.collect(problems)
+    files = prepare_security(plan, mode, out, zenoh_mode=scenario.transport.mode, listen=listen,
+                             hosts=("127.0.0.1", "::1", "localhost", *hosts))
+    _write_secret(out / PLAN, plan.model_dump_json(indent=2).encode())
+    for line in command_lines(plan, files, router, scenario_file=args.scenario, record=not args.no_record,
+                              given_listen=listen):
+        print(line)
     return 0
+
+
+def command_lines(plan: RunPlan, files: SecurityFiles, router: str, *, scenario_file: str | None, record: bool,
+                  given_listen: Mapping[str, str]) -> list[str]:
+    """What the bundle command prints: what the bundle is, the orchestrator's and every node's command
+    line (``LABEL: COMMAND``, each argument shell-quoted, no placeholder: pasted, the run's plan is
+    the bundle's), then warnings for loopback endpoints (given or defaulted) and what to copy where."""
+    scen = ["--scenario", str(Path(scenario_file).resolve())] if scenario_file else []
+    can = plan.can.bus if plan.can is not None else "none"
+    orch = ["tarc-hil", "run", *scen, "--rig", plan.rig, "--can", can, *([] if record else ["--no-record"]),
+            "--set", f"transport.security={files.mode}", "--set", f"transport.security_dir={files.directory}",
+            "--listen", router, *[a for n in plan.nodes for a in ("--external", n.name)]]
+    lines = [files.describe(), f"orchestrator: {shlex.join(orch)}"]
+    for n in plan.nodes:
+        argv = ["tarc-hil", "node", n.name, *scen, "--plan", str(files.directory / PLAN), "--rig", plan.rig,
+                *files.node_args(n.name), "--connect", router]
+        lines.append(f"{n.name}: {shlex.join(argv)}")
+    lines.append("note: the orchestrator's line marks every node --external (each started by hand with its line); "
+                 "drop the --external of a node the orchestrator should start on its own host")
+    proto = scheme(files.mode)
+    if parse_endpoint("--router", router).loopback:
+        lines.append(f"warning: the router endpoint {router} is loopback: nodes on other hosts cannot reach it; "
+                     f"give --router {proto}/HOST:PORT for a multi-host run")
+    loopback = [node for node in listening_nodes(plan, files.mode)
+                if parse_endpoint(node, files.listen[node][0]).loopback]
+    if files.mode == "acl":
+        for node in loopback:
+            who = ", ".join(conn for acc, conn in direct_links(plan) if acc == node)
+            lines.append(f"warning: {node} listens on {files.listen[node][0]}, loopback"
+                         + ("" if node in given_listen else " (the default)")
+                         + f": {who} cannot connect to it from another host; give --listen {node}={proto}/HOST:PORT "
+                         "for a multi-host run")
+    elif loopback:
+        lines.append(f"note: {', '.join(loopback)} listen on loopback"
+                     + (" (the default, tls/127.0.0.1:0)" if all(n not in given_listen for n in loopback) else "")
+                     + f": other hosts reach them through the router only; --listen NODE={proto}/HOST:PORT lets "
+                     "them link directly")
+    d = files.directory
+    lines.append(f"copy to each host, at the same paths: {d / PLAN}"
+                 + (f", {scen[1]}" if scen else "")
+                 + f" and the files of who runs there, {d}/NAME.json5"
+                 + (f" and {d}/NAME.users where there is one" if files.mode == "acl" else "")
+                 + " (the orchestrator's too); keep them 0600")
+    return lines
 
 
 def main(argv: Sequence[str] | None = None) -> int:
