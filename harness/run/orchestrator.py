@@ -70,7 +70,7 @@ from harness.run.security import run_security
 from harness.run.theory_job import TheoryJob
 from harness.scenario import Scenario, write_scenario
 from harness.transport.lifecycle import on_signals
-from harness.transport.security import ORCHESTRATOR, direct_links, with_scheme
+from harness.transport.security import ORCHESTRATOR, direct_links, parse_endpoint, with_scheme
 from harness.transport.zenoh_backend import ZenohTransport, check_cfg_items, on_free_port, open_router
 from harness.wire.codec import encode
 from harness.wire.enums import EventKind, Role
@@ -148,10 +148,11 @@ class RunOptions:
 
 
 def _endpoint_port(endpoint: str) -> int | None:
-    """The port of ``<proto>/<host>:<port>[?…][#…]``; None when there is none to read."""
-    addr = endpoint.partition("/")[2].split("#", 1)[0].split("?", 1)[0]
-    _, sep, port = addr.rpartition(":")
-    return int(port) if sep and port.isdigit() else None
+    """The port of ``<proto>/<host>:<port>[?…][#…]``; None when there is none to read (Zenoh judges the rest)."""
+    try:
+        return parse_endpoint("--listen", endpoint).port
+    except ConfigError:
+        return None
 
 
 def default_out_dir(rig: str, base: str | Path = "runs") -> Path:
