@@ -65,7 +65,7 @@ from harness.run.can_plan import can_line, with_can_defaults
 from harness.run.plan import build_plan
 from harness.run.processes import DEFAULT_GRACE_S, ManagedProcess, launcher_argv, log_tail, stop_processes
 from harness.run.progress import LiveMetrics, ProgressPrinter
-from harness.run.recording import RecordingOutcome, desired_path_of, finish_recording
+from harness.run.recording import CATCH_UP_MAX_S, RecordingOutcome, desired_path_of, finish_recording
 from harness.run.security import run_security
 from harness.run.theory_job import TheoryJob
 from harness.scenario import Scenario, write_scenario
@@ -523,8 +523,10 @@ class Orchestrator:
         if self.stop_flag.is_set() and not facts.interrupted:  # a signal while judging: still before the write
             facts = self._publish_end(wall0)
         if Role.RECORDER in self.procs:
+            reached = Role.RECORDER in col.ready_ns  # a recorder never ready never heard the run: no backlog to wait for
             self.recording = finish_recording(self.procs[Role.RECORDER], self.out_dir, self.opts.grace_s,
-                                              self.printer.message, report=self.opts.report)
+                                              self.printer.message, report=self.opts.report,
+                                              catch_up_s=CATCH_UP_MAX_S if reached else 0.0)
         if self.recording is not None and self.recording.summary is not None:
             summary = self.recording.summary  # from the file, as `tarc-hil report` builds it
         else:

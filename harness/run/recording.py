@@ -57,14 +57,16 @@ def desired_path_of(scenario: Any) -> list[tuple[float, float, float]] | None:
 
 def finish_recording(proc: ManagedProcess, out_dir: Path, grace_s: float,
                      say: Callable[[str], None] = lambda _m: None, theory: bool = True,
-                     report: bool = True) -> RecordingOutcome:
+                     report: bool = True, catch_up_s: float = CATCH_UP_MAX_S) -> RecordingOutcome:
     """Wait for the recorder to finish the file, check it, build summary and report (module docstring).
 
     report False: the summary only, from the file all the same (no plots, no HTML; ``tarc-hil report
-    DIR/run.mcap`` builds them later, with the same summary)."""
+    DIR/run.mcap`` builds them later, with the same summary). ``catch_up_s``: how long past the usual
+    wait a file still growing is waited for (0 for a recorder that never reached the run: it has no
+    backlog of the run to write and never hears run_end)."""
     path = out_dir / RECORDING_FILE
     now = time.monotonic()
-    deadline, cap = now + grace_s + 1.0, now + grace_s + 1.0 + CATCH_UP_MAX_S
+    deadline, cap = now + grace_s + 1.0, now + grace_s + 1.0 + max(0.0, catch_up_s)
     size, told = _size(path), False
     while proc.exit_code() is None and time.monotonic() < deadline:
         time.sleep(0.02)

@@ -70,3 +70,30 @@ def test_a_recorder_whose_file_stopped_growing_is_stopped(tmp_path: Path, record
     (tmp_path / recording.RECORDING_FILE).write_bytes(b"x")
     recording.finish_recording(recorder, tmp_path, grace_s=0.0, report=False)  # type: ignore[arg-type]
     assert recorder.stopped.is_set()
+
+
+def test_a_recorder_that_never_reached_the_run_is_not_waited_for_while_its_file_grows(
+        tmp_path: Path, recorder: FakeRecorder, monkeypatch: pytest.MonkeyPatch) -> None:
+    """No catch-up for a recorder the run never saw ready: it writes only its own messages and never hears
+    run_end, so it is stopped after the usual wait however its file grows."""
+    path = tmp_path / recording.RECORDING_FILE
+    path.write_bytes(b"x")
+    done = threading.Event()
+    monkeypatch.setattr(recording, "GROWTH_WINDOW_S", 5.0)
+
+    def keep_writing() -> None:
+        while not done.wait(0.05) and not recorder.stopped.is_set():
+            with path.open("ab") as f:
+                f.write(b"own stats")
+
+    said: list[str] = []
+    t = threading.Thread(target=keep_writing)
+    t.start()
+    try:
+        recording.finish_recording(recorder, tmp_path, grace_s=0.0, say=said.append, report=False,  # type: ignore[arg-type]
+                                   catch_up_s=0.0)
+    finally:
+        done.set()
+        t.join()
+    assert recorder.stopped.is_set()  # stopped, not waited for
+    assert any("SIGINT" in m for m in said) and not any("still writing" in m for m in said), said
