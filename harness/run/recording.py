@@ -74,7 +74,7 @@ def finish_recording(proc: ManagedProcess, out_dir: Path, grace_s: float,
         if grown != size:  # still writing (a backlog after the stop): wait on while it grows, to the cap
             size = grown
             now = time.monotonic()
-            if now + GROWTH_WINDOW_S > deadline and not told:
+            if now + GROWTH_WINDOW_S > deadline and not told and cap > deadline:
                 say(f"recorder (pid {proc.pid}) still writing {path} (a backlog after the stop): waiting while it grows")
                 told = True
             deadline = min(cap, max(deadline, now + GROWTH_WINDOW_S))
