@@ -7,7 +7,9 @@ F-TDC loop, ĉ = 0 — the basis of ``harness.theory_sampled.theory_check``), sh
 cell and seed is a marker at (its h, its measured loop-latency p99): red cross = not bounded (uub
 false: growing or diverged), whatever the verdict; purple square = bounded but saturated (a limit
 cycle: more than 1 % of the samples at the torque limit); green circle = stable and verdict pass;
-orange triangle = stable but the verdict failed (e.g. cross-track or watchdog). Drawn with matplotlib's Agg canvas (no display).
+orange triangle = stable but the verdict failed (e.g. cross-track or watchdog). The legend is below
+the axes (it hides no marker); a line the axes do not reach is listed as such, with its value.
+Drawn with matplotlib's Agg canvas (no display).
 """
 
 from __future__ import annotations
@@ -34,6 +36,30 @@ def region_for(base: Scenario, hs: np.ndarray, ds: np.ndarray) -> tuple[Any, str
 
 def draw_sweep_map(spec: Any, rows: Sequence[dict[str, Any]], theory: dict[str, Any], path: str | Path,
                    points: tuple[int, int] = (48, 36)) -> Path:
+    """Write the map (``sweep_map_figure``) as a PNG at ``path``; returns the path."""
+    fig = sweep_map_figure(spec, rows, theory, points)
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out)
+    return out
+
+
+def line_label(name: str, value_s: float, h_range_ms: tuple[float, float], d_top_ms: float) -> str:
+    """The legend text of the line h + d = value: with where it lies when the axes do not show it
+    (the axes span h_range_ms × [0, d_top_ms]: the line crosses them when h_lo <= value <= h_hi + d_top)."""
+    value_ms = 1e3 * value_s
+    text = f"{name}: h + d = {value_ms:.1f} ms"
+    h_lo, h_hi = h_range_ms
+    if value_ms > h_hi + d_top_ms:
+        return text + f" (beyond the axes, which reach h + d = {h_hi + d_top_ms:.1f} ms)"
+    if value_ms < h_lo:
+        return text + f" (below the axes, which start at h = {h_lo:.1f} ms)"
+    return text
+
+
+def sweep_map_figure(spec: Any, rows: Sequence[dict[str, Any]], theory: dict[str, Any],
+                     points: tuple[int, int] = (48, 36)) -> Any:
+    """The map as a matplotlib Figure (Agg canvas); its legend below the axes, where it hides no marker."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.colors import LinearSegmentedColormap
     from matplotlib.figure import Figure
@@ -50,7 +76,7 @@ def draw_sweep_map(spec: Any, rows: Sequence[dict[str, Any]], theory: dict[str, 
     region, basis = region_for(base, hs, ds)
     rho = np.where(np.isfinite(region.rho), region.rho, np.nan)
 
-    fig = Figure(figsize=(8.0, 5.6), dpi=120)
+    fig = Figure(figsize=(8.0, 6.6), dpi=120, layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)
     h_ms, d_ms = 1e3 * region.h_s, 1e3 * region.latency_s
@@ -64,11 +90,13 @@ def draw_sweep_map(spec: Any, rows: Sequence[dict[str, Any]], theory: dict[str, 
     ax.plot([], [], color="k", linewidth=1.3, label="exact sampled-data boundary ρ = 1")
     h_line = np.array([h_ms[0], h_ms[-1]])
     t1, margin = theory.get("theorem1_h_max_s"), theory.get("continuous_delay_margin_s")
+    h_span = (float(h_ms[0]), float(h_ms[-1]))
     if t1 is not None:
-        ax.plot(h_line, 1e3 * t1 - h_line, color="tab:red", linestyle="--", label=f"Theorem 1: h + d = {1e3 * t1:.1f} ms")
+        ax.plot(h_line, 1e3 * t1 - h_line, color="tab:red", linestyle="--",
+                label=line_label("Theorem 1", t1, h_span, float(d_ms[-1])))
     if margin is not None:
         ax.plot(h_line, 1e3 * margin - h_line, color="tab:blue", linestyle=":",
-                label=f"continuous-delay margin: h + d = {1e3 * margin:.1f} ms")
+                label=line_label("continuous-delay margin", margin, h_span, float(d_ms[-1])))
     styles = (("pass", dict(marker="o", color="#1a9850", label="run: stable, verdict pass")),
               ("bounded", dict(marker="^", color="#f46d43", label="run: stable, verdict fail")),
               ("limit", dict(marker="s", color="#7b3294", label="run: bounded, saturated (> 1 % at the limit)")),
@@ -88,12 +116,8 @@ def draw_sweep_map(spec: Any, rows: Sequence[dict[str, Any]], theory: dict[str, 
     ax.set_title(f"{base.controller.kind.upper()}, eig(M⁻¹M̂) = {', '.join(f'{v:.3g}' for v in sorted(eig))}; "
                  f"{spec.mode} sweep over h × link {axis_txt} ({spec.direction}), {spec.seeds} seed(s)\n{basis}",
                  fontsize=9)
-    ax.legend(loc="upper right", fontsize=7)
-    fig.tight_layout()
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
-    return out
+    fig.legend(*ax.get_legend_handles_labels(), loc="outside lower center", ncols=2, fontsize=7, frameon=False)
+    return fig
 
 
 def _outcome(row: dict[str, Any]) -> str:

@@ -89,3 +89,26 @@ def test_the_sweep_runs_on_a_dask_cluster(tmp_path: Path) -> None:
     assert code == 0 and (tmp_path / "dask" / "stability_map.png").exists()
     code, local = run_cli(tmp_path / "local")
     assert json.dumps(d["rows"]) == json.dumps(local["rows"])
+
+
+def test_the_map_legend_is_outside_the_axes_and_names_lines_beyond_them() -> None:
+    from matplotlib.transforms import Bbox
+
+    from harness.report.sweep_map import line_label, sweep_map_figure
+    from harness.sweep import SweepSpec
+
+    spec = SweepSpec(base=Scenario(), h_values_s=(0.005, 0.02), axis="delay", axis_values_s=(0.0, 0.004))
+    rows = [{"h_s": h, "latency_p99_s": d, "uub": True, "stable": True, "verdict": "pass"}
+            for h in (0.005, 0.02) for d in (0.001, 0.01)]
+    fig = sweep_map_figure(spec, rows, {"theorem1_h_max_s": 0.0539, "continuous_delay_margin_s": 0.1295}, (12, 9))
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    ax = fig.axes[0]
+    assert ax.get_legend() is None and len(fig.legends) == 1
+    legend_box = fig.legends[0].get_window_extent(renderer)
+    assert not Bbox.intersection(legend_box, ax.get_window_extent(renderer))  # hides no marker
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert any(t.startswith("Theorem 1: h + d = 53.9 ms (beyond the axes") for t in labels)
+    assert any(t.startswith("continuous-delay margin: h + d = 129.5 ms (beyond the axes") for t in labels)
+    assert line_label("Theorem 1", 0.02, (4.0, 26.0), 12.0) == "Theorem 1: h + d = 20.0 ms"  # crosses the axes
+    assert "below the axes" in line_label("Theorem 1", 0.002, (4.0, 26.0), 12.0)
