@@ -82,31 +82,78 @@ SWEEP_LINK = "sweep"
 Mode = Literal["lockstep", "realtime"]
 
 
-def parse_range(spec: str, flag: str, scale: float = 1.0) -> tuple[float, ...]:
-    """'A:B:N' -> N evenly spaced values from A to B (N = 1: A alone), or 'X' -> (X,); times ``scale``."""
+MAX_RUNS = 10_000
+"""The most runs (cells × seeds) one sweep takes, and so the most steps N of one range A:B:N: a
+typo such as N = 100000 would otherwise start a sweep of days (split a larger grid into sweeps)."""
+
+
+def parse_range(spec: str, flag: str, scale: float = 1.0, *, positive: bool = False) -> tuple[float, ...]:
+    """'A:B:N' -> N evenly spaced values from A to B (N = 1: A alone), or 'X' -> (X,); times ``scale``.
+
+    Values must be finite and >= 0 (``positive``: > 0); N an integer from 1 to ``MAX_RUNS``."""
     parts = str(spec).split(":")
+    shape = "must be A:B:N (from A to B in N steps) or a single number"
+    if len(parts) not in (1, 3):
+        raise ConfigError(flag, spec, shape)
     try:
         nums = [float(p) for p in parts]
     except ValueError:
-        raise ConfigError(flag, spec, "must be A:B:N (from A to B in N steps) or a single number") from None
-    if len(parts) == 1:
-        values = [nums[0]]
-    elif len(parts) == 3:
-        a, b, n = nums
-        if not (n >= 1 and float(n).is_integer()):
-            raise ConfigError(flag, spec, "N in A:B:N must be an integer >= 1")
-        if b < a:
-            raise ConfigError(flag, spec, "A:B:N needs A <= B")
-        values = [a] if int(n) == 1 else list(np.linspace(a, b, int(n)))
-    else:
-        raise ConfigError(flag, spec, "must be A:B:N (from A to B in N steps) or a single number")
-    if not all(math.isfinite(v) and v >= 0.0 for v in values):
-        raise ConfigError(flag, spec, "values must be finite and >= 0")
+        raise ConfigError(flag, spec, shape) from None
+    a, b, n = (nums[0], nums[0], 1.0) if len(nums) == 1 else nums
+    if not (n >= 1 and float(n).is_integer()):
+        raise ConfigError(flag, spec, "N in A:B:N must be an integer >= 1")
+    if n > MAX_RUNS:
+        raise ConfigError(flag, spec, f"N in A:B:N must be <= {MAX_RUNS} (a sweep takes at most {MAX_RUNS} runs)")
+    if not all(math.isfinite(v) and (v > 0.0 if positive else v >= 0.0) for v in (a, b)):  # before linspace (inf)
+        raise ConfigError(flag, spec, "values must be finite and > 0" if positive else "values must be finite and >= 0")
+    if b < a:
+        raise ConfigError(flag, spec, "A:B:N needs A <= B")
+    values = [a] if int(n) == 1 else list(np.linspace(a, b, int(n)))
     return tuple(float(v) * scale for v in values)
 
 
 def is_range(spec: str | None) -> bool:
     return spec is not None and str(spec).count(":") == 2
+
+
+def grid_problems(h_values_s: Sequence[float] | None, axis_count: int | None, seeds: int, direction: str,
+                  jitter_dist: str, mode: str, axis: str = "axis") -> list[ConfigError]:
+    """The grid's rules, each value on its own (``None``: not known, e.g. refused while parsing, so
+    not checked): every h > 0; seeds >= 1; a known link direction, jitter distribution and mode; at
+    most ``MAX_RUNS`` runs (checked when the h and axis counts are both known)."""
+    problems: list[ConfigError] = []
+    if h_values_s is not None and (not h_values_s or any(not (h > 0.0) for h in h_values_s)):
+        problems.append(ConfigError("--h", list(h_values_s), "every h must be > 0 s"))
+    if seeds < 1:
+        problems.append(ConfigError("--seeds", seeds, "must be an integer >= 1"))
+    if direction not in DIRECTIONS:
+        problems.append(ConfigError("--link", direction, f"must be one of {', '.join(DIRECTIONS)}"))
+    if jitter_dist not in JITTER_DISTRIBUTIONS:
+        problems.append(ConfigError("--jitter-dist", jitter_dist, f"must be one of {', '.join(JITTER_DISTRIBUTIONS)}"))
+    if mode not in ("lockstep", "realtime"):
+        problems.append(ConfigError("--mode", mode, "must be lockstep or realtime"))
+    if h_values_s is not None and axis_count is not None and seeds >= 1:
+        runs = len(h_values_s) * axis_count * seeds
+        if runs > MAX_RUNS:
+            problems.append(ConfigError("runs", runs, f"{len(h_values_s)} h × {axis_count} {axis} × {seeds} "
+                                                      f"seed(s) = {runs} runs; a sweep takes at most {MAX_RUNS} "
+                                                      "(fewer steps or seeds, or split the grid into sweeps)"))
+    return problems
+
+
+def run_problems(jobs: int, executor: str, mode: str) -> list[ConfigError]:
+    """How the cells run: jobs >= 1; executor 'local' or dask://HOST:PORT (a Dask cluster: lockstep only)."""
+    problems: list[ConfigError] = []
+    if jobs < 1:
+        problems.append(ConfigError("--jobs", jobs, "must be an integer >= 1"))
+    if executor.startswith("dask://"):
+        if not executor[len("dask://"):]:
+            problems.append(ConfigError("--executor", executor, "must be dask://HOST:PORT (the scheduler's address)"))
+        elif mode != "lockstep":
+            problems.append(ConfigError("--executor", executor, "a Dask cluster runs lockstep cells only (--mode lockstep)"))
+    elif executor != "local":
+        problems.append(ConfigError("--executor", executor, "must be 'local' or dask://HOST:PORT"))
+    return problems
 
 
 @dataclass(frozen=True)
@@ -127,20 +174,16 @@ class SweepSpec:
     jitter_dist: str = "uniform"
     mode: Mode = "lockstep"
 
-    def check(self) -> None:
-        problems: list[ConfigError] = []
-        if not self.h_values_s or any(not (h > 0.0) for h in self.h_values_s):
-            problems.append(ConfigError("--h", list(self.h_values_s), "every h must be > 0 s"))
-        if self.seeds < 1:
-            problems.append(ConfigError("--seeds", self.seeds, "must be an integer >= 1"))
-        if self.direction not in DIRECTIONS:
-            problems.append(ConfigError("--link", self.direction, f"must be one of {', '.join(DIRECTIONS)}"))
-        if self.jitter_dist not in JITTER_DISTRIBUTIONS:
-            problems.append(ConfigError("--jitter-dist", self.jitter_dist, f"must be one of {', '.join(JITTER_DISTRIBUTIONS)}"))
-        if self.mode not in ("lockstep", "realtime"):
-            problems.append(ConfigError("--mode", self.mode, "must be lockstep or realtime"))
+    def problems(self) -> list[ConfigError]:
+        """Every rule the grid breaks (``grid_problems``; and the scenario must not have a link named ``SWEEP_LINK``)."""
+        problems = grid_problems(self.h_values_s, len(self.axis_values_s), self.seeds, self.direction,
+                                 self.jitter_dist, self.mode, self.axis)
         if any(link.name == SWEEP_LINK for link in self.base.links):
             problems.append(ConfigError("links", SWEEP_LINK, "the sweep adds a link of that name: rename the scenario's"))
+        return problems
+
+    def check(self) -> None:
+        problems = self.problems()
         if problems:
             raise ConfigError.collect(problems)
         for cell in self.cells()[:1] + self.cells()[-1:]:  # every h and link value validates (h vs window, …)
@@ -332,9 +375,7 @@ def _dask_client(executor: str) -> Any:
         from distributed import Client
     except ImportError:
         raise ConfigError("--executor", executor, "needs dask.distributed (pip install 'dask[distributed]')") from None
-    if not address:
-        raise ConfigError("--executor", executor, "must be dask://HOST:PORT (the scheduler's address)")
-    try:
+    try:  # the address is not empty: run_problems checked it
         return Client(f"tcp://{address}", timeout=10)  # the default client while the sweep runs (as_completed needs it)
     except (OSError, TimeoutError) as exc:
         raise ConfigError("--executor", executor, f"no Dask scheduler answers there ({exc})") from None
@@ -356,9 +397,10 @@ def execute(spec: SweepSpec, cells: Sequence[Cell], out_dir: Path, jobs: int, ex
         rows[index] = row
         on_row(row)
 
+    problems = run_problems(jobs, executor, spec.mode)
+    if problems:
+        raise ConfigError.collect(problems)
     if executor.startswith("dask://"):
-        if spec.mode != "lockstep":
-            raise ConfigError("--executor", executor, "a Dask cluster runs lockstep cells only (--mode lockstep)")
         client = _dask_client(executor)
         try:
             futures = client.map(_run_cell_payload, payloads, pure=False)
@@ -369,8 +411,6 @@ def execute(spec: SweepSpec, cells: Sequence[Cell], out_dir: Path, jobs: int, ex
                 take(index[fut.key], fut.result())
         finally:
             client.close()
-    elif executor != "local":
-        raise ConfigError("--executor", executor, "must be 'local' or dask://HOST:PORT")
     else:
         workers = jobs if spec.mode == "lockstep" else realtime_parallelism(jobs)
         if workers <= 1:
@@ -504,9 +544,10 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, jobs: int = 1, executor: 
 
     from harness.run.orchestrator import prepare_out_dir
 
+    problems = spec.problems() + run_problems(jobs, executor, spec.mode)
+    if problems:
+        raise ConfigError.collect(problems)
     spec.check()
-    if jobs < 1:
-        raise ConfigError("--jobs", jobs, "must be an integer >= 1")
     out = prepare_out_dir(Path(out_dir))
     wall0 = time.monotonic()
     cells = spec.cells()

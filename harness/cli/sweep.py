@@ -2,11 +2,12 @@
 exact sampled-data region with Theorem 1 and the continuous-delay margin (DIR/sweep.json,
 DIR/stability_map.png).
 
-One of --delay-ms / --jitter-ms is the swept axis (A:B:N: from A to B in N steps); the other may
-be a single value held constant. lockstep (default): simulated time, deterministic (the same grid
-and seeds give byte-identical rows), on a local process pool (--jobs) or a Dask cluster
-(--executor dask://HOST:PORT); realtime: the real processes over Zenoh, one run at a time unless
-the machine has cores to spare.
+Exactly one of --delay-ms / --jitter-ms is the swept axis (A:B:N: from A to B in N steps; one of
+them is required); the other may be a single value held constant. lockstep (default): simulated
+time, deterministic (the same grid and seeds give byte-identical rows), on a local process pool
+(--jobs) or a Dask cluster (--executor dask://HOST:PORT); realtime: the real processes over Zenoh,
+one run at a time unless the machine has cores to spare. --h sets the scenario's h_s (--set h_s=…
+is refused); a sweep takes at most 10000 runs.
 
 Exit codes: 0 the sweep ran (whatever the runs' verdicts), 2 configuration error.
 """
@@ -29,27 +30,81 @@ from harness.cli.common import (
 )
 
 
+def _parsed(spec: str, flag: str, scale: float, problems: list[ConfigError], *,
+            positive: bool = False) -> tuple[float, ...] | None:
+    """parse_range, its ConfigError added to ``problems`` (None) instead of raised."""
+    from harness.sweep import parse_range
+
+    try:
+        return parse_range(spec, flag, scale, positive=positive)
+    except ConfigError as exc:
+        problems.append(exc)
+        return None
+
+
+def axis_problem(delay_ms: str | None, jitter_ms: str | None) -> ConfigError | None:
+    """The swept axis: exactly one of --delay-ms / --jitter-ms is a range A:B:N (the other may be one value)."""
+    from harness.sweep import is_range
+
+    if is_range(delay_ms) != is_range(jitter_ms):
+        return None
+    if is_range(delay_ms):
+        return ConfigError("--delay-ms/--jitter-ms", [delay_ms, jitter_ms],
+                           "both are ranges: only one of them is the swept axis A:B:N; give the other as one value")
+    given = [(flag, value) for flag, value in (("--delay-ms", delay_ms), ("--jitter-ms", jitter_ms)) if value is not None]
+    rule = "one of --delay-ms A:B:N or --jitter-ms A:B:N is required (the swept axis; the other may be one value)"
+    if not given:
+        return ConfigError("--delay-ms/--jitter-ms", "<missing>", rule)
+    if len(given) == 1:
+        return ConfigError(given[0][0], given[0][1], f"is one value, not a range: {rule}")
+    return ConfigError("--delay-ms/--jitter-ms", [delay_ms, jitter_ms], f"both are one value, not a range: {rule}")
+
+
 def cmd_sweep(args: argparse.Namespace) -> int:
     from harness.run.links import absolute_trace_paths
-    from harness.sweep import SweepSpec, is_range, parse_range, run_sweep, sweep_table
+    from harness.sweep import (
+        SweepSpec,
+        grid_problems,
+        is_range,
+        run_problems,
+        run_sweep,
+        sweep_table,
+    )
 
-    scenario = load_from_args(args)
+    # every flag on its own, every problem in one message
+    problems: list[ConfigError] = []
+    h_values = _parsed(args.h_range, "--h", 1.0, problems, positive=True)
+    delay = None if args.delay_ms is None else _parsed(args.delay_ms, "--delay-ms", 1e-3, problems)
+    jitter = None if args.jitter_ms is None else _parsed(args.jitter_ms, "--jitter-ms", 1e-3, problems)
+    parsed_links = (args.delay_ms is None or delay is not None) and (args.jitter_ms is None or jitter is not None)
+    axis_error = axis_problem(args.delay_ms, args.jitter_ms) if parsed_links else None
+    if axis_error is not None:
+        problems.append(axis_error)
+    axis = "delay" if is_range(args.delay_ms) else "jitter"
+    axis_values = None if (not parsed_links or axis_error is not None) else (delay if axis == "delay" else jitter)
+    for item in args.set:
+        if item.partition("=")[0].strip() == "h_s":
+            problems.append(ConfigError("--set", item, "h_s is what the sweep varies: --h A:B:N sets it"))
+    problems += grid_problems(h_values, None if axis_values is None else len(axis_values), args.seeds, args.link,
+                              args.jitter_dist, args.mode, axis)
+    problems += run_problems(args.jobs, args.executor, args.mode)
+    try:
+        scenario = load_from_args(args)
+    except ConfigError as exc:
+        problems.append(exc)
+    if problems:
+        raise ConfigError.collect(problems)
+    assert h_values is not None and axis_values is not None
+
     scenario = absolute_trace_paths(scenario, Path(args.scenario).parent if args.scenario else Path.cwd())
-    h_values = parse_range(args.h_range, "--h")
-    delay_range, jitter_range = is_range(args.delay_ms), is_range(args.jitter_ms)
-    if delay_range == jitter_range:
-        raise ConfigError("--delay-ms/--jitter-ms", [args.delay_ms, args.jitter_ms],
-                          "exactly one of them must be a range A:B:N (the swept axis); the other may be one value")
-    axis = "delay" if delay_range else "jitter"
-    values = parse_range(args.delay_ms if delay_range else args.jitter_ms, f"--{axis}-ms", 1e-3)
-    fixed_delay = parse_range(args.delay_ms, "--delay-ms", 1e-3)[0] if (args.delay_ms and not delay_range) else 0.0
-    fixed_jitter = parse_range(args.jitter_ms, "--jitter-ms", 1e-3)[0] if (args.jitter_ms and not jitter_range) else 0.0
-    spec = SweepSpec(base=scenario, h_values_s=h_values, axis=axis, axis_values_s=values,
+    fixed_delay = delay[0] if (delay is not None and axis != "delay") else 0.0
+    fixed_jitter = jitter[0] if (jitter is not None and axis != "jitter") else 0.0
+    spec = SweepSpec(base=scenario, h_values_s=h_values, axis=axis, axis_values_s=axis_values,
                      fixed_delay_s=fixed_delay, fixed_jitter_s=fixed_jitter, seeds=args.seeds, direction=args.link,
                      jitter_dist=args.jitter_dist, mode=args.mode)
     progress = None if args.quiet else sys.stderr
     if progress is not None:
-        print(f"tarc-hil sweep: {len(spec.cells())} runs ({len(h_values)} h × {len(values)} {axis} × {args.seeds} "
+        print(f"tarc-hil sweep: {len(spec.cells())} runs ({len(h_values)} h × {len(axis_values)} {axis} × {args.seeds} "
               f"seed(s)), {args.mode}, executor {args.executor}, jobs {args.jobs}; out {args.out}", file=progress)
     result = run_sweep(spec, args.out, jobs=args.jobs, executor=args.executor, progress=progress,
                        draw_map=not args.no_map)
@@ -70,9 +125,14 @@ def register(sub: Any) -> None:
                                      "breakdown", description=__doc__, formatter_class=Formatter,
                        conflict_handler="resolve")  # --h is the swept range here, not the scenario's single h
     add_scenario_flags(p)
-    p.add_argument("--h", dest="h_range", required=True, metavar="A:B:N", help="sampling intervals, s (A to B in N steps)")
-    p.add_argument("--delay-ms", metavar="A:B:N", help="link delay per direction, ms: the swept range, or one value")
-    p.add_argument("--jitter-ms", metavar="A:B:N", help="link jitter scale, ms: the swept range, or one value")
+    p.add_argument("--h", dest="h_range", required=True, metavar="A:B:N",
+                   help="sampling intervals, s (A to B in N steps, or one value)")
+    p.add_argument("--delay-ms", metavar="A:B:N",
+                   help="link delay per direction, ms: the swept range, or one value held constant; exactly one of "
+                        "--delay-ms / --jitter-ms must be a range A:B:N")
+    p.add_argument("--jitter-ms", metavar="A:B:N",
+                   help="link jitter scale, ms: the swept range, or one value held constant; exactly one of "
+                        "--delay-ms / --jitter-ms must be a range A:B:N")
     p.add_argument("--jitter-dist", default="uniform", choices=["uniform", "normal", "pareto", "paretonormal"],
                    help="jitter distribution")
     p.add_argument("--link", default="both", choices=["sensors", "commands", "both"], help="impaired direction(s)")

@@ -91,6 +91,84 @@ def test_the_sweep_runs_on_a_dask_cluster(tmp_path: Path) -> None:
     assert json.dumps(d["rows"]) == json.dumps(local["rows"])
 
 
+# ----------------------------------------------------------------------------- flag checks (review findings)
+def sweep_err(capsys: pytest.CaptureFixture[str], tmp_path: Path, *argv: str) -> str:
+    """stderr of a sweep that must stop with exit code 2 before running anything."""
+    assert main(["sweep", *argv, "--quiet", "--out", str(tmp_path / "x")]) == 2, argv
+    assert not (tmp_path / "x").exists(), argv  # refused before the out dir is made
+    return capsys.readouterr().err
+
+
+def test_a_missing_or_doubled_axis_says_which_flag_is_needed(tmp_path: Path, capsys) -> None:
+    err = sweep_err(capsys, tmp_path, "--h", "0.005:0.02:2", "--seeds", "1")
+    assert "one of --delay-ms A:B:N or --jitter-ms A:B:N is required" in err and "None" not in err
+    err = sweep_err(capsys, tmp_path, "--h", "0.005:0.02:2", "--delay-ms", "0:4:2", "--jitter-ms", "0:1:2")
+    assert "both are ranges" in err and "None" not in err
+    err = sweep_err(capsys, tmp_path, "--h", "0.005:0.02:2", "--delay-ms", "3")
+    assert "--delay-ms='3': is one value, not a range" in err
+    from harness.cli.main import build_parser
+
+    sub = next(a for a in build_parser()._actions if a.dest == "command").choices["sweep"]
+    helps = {a.dest: a.help for a in sub._actions}
+    assert "exactly one of --delay-ms / --jitter-ms must be a range" in helps["delay_ms"]
+    assert "exactly one of --delay-ms / --jitter-ms must be a range" in helps["jitter_ms"]
+
+
+@pytest.mark.parametrize(("extra", "expected"), [
+    (["--seeds", "0"], "--seeds=0: must be an integer >= 1"),
+    (["--jobs", "0"], "--jobs=0: must be an integer >= 1"),
+    (["--executor", "bogus"], "--executor='bogus': must be 'local' or dask://HOST:PORT"),
+    (["--h", "0:0.02:2"], "--h='0:0.02:2': values must be finite and > 0"),
+    (["--h", "0.005:0.02:100000"], "--h='0.005:0.02:100000': N in A:B:N must be <= 10000"),
+])
+def test_each_flag_gets_its_own_error_even_without_an_axis(tmp_path: Path, capsys, extra: list[str],
+                                                            expected: str) -> None:
+    argv = ["--h", "0.005:0.02:2", *extra]
+    err = sweep_err(capsys, tmp_path, *argv)
+    assert expected in err
+    err = sweep_err(capsys, tmp_path, *argv, "--delay-ms", "0:4:2")  # and alone once the axis is there
+    assert expected in err and "--delay-ms/--jitter-ms" not in err
+
+
+def test_every_problem_is_named_in_one_message(tmp_path: Path, capsys) -> None:
+    err = sweep_err(capsys, tmp_path, "--h", "0:0.02:2", "--seeds", "0", "--jobs", "0", "--executor", "bogus")
+    for part in ("--h='0:0.02:2'", "--delay-ms/--jitter-ms='<missing>'", "--seeds=0", "--jobs=0", "--executor='bogus'"):
+        assert part in err
+
+
+def test_the_runs_of_a_grid_are_capped(tmp_path: Path, capsys) -> None:
+    err = sweep_err(capsys, tmp_path, "--h", "0.005:0.02:5000", "--delay-ms", "0:4:5000")
+    assert "runs=25000000: 5000 h × 5000 delay × 1 seed(s)" in err and "at most 10000" in err
+
+
+@pytest.mark.parametrize("flag", ["--delay-ms", "--jitter-ms"])
+def test_a_bad_link_value_is_reported_alike_on_either_flag(tmp_path: Path, capsys, flag: str) -> None:
+    for other in ([], ["--jitter-ms" if flag == "--delay-ms" else "--delay-ms", "0:1:2"]):
+        err = sweep_err(capsys, tmp_path, "--h", "0.005:0.02:2", flag, "abc", *other)
+        assert f"{flag}='abc': must be A:B:N (from A to B in N steps) or a single number" in err
+        assert "required" not in err and "range A:B:N (the swept axis)" not in err
+
+
+def test_an_infinite_range_end_is_refused_before_numpy_sees_it() -> None:
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # numpy's "invalid value encountered in multiply" would fail here
+        for bad in ("0.005:inf:2", "0:nan:3", "-inf:0:2"):
+            with pytest.raises(ConfigError, match="values must be finite"):
+                parse_range(bad, "--x")
+        with pytest.raises(ConfigError, match="N in A:B:N must be an integer"):
+            parse_range("0:1:inf", "--x")
+
+
+def test_set_h_s_is_refused_since_h_sets_it(tmp_path: Path, capsys) -> None:
+    err = sweep_err(capsys, tmp_path, "--h", "0.005:0.02:2", "--delay-ms", "0:4:2", "--set", "h_s=0.5")
+    assert "--set='h_s=0.5'" in err and "--h" in err
+    assert main(["sweep", "--h", "0.01", "--delay-ms", "0:0:1", "--duration", "2.5", "--set", "seed=3",
+                 "--quiet", "--no-map", "--out", str(tmp_path / "ok")]) == 0  # other keys still go
+
+
+# ----------------------------------------------------------------------------- the map, a stale map, jobs
 def test_the_map_legend_is_outside_the_axes_and_names_lines_beyond_them() -> None:
     from matplotlib.transforms import Bbox
 
