@@ -37,7 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(sweep.join_dash_values(sys.argv[1:] if argv is None else argv))
     try:
         return with_exit_codes(lambda: args.func(args))
     except KeyboardInterrupt:

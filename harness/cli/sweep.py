@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +30,31 @@ from harness.cli.common import (
     add_scenario_flags,
     load_from_args,
 )
+
+
+RANGE_FLAGS = ("--h", "--delay-ms", "--jitter-ms")
+"""The flags whose value is a range A:B:N: a value starting with '-' is theirs, not an option."""
+
+_DASH_VALUE = re.compile(r"^-(\d|\.\d|inf|nan)", re.IGNORECASE)
+
+
+def join_dash_values(argv: Sequence[str]) -> list[str]:
+    """``sweep … --h -0.01:0.02:2`` -> ``--h=-0.01:0.02:2``: argparse takes a value starting with '-'
+    for an option unless it is a plain negative number, so such a range would never reach
+    ``parse_range`` (and its "values must be finite and > 0"); other commands are left as they are."""
+    out = list(argv)
+    if not out or out[0] != "sweep":
+        return out
+    joined: list[str] = []
+    i = 0
+    while i < len(out):
+        if out[i] in RANGE_FLAGS and i + 1 < len(out) and _DASH_VALUE.match(out[i + 1]):
+            joined.append(f"{out[i]}={out[i + 1]}")
+            i += 2
+        else:
+            joined.append(out[i])
+            i += 1
+    return joined
 
 
 def _parsed(spec: str, flag: str, scale: float, problems: list[ConfigError], *,

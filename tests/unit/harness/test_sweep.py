@@ -149,6 +149,31 @@ def test_a_bad_link_value_is_reported_alike_on_either_flag(tmp_path: Path, capsy
         assert "required" not in err and "range A:B:N (the swept axis)" not in err
 
 
+@pytest.mark.parametrize(("flag", "value", "rule"), [
+    ("--h", "-0.01:0.02:2", "values must be finite and > 0"),
+    ("--delay-ms", "-1:4:2", "values must be finite and >= 0"),
+    ("--jitter-ms", "-1:4:2", "values must be finite and >= 0"),
+])
+def test_a_range_starting_with_a_minus_reaches_the_range_rule(tmp_path: Path, capsys, flag: str, value: str,
+                                                              rule: str) -> None:
+    argv = {"--h": "0.005:0.02:2", "--delay-ms": "0:4:2"}
+    argv[flag] = value
+    if flag == "--jitter-ms":
+        argv["--delay-ms"] = "1"
+    err = sweep_err(capsys, tmp_path, *[x for kv in argv.items() for x in kv])
+    assert f"{flag}='{value}': {rule}" in err and "expected one argument" not in err
+
+
+def test_join_dash_values_only_touches_the_sweeps_range_flags() -> None:
+    from harness.cli.sweep import join_dash_values
+
+    assert join_dash_values(["sweep", "--h", "-0.01:0.02:2", "--delay-ms", "-inf", "--out", "d"]) == \
+        ["sweep", "--h=-0.01:0.02:2", "--delay-ms=-inf", "--out", "d"]
+    assert join_dash_values(["sweep", "--h", "0.01", "--jitter-ms", "--quiet"]) == \
+        ["sweep", "--h", "0.01", "--jitter-ms", "--quiet"]  # a following option stays an option
+    assert join_dash_values(["sim", "--h", "-0.01:1"]) == ["sim", "--h", "-0.01:1"]
+
+
 def test_an_infinite_range_end_is_refused_before_numpy_sees_it() -> None:
     import warnings
 
