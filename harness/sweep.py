@@ -436,6 +436,8 @@ class SweepResult:
     map_png: Path | None
     wall_time_s: float
     extra: dict[str, Any] = field(default_factory=dict)
+    removed_map: Path | None = None
+    """A stability_map.png of an earlier sweep removed from DIR (``draw_map=False``: it would not match sweep.json)."""
 
     def to_json(self) -> dict[str, Any]:
         return {"rows": self.rows, "theory": self.theory, "breakdown": self.breakdown}
@@ -539,7 +541,10 @@ def latency_breakdown(rows: Sequence[dict[str, Any]], base: Scenario, theory: di
 
 def run_sweep(spec: SweepSpec, out_dir: str | Path, *, jobs: int = 1, executor: str = "local",
               progress: TextIO | None = None, draw_map: bool = True) -> SweepResult:
-    """Run the grid, write DIR/sweep.json and DIR/stability_map.png (module docstring)."""
+    """Run the grid, write DIR/sweep.json and DIR/stability_map.png (module docstring).
+
+    ``draw_map=False`` removes a stability_map.png already in DIR once sweep.json is written (it
+    belonged to an earlier sweep): ``SweepResult.removed_map`` names it."""
     import json
 
     from harness.run.orchestrator import prepare_out_dir
@@ -564,12 +569,16 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, jobs: int = 1, executor: 
            "breakdown_latency": latency_breakdown(rows, spec.base, theory)}
     path = out / "sweep.json"
     path.write_text(json.dumps(doc, indent=1), encoding="utf-8")
-    png = None
+    png = removed = None
+    map_path = out / "stability_map.png"
     if draw_map:
         from harness.report.sweep_map import draw_sweep_map
 
-        png = draw_sweep_map(spec, rows, theory, out / "stability_map.png")
-    return SweepResult(rows, theory, br, path, png, time.monotonic() - wall0)
+        png = draw_sweep_map(spec, rows, theory, map_path)
+    elif map_path.exists():  # an earlier sweep's map beside this sweep.json would not match it
+        map_path.unlink()
+        removed = map_path
+    return SweepResult(rows, theory, br, path, png, time.monotonic() - wall0, removed_map=removed)
 
 
 def sweep_table(result: SweepResult, axis: str) -> str:

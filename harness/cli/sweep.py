@@ -135,6 +135,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
               f"seed(s)), {args.mode}, executor {args.executor}, jobs {args.jobs}; out {args.out}", file=progress)
     result = run_sweep(spec, args.out, jobs=args.jobs, executor=args.executor, progress=progress,
                        draw_map=not args.no_map)
+    if result.removed_map is not None:
+        print(f"tarc-hil sweep: removed {result.removed_map}: an earlier sweep's map, it would not match the new "
+              "sweep.json (--no-map)", file=sys.stderr)
     if args.json:
         print(json.dumps(json.loads(result.sweep_json.read_text(encoding="utf-8")), indent=1))
     else:
@@ -169,7 +172,8 @@ def register(sub: Any) -> None:
     p.add_argument("--executor", default="local", metavar="local|dask://HOST:PORT",
                    help="where lockstep cells run: a local process pool, or an existing Dask cluster")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (sweep.json, stability_map.png)")
-    p.add_argument("--no-map", action="store_true", help="do not draw stability_map.png")
+    p.add_argument("--no-map", action="store_true",
+                   help="do not draw stability_map.png (one of an earlier sweep in DIR is removed)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_json_flag(p)
     p.set_defaults(func=cmd_sweep)

@@ -215,3 +215,12 @@ def test_the_map_legend_is_outside_the_axes_and_names_lines_beyond_them() -> Non
     assert any(t.startswith("continuous-delay margin: h + d = 129.5 ms (beyond the axes") for t in labels)
     assert line_label("Theorem 1", 0.02, (4.0, 26.0), 12.0) == "Theorem 1: h + d = 20.0 ms"  # crosses the axes
     assert "below the axes" in line_label("Theorem 1", 0.002, (4.0, 26.0), 12.0)
+
+
+def test_no_map_removes_an_earlier_map_and_says_so(tmp_path: Path, capsys) -> None:
+    old = tmp_path / "stability_map.png"
+    old.write_bytes(b"\x89PNG old")
+    assert main(["sweep", "--h", "0.01", "--delay-ms", "0:0:1", "--duration", "2.5", "--quiet", "--no-map",
+                 "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "sweep.json").exists() and not old.exists()
+    assert f"removed {old}" in capsys.readouterr().err
