@@ -387,6 +387,16 @@ def realtime_parallelism(jobs: int, cpus: int | None = None) -> int:
     return max(1, min(jobs, cpus // 4))
 
 
+def realtime_jobs_note(jobs: int, cpus: int | None = None) -> str | None:
+    """The line saying why a realtime sweep runs fewer cells at once than ``jobs`` (None when it does not)."""
+    cpus = cpus if cpus is not None else (os.cpu_count() or 1)
+    workers = realtime_parallelism(jobs, cpus)
+    if workers >= jobs:
+        return None
+    return (f"--jobs {jobs} clamped to {workers}: a realtime run keeps about three processes busy, so {cpus} CPU(s) "
+            f"run at most max(1, cpus // 4) = {workers} at once")
+
+
 def execute(spec: SweepSpec, cells: Sequence[Cell], out_dir: Path, jobs: int, executor: str,
             on_row: Callable[[dict[str, Any]], None]) -> list[dict[str, Any]]:
     """Run every cell on the chosen executor; ``on_row`` is called as each row arrives."""

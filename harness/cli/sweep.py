@@ -93,6 +93,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         SweepSpec,
         grid_problems,
         is_range,
+        realtime_jobs_note,
+        realtime_parallelism,
         run_problems,
         run_sweep,
         sweep_table,
@@ -129,10 +131,16 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     spec = SweepSpec(base=scenario, h_values_s=h_values, axis=axis, axis_values_s=axis_values,
                      fixed_delay_s=fixed_delay, fixed_jitter_s=fixed_jitter, seeds=args.seeds, direction=args.link,
                      jitter_dist=args.jitter_dist, mode=args.mode)
+    jobs = args.jobs
+    if args.mode == "realtime" and args.executor == "local":
+        note = realtime_jobs_note(args.jobs)
+        if note is not None:
+            print(f"tarc-hil sweep: {note}", file=sys.stderr)
+        jobs = realtime_parallelism(args.jobs)
     progress = None if args.quiet else sys.stderr
     if progress is not None:
         print(f"tarc-hil sweep: {len(spec.cells())} runs ({len(h_values)} h × {len(axis_values)} {axis} × {args.seeds} "
-              f"seed(s)), {args.mode}, executor {args.executor}, jobs {args.jobs}; out {args.out}", file=progress)
+              f"seed(s)), {args.mode}, executor {args.executor}, jobs {jobs}; out {args.out}", file=progress)
     result = run_sweep(spec, args.out, jobs=args.jobs, executor=args.executor, progress=progress,
                        draw_map=not args.no_map)
     if result.removed_map is not None:
@@ -168,7 +176,8 @@ def register(sub: Any) -> None:
     p.add_argument("--link", default="both", choices=["sensors", "commands", "both"], help="impaired direction(s)")
     p.add_argument("--seeds", type=int, default=1, metavar="K", help="seeds per cell (scenario seed, seed+1, …)")
     p.add_argument("--mode", default="lockstep", choices=["lockstep", "realtime"], help="simulated time or real processes")
-    p.add_argument("--jobs", type=int, default=1, metavar="N", help="cells at once (realtime: at most cpus // 4)")
+    p.add_argument("--jobs", type=int, default=1, metavar="N",
+                   help="cells at once (realtime: at most max(1, cpus // 4); a line says so when clamped)")
     p.add_argument("--executor", default="local", metavar="local|dask://HOST:PORT",
                    help="where lockstep cells run: a local process pool, or an existing Dask cluster")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (sweep.json, stability_map.png)")

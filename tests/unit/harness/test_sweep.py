@@ -224,3 +224,30 @@ def test_no_map_removes_an_earlier_map_and_says_so(tmp_path: Path, capsys) -> No
                  "--out", str(tmp_path)]) == 0
     assert (tmp_path / "sweep.json").exists() and not old.exists()
     assert f"removed {old}" in capsys.readouterr().err
+
+
+def test_clamped_realtime_jobs_are_said(tmp_path: Path, capsys, monkeypatch: pytest.MonkeyPatch) -> None:
+    import os
+
+    import harness.sweep as sweep_mod
+
+    seen: dict[str, object] = {}
+
+    def fake_run_sweep(spec: object, out_dir: str, *, jobs: int, executor: str, progress: object,
+                       draw_map: bool) -> sweep_mod.SweepResult:
+        seen["jobs"] = jobs
+        path = Path(out_dir) / "sweep.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text("{}")
+        return sweep_mod.SweepResult([], {"theorem1_h_max_s": 0.05, "continuous_delay_margin_s": None}, [], path,
+                                     None, 0.0)
+
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    monkeypatch.setattr(sweep_mod, "run_sweep", fake_run_sweep)
+    argv = ["sweep", "--mode", "realtime", "--h", "0.01", "--delay-ms", "1:2:2", "--quiet", "--out", str(tmp_path)]
+    assert main([*argv, "--jobs", "4"]) == 0
+    err = capsys.readouterr().err
+    assert "--jobs 4 clamped to 1" in err and "2 CPU(s)" in err and err.count("clamped") == 1
+    assert main([*argv, "--jobs", "1"]) == 0
+    assert "clamped" not in capsys.readouterr().err
+    assert sweep_mod.realtime_jobs_note(4, cpus=16) is None and "clamped to 2" in str(sweep_mod.realtime_jobs_note(4, cpus=8))
