@@ -89,3 +89,165 @@ def test_the_sweep_runs_on_a_dask_cluster(tmp_path: Path) -> None:
     assert code == 0 and (tmp_path / "dask" / "stability_map.png").exists()
     code, local = run_cli(tmp_path / "local")
     assert json.dumps(d["rows"]) == json.dumps(local["rows"])
+
+
+# ----------------------------------------------------------------------------- flag checks (review findings)
+def sweep_err(capsys: pytest.CaptureFixture[str], tmp_path: Path, *argv: str) -> str:
+    """stderr of a sweep that must stop with exit code 2 before running anything."""
+    assert main(["sweep", *argv, "--quiet", "--out", str(tmp_path / "x")]) == 2, argv
+    assert not (tmp_path / "x").exists(), argv  # refused before the out dir is made
+    return capsys.readouterr().err
+
+
+def test_a_missing_or_doubled_axis_says_which_flag_is_needed(tmp_path: Path, capsys) -> None:
+    err = sweep_err(capsys, tmp_path, "--h", "0.005:0.02:2", "--seeds", "1")
+    assert "one of --delay-ms A:B:N or --jitter-ms A:B:N is required" in err and "None" not in err
+    err = sweep_err(capsys, tmp_path, "--h", "0.005:0.02:2", "--delay-ms", "0:4:2", "--jitter-ms", "0:1:2")
+    assert "both are ranges" in err and "None" not in err
+    err = sweep_err(capsys, tmp_path, "--h", "0.005:0.02:2", "--delay-ms", "3")
+    assert "--delay-ms='3': is one value, not a range" in err
+    from harness.cli.main import build_parser
+
+    sub = next(a for a in build_parser()._actions if a.dest == "command").choices["sweep"]
+    helps = {a.dest: a.help for a in sub._actions}
+    assert "exactly one of --delay-ms / --jitter-ms must be a range" in helps["delay_ms"]
+    assert "exactly one of --delay-ms / --jitter-ms must be a range" in helps["jitter_ms"]
+
+
+@pytest.mark.parametrize(("extra", "expected"), [
+    (["--seeds", "0"], "--seeds=0: must be an integer >= 1"),
+    (["--jobs", "0"], "--jobs=0: must be an integer >= 1"),
+    (["--executor", "bogus"], "--executor='bogus': must be 'local' or dask://HOST:PORT"),
+    (["--h", "0:0.02:2"], "--h='0:0.02:2': values must be finite and > 0"),
+    (["--h", "0.005:0.02:100000"], "--h='0.005:0.02:100000': N in A:B:N must be <= 10000"),
+])
+def test_each_flag_gets_its_own_error_even_without_an_axis(tmp_path: Path, capsys, extra: list[str],
+                                                            expected: str) -> None:
+    argv = ["--h", "0.005:0.02:2", *extra]
+    err = sweep_err(capsys, tmp_path, *argv)
+    assert expected in err
+    err = sweep_err(capsys, tmp_path, *argv, "--delay-ms", "0:4:2")  # and alone once the axis is there
+    assert expected in err and "--delay-ms/--jitter-ms" not in err
+
+
+def test_every_problem_is_named_in_one_message(tmp_path: Path, capsys) -> None:
+    err = sweep_err(capsys, tmp_path, "--h", "0:0.02:2", "--seeds", "0", "--jobs", "0", "--executor", "bogus")
+    for part in ("--h='0:0.02:2'", "--delay-ms/--jitter-ms='<missing>'", "--seeds=0", "--jobs=0", "--executor='bogus'"):
+        assert part in err
+
+
+def test_the_runs_of_a_grid_are_capped(tmp_path: Path, capsys) -> None:
+    err = sweep_err(capsys, tmp_path, "--h", "0.005:0.02:5000", "--delay-ms", "0:4:5000")
+    assert "runs=25000000: 5000 h × 5000 delay × 1 seed(s)" in err and "at most 10000" in err
+
+
+@pytest.mark.parametrize("flag", ["--delay-ms", "--jitter-ms"])
+def test_a_bad_link_value_is_reported_alike_on_either_flag(tmp_path: Path, capsys, flag: str) -> None:
+    for other in ([], ["--jitter-ms" if flag == "--delay-ms" else "--delay-ms", "0:1:2"]):
+        err = sweep_err(capsys, tmp_path, "--h", "0.005:0.02:2", flag, "abc", *other)
+        assert f"{flag}='abc': must be A:B:N (from A to B in N steps) or a single number" in err
+        assert "required" not in err and "range A:B:N (the swept axis)" not in err
+
+
+@pytest.mark.parametrize(("flag", "value", "rule"), [
+    ("--h", "-0.01:0.02:2", "values must be finite and > 0"),
+    ("--delay-ms", "-1:4:2", "values must be finite and >= 0"),
+    ("--jitter-ms", "-1:4:2", "values must be finite and >= 0"),
+])
+def test_a_range_starting_with_a_minus_reaches_the_range_rule(tmp_path: Path, capsys, flag: str, value: str,
+                                                              rule: str) -> None:
+    argv = {"--h": "0.005:0.02:2", "--delay-ms": "0:4:2"}
+    argv[flag] = value
+    if flag == "--jitter-ms":
+        argv["--delay-ms"] = "1"
+    err = sweep_err(capsys, tmp_path, *[x for kv in argv.items() for x in kv])
+    assert f"{flag}='{value}': {rule}" in err and "expected one argument" not in err
+
+
+def test_join_dash_values_only_touches_the_sweeps_range_flags() -> None:
+    from harness.cli.sweep import join_dash_values
+
+    assert join_dash_values(["sweep", "--h", "-0.01:0.02:2", "--delay-ms", "-inf", "--out", "d"]) == \
+        ["sweep", "--h=-0.01:0.02:2", "--delay-ms=-inf", "--out", "d"]
+    assert join_dash_values(["sweep", "--h", "0.01", "--jitter-ms", "--quiet"]) == \
+        ["sweep", "--h", "0.01", "--jitter-ms", "--quiet"]  # a following option stays an option
+    assert join_dash_values(["sim", "--h", "-0.01:1"]) == ["sim", "--h", "-0.01:1"]
+
+
+def test_an_infinite_range_end_is_refused_before_numpy_sees_it() -> None:
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # numpy's "invalid value encountered in multiply" would fail here
+        for bad in ("0.005:inf:2", "0:nan:3", "-inf:0:2"):
+            with pytest.raises(ConfigError, match="values must be finite"):
+                parse_range(bad, "--x")
+        with pytest.raises(ConfigError, match="N in A:B:N must be an integer"):
+            parse_range("0:1:inf", "--x")
+
+
+def test_set_h_s_is_refused_since_h_sets_it(tmp_path: Path, capsys) -> None:
+    err = sweep_err(capsys, tmp_path, "--h", "0.005:0.02:2", "--delay-ms", "0:4:2", "--set", "h_s=0.5")
+    assert "--set='h_s=0.5'" in err and "--h" in err
+    assert main(["sweep", "--h", "0.01", "--delay-ms", "0:0:1", "--duration", "2.5", "--set", "seed=3",
+                 "--quiet", "--no-map", "--out", str(tmp_path / "ok")]) == 0  # other keys still go
+
+
+# ----------------------------------------------------------------------------- the map, a stale map, jobs
+def test_the_map_legend_is_outside_the_axes_and_names_lines_beyond_them() -> None:
+    from matplotlib.transforms import Bbox
+
+    from harness.report.sweep_map import line_label, sweep_map_figure
+    from harness.sweep import SweepSpec
+
+    spec = SweepSpec(base=Scenario(), h_values_s=(0.005, 0.02), axis="delay", axis_values_s=(0.0, 0.004))
+    rows = [{"h_s": h, "latency_p99_s": d, "uub": True, "stable": True, "verdict": "pass"}
+            for h in (0.005, 0.02) for d in (0.001, 0.01)]
+    fig = sweep_map_figure(spec, rows, {"theorem1_h_max_s": 0.0539, "continuous_delay_margin_s": 0.1295}, (12, 9))
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    ax = fig.axes[0]
+    assert ax.get_legend() is None and len(fig.legends) == 1
+    legend_box = fig.legends[0].get_window_extent(renderer)
+    assert not Bbox.intersection(legend_box, ax.get_window_extent(renderer))  # hides no marker
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert any(t.startswith("Theorem 1: h + d = 53.9 ms (beyond the axes") for t in labels)
+    assert any(t.startswith("continuous-delay margin: h + d = 129.5 ms (beyond the axes") for t in labels)
+    assert line_label("Theorem 1", 0.02, (4.0, 26.0), 12.0) == "Theorem 1: h + d = 20.0 ms"  # crosses the axes
+    assert "below the axes" in line_label("Theorem 1", 0.002, (4.0, 26.0), 12.0)
+
+
+def test_no_map_removes_an_earlier_map_and_says_so(tmp_path: Path, capsys) -> None:
+    old = tmp_path / "stability_map.png"
+    old.write_bytes(b"\x89PNG old")
+    assert main(["sweep", "--h", "0.01", "--delay-ms", "0:0:1", "--duration", "2.5", "--quiet", "--no-map",
+                 "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "sweep.json").exists() and not old.exists()
+    assert f"removed {old}" in capsys.readouterr().err
+
+
+def test_clamped_realtime_jobs_are_said(tmp_path: Path, capsys, monkeypatch: pytest.MonkeyPatch) -> None:
+    import os
+
+    import harness.sweep as sweep_mod
+
+    seen: dict[str, object] = {}
+
+    def fake_run_sweep(spec: object, out_dir: str, *, jobs: int, executor: str, progress: object,
+                       draw_map: bool) -> sweep_mod.SweepResult:
+        seen["jobs"] = jobs
+        path = Path(out_dir) / "sweep.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text("{}")
+        return sweep_mod.SweepResult([], {"theorem1_h_max_s": 0.05, "continuous_delay_margin_s": None}, [], path,
+                                     None, 0.0)
+
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    monkeypatch.setattr(sweep_mod, "run_sweep", fake_run_sweep)
+    argv = ["sweep", "--mode", "realtime", "--h", "0.01", "--delay-ms", "1:2:2", "--quiet", "--out", str(tmp_path)]
+    assert main([*argv, "--jobs", "4"]) == 0
+    err = capsys.readouterr().err
+    assert "--jobs 4 clamped to 1" in err and "2 CPU(s)" in err and err.count("clamped") == 1
+    assert main([*argv, "--jobs", "1"]) == 0
+    assert "clamped" not in capsys.readouterr().err
+    assert sweep_mod.realtime_jobs_note(4, cpus=16) is None and "clamped to 2" in str(sweep_mod.realtime_jobs_note(4, cpus=8))
