@@ -177,3 +177,8 @@ def test_a_realtime_sweep_runs_the_real_processes_and_writes_its_files(tmp_path,
         assert r["verdict"] == s["verdict"] and r["latency_p99_s"] == s["loop_latency_s"]["p99"]
         assert r["latency_p50_s"] >= 2 * r["delay_s"]  # both directions' delays are in the measured loop latency
     assert run_processes(str(out)) == []
+    # the same sweep again into the same --out: refused before any run (a run never overwrites one)
+    before = (out / "sweep.json").read_bytes()
+    assert main(["sweep", "--mode", "realtime", "--duration", "3", "--h", "0.01", "--delay-ms", "1:2:2", "--quiet",
+                 "--set", f"rig={unique_rig()}", "--out", str(out)]) == 2
+    assert (out / "sweep.json").read_bytes() == before
