@@ -6,6 +6,7 @@ scenario it uses, then runs until the orchestrator's stop, SIGINT or SIGTERM."""
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 from typing import Any
 
 from controller.errors import ConfigError
@@ -25,6 +26,14 @@ def cmd_node(args: argparse.Namespace) -> int:
         raise ConfigError("role", args.role, f"node {args.role!r} is not available yet "
                                              f"(available: {', '.join(map(str, available_roles()))})")
     scenario = load_scenario(args.scenario, {"rig": args.rig})
+    if args.run_dir is not None:
+        run_dir = Path(args.run_dir)
+        if run_dir.exists() and not run_dir.is_dir():
+            raise ConfigError("--run-dir", args.run_dir, "must be a directory (it names an existing file)")
+        try:
+            run_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ConfigError("--run-dir", args.run_dir, f"must be a directory this user can create ({exc.strerror})") from None
     plan = None
     if args.plan:
         try:

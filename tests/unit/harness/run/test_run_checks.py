@@ -76,3 +76,12 @@ def test_a_node_named_external_twice_is_refused() -> None:
     with pytest.raises(ConfigError, match="--external='plant': names each node once"):
         RunOptions(external=("plant", "controller", "plant")).check()
     RunOptions(external=("plant", "controller")).check()
+
+
+def test_a_node_refuses_a_run_dir_it_cannot_make_before_anything(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    afile = tmp_path / "afile"
+    afile.write_text("", encoding="utf-8")
+    for bad, rule in ((afile, "must be a directory (it names an existing file)"),
+                      (afile / "x", "must be a directory this user can create")):
+        assert main(["node", "recorder", "--run-dir", str(bad)]) == 2
+        assert f"--run-dir='{bad}': {rule}" in capsys.readouterr().err
