@@ -89,7 +89,11 @@ def resolve_can(scenario: Scenario, can: str, *, emulator: bool = True, log: str
     try:
         spec = parse_bus_name(can)
     except BusNameError as exc:
-        raise ConfigError("--can", can, f"{exc.rule}; or none (direct over Zenoh)") from None
+        if exc.rule.startswith(("unknown interface", "a bus name is")):  # which kinds this run takes
+            kinds = ("virtual[:<channel>] or socketcan:<channel>" if in_process else
+                     "socketcan:<channel>, udp_multicast[:<group>][:<port>][?ttl=N] or auto")
+            raise ConfigError("--can", can, f"unknown bus: use {kinds}; or none (direct over Zenoh)") from None
+        raise ConfigError("--can", can, exc.rule) from None
     if limit > TORQUE_MAX_NM:
         raise ConfigError("--can", can, f"the {sc.plant} torque limit {limit:g} N·m exceeds what a TorqueCmd frame "
                                         f"carries (±{TORQUE_MAX_NM:g} N·m): use --can none")

@@ -51,7 +51,9 @@ def test_an_explicit_port_is_kept_and_names_parse_to_canonical_buses(tmp_path: P
 
 
 @pytest.mark.parametrize("can, kw, words", [
-    ("vcan0", {}, ["--can", "'vcan0'", "unknown interface"]),
+    ("vcan0", {}, ["--can", "'vcan0'", "unknown bus: use socketcan:<channel>, udp_multicast", "or auto; or none"]),
+    ("vcan0", {"in_process": True}, ["unknown bus: use virtual[:<channel>] or socketcan:<channel>; or none"]),
+    ("udp_multicast:70000", {}, ["port '70000' must be an integer in 1..65535"]),
     ("virtual", {}, ["--can", "lockstep"]),
     ("udp_multicast", {"in_process": True}, ["lockstep", "virtual"]),
     ("none", {"emulator": False}, ["--no-emulator", "socketcan:can0"]),
