@@ -96,6 +96,8 @@ def config_error_from_validation(exc: Exception, where: str = "",
         if isinstance(inner, ConfigError):
             for name, value, rule in inner.problems:
                 add(name if not loc or name.startswith(loc + ".") else f"{loc}.{name}", value, rule)
+        elif isinstance(inner, ValueError):  # a validator's own rule, without pydantic's "Value error, " prefix
+            add(loc, err.get("input"), str(inner))
         elif err.get("type") == "extra_forbidden":
             known = keys_at(tuple(err.get("loc", ()))[:-1]) if keys_at is not None else None
             add(loc, err.get("input"), "unknown key" + (f": the keys here are {', '.join(known)}" if known else ""))

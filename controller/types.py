@@ -11,7 +11,7 @@ from typing import Any, Protocol, get_args
 
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import BaseModel, ConfigDict, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, ModelWrapValidatorHandler, ValidationError, model_validator
 
 from controller.errors import ConfigError, config_error_from_validation
 
@@ -50,20 +50,27 @@ class ValidatedModel(BaseModel):
             model = nested[0]
         return sorted(model.model_fields)
 
-    @model_validator(mode="before")
+    @model_validator(mode="wrap")
     @classmethod
-    def _no_booleans_for_numbers(cls, data: Any) -> Any:
+    def _no_booleans_for_numbers(cls, data: Any, handler: ModelWrapValidatorHandler[Any]) -> Any:
         """A boolean where a field takes numbers and no boolean (``h_s = true``) is refused: pydantic's lax
-        mode would read it as 1 or 0, a value nobody wrote."""
-        if not isinstance(data, dict):
-            return data
-        for name, value in data.items():
-            f = cls.model_fields.get(name) if isinstance(name, str) else None
-            if f is None or not _numbers_without_bool(f.annotation):
-                continue
-            if isinstance(value, bool) or (isinstance(value, (list, tuple)) and _holds_bool(value)):
-                raise ConfigError(name, value, "must be a number (or numbers), not a boolean")
-        return data
+        mode would read it as 1 or 0, a value nobody wrote. Named beside every other problem of the model
+        (its fields are validated all the same)."""
+        problems: list[ConfigError] = []
+        if isinstance(data, dict):
+            for name, value in data.items():
+                if isinstance(value, bool) or (isinstance(value, (list, tuple)) and _holds_bool(value)):
+                    f = cls.model_fields.get(name) if isinstance(name, str) else None
+                    if f is not None and _numbers_without_bool(f.annotation):
+                        problems.append(ConfigError(name, value, "must be a number (or numbers), not a boolean"))
+        if not problems:
+            return handler(data)
+        try:
+            handler(data)
+        except ValidationError as exc:
+            other = config_error_from_validation(exc, keys_at=cls.keys_at)
+            problems += [ConfigError(n, v, r) for n, v, r in other.problems if n not in {p.name for p in problems}]
+        raise ConfigError.collect(problems)
 
 
 def _types_in(annotation: object) -> set[object]:

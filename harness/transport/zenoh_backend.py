@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import ipaddress
 import json
+import re
 import socket
 import time
 from dataclasses import dataclass, field, replace
@@ -109,12 +110,22 @@ def _insert(conf: zenoh.Config, path: str, value_json5: str, what: str, shown: o
         raise TransportConfigError(what, shown, f"rejected by Zenoh at config path {path!r}: {_short(exc)}") from None
 
 
+_RUST_MSG = re.compile(r'msg: "((?:[^"\\]|\\.)*)"')
+_PARSE_AT = re.compile(r"-->\s*(\d+):(\d+)")
+
+
 def _short(exc: BaseException) -> str:
+    """Zenoh's reason, readable: the message inside a Rust debug dump (``Json5Err(Message { msg: … })``)
+    unescaped; a JSON5 parse error as where it failed and what was expected; the source location cut."""
     raw = str(exc)
-    if raw.startswith("Json5Err("):  # the Rust parser's debug dump: keep what it expected
-        expected = raw.split("= ", 1)[1].split('"', 1)[0] if "= " in raw else "a JSON5 value"
-        return f"the value is not JSON5 ({expected.strip()}; a string is written in quotes: '\"text\"')"
-    text = raw.replace("\n", " ")
+    found = _RUST_MSG.search(raw)
+    text = raw if found is None else found.group(1).replace("\\n", "\n").replace('\\"', '"').replace("\\\\", "\\")
+    if text.lstrip().startswith("-->"):  # the JSON5 parser's own report: position, the text, what it expected
+        at = _PARSE_AT.search(text)
+        where = f"at line {at.group(1)}, column {at.group(2)}: " if at else ""
+        expected = text.rsplit("= ", 1)[1].split(" at /", 1)[0].strip() if "= " in text else "a JSON5 value"
+        return f"not JSON5 ({where}{expected}; a string is written in quotes: '\"text\"')"
+    text = text.replace("\n", " ")
     cut = text.find(" at /")
     return (text[:cut] if cut > 0 else text)[:300]
 

@@ -217,3 +217,12 @@ def test_a_link_key_unknown_is_named_with_the_link_keys() -> None:
 def test_a_single_value_where_a_section_goes_says_so() -> None:
     with pytest.raises(ConfigError, match="controller=1: must be a table of settings"):
         load_scenario(overrides={"controller": 1})
+
+
+def test_a_boolean_for_a_number_is_named_beside_every_other_problem() -> None:
+    with pytest.raises(ConfigError) as info:
+        load_scenario(overrides={"h_s": True, "plant": "bogus", "seed": "x", "transport.realtime_priority": False,
+                                 "transport.bogus": 1})
+    names = [n for n, _, _ in info.value.problems]
+    assert {"h_s", "plant", "seed", "transport.realtime_priority", "transport.bogus"} <= set(names), names
+    assert len(names) == len(set(names))  # each once

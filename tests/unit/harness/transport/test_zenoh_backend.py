@@ -241,14 +241,26 @@ def test_loop_publishers_never_block() -> None:
         tr.close()
 
 
-def test_a_value_zenoh_cannot_parse_is_named_without_the_parsers_debug_dump(capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_value_zenoh_cannot_parse_is_named_without_the_parsers_debug_dump(tmp_path, capsys: pytest.CaptureFixture[str]) -> None:  # type: ignore[no-untyped-def]
     from harness.cli.main import main
 
     with pytest.raises(TransportConfigError) as info:
         zenoh_config(ZenohArgs(cfg=["transport/unicast/max_links:abc"]))
     text = str(info.value)
-    assert "the value is not JSON5 (expected array, boolean, null, number, object, or string" in text
+    assert "not JSON5 (at line 1, column 1: expected array, boolean, null, number, object, or string" in text
     assert "Json5Err" not in text and "Location" not in text
+    # a JSON5 value Zenoh refuses for its type or variant: Zenoh's own reason, unwrapped
+    for item, reason in (('mode:"bogus"', "unknown variant `bogus`, expected one of `router`, `peer`, `client`"),
+                         ("scouting/multicast/enabled:1", "invalid type: integer `1`, expected a boolean")):
+        with pytest.raises(TransportConfigError) as bad:
+            zenoh_config(ZenohArgs(cfg=[item]))
+        assert str(bad.value).endswith(f"rejected by Zenoh at config path {item.split(':')[0]!r}: {reason}")
+    with pytest.raises(TransportConfigError) as file_error:  # a config file: the same, and no source path
+        bad_file = tmp_path / "bad.json5"
+        bad_file.write_text("{mode: peer}", encoding="utf-8")
+        zenoh_config(ZenohArgs(config_file=str(bad_file)))
+    assert "not JSON5 (at line 1, column 8: expected array" in str(file_error.value)
+    assert " at /" not in str(file_error.value) and "-->" not in str(file_error.value)
     # a node refuses it before it asks for real-time scheduling or opens anything: exit 2
     assert main(["node", "plant", "--cfg", "transport/unicast/max_links:abc"]) == 2
     err = capsys.readouterr().err
