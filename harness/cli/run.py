@@ -55,7 +55,7 @@ def add_link_flags(p: argparse.ArgumentParser) -> None:
 def cmd_run(args: argparse.Namespace) -> int:
     from harness.report.text import summary_table
     from harness.run.contention import CpuBurn
-    from harness.run.orchestrator import RunOptions, default_out_dir, run_hil
+    from harness.run.orchestrator import RunOptions, check_scenario_file_outside, default_out_dir, run_hil
     from harness.run.plan import build_plan
 
     scenario = scenario_with_links(args)
@@ -68,6 +68,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(plan.model_dump_json(indent=2) if args.json else plan.describe())  # --json: the plan.json a run writes
         return EXIT_OK
     out = Path(args.out) if args.out else default_out_dir(scenario.rig)
+    check_scenario_file_outside(out, args.scenario)
     opts = RunOptions(external=tuple(args.external), listen=tuple(args.listen), connect=tuple(args.connect),
                       can=args.can, emulator=not args.no_emulator, can_log=args.can_log,
                       can_clear_estop=args.can_clear_estop, can_sample_time=args.can_sample_time,

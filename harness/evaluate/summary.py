@@ -237,11 +237,14 @@ def summarize(source: MessageSource | RunData, scenario: Scenario | None = None,
                        f"(zero torque from then until a fresh command): {safe.first_watchdog_trip}")
     warnings: list[str] = []
     if not real_robot and commands_applied > 0 and tracking.rms_tracking_error_rad is None:
-        ran = "" if facts.t_start_ns is None or facts.t_stop_ns is None else \
-            f" (the run window lasted {(facts.t_stop_ns - facts.t_start_ns) / 1e9:.3g} s)"
-        warnings.append(f"tracking not judged: no plant samples at t >= sim.transient_s = {scenario.sim.transient_s:g} s"
-                        f"{ran}: the error, cross-track and saturation limits were not checked; run longer than the "
-                        "transient or lower sim.transient_s")
+        window_s = None if facts.t_start_ns is None or facts.t_stop_ns is None else (facts.t_stop_ns - facts.t_start_ns) / 1e9
+        transient_s = scenario.sim.transient_s
+        if window_s is not None and window_s <= transient_s:
+            why = (f"the run window ({window_s:.3g} s) ended before t = sim.transient_s = {transient_s:g} s: run longer "
+                   "than the transient or lower sim.transient_s")
+        else:
+            why = f"no plant truth at t >= sim.transient_s = {transient_s:g} s reached the evaluation (lost or not recorded)"
+        warnings.append(f"tracking not judged: {why}; the error, cross-track and saturation limits were not checked")
     dropped = dropped_time_text(stalls, scenario)
     if dropped is not None:
         (reasons if scenario.verdict.fail_on_dropped_time else warnings).append(

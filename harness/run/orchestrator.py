@@ -70,7 +70,7 @@ from harness.run.security import run_security
 from harness.run.theory_job import TheoryJob
 from harness.scenario import Scenario, write_scenario
 from harness.transport.lifecycle import on_signals
-from harness.transport.security import ORCHESTRATOR, direct_links, parse_endpoint, with_scheme
+from harness.transport.security import ORCHESTRATOR, direct_links, endpoint_port, with_scheme
 from harness.transport.zenoh_backend import ZenohTransport, check_cfg_items, on_free_port, open_router
 from harness.wire.codec import encode
 from harness.wire.enums import EventKind, Role
@@ -140,19 +140,11 @@ class RunOptions:
             raise ConfigError("--foxglove", self.foxglove_port, "must be a TCP port 0..65535 (0: a free port)")
         twice = sorted({n for n in self.external if list(self.external).count(n) > 1})
         if twice:
-            raise ConfigError("--external", ",".join(twice), "names each node once")
+            raise ConfigError("--external", ",".join(twice), "must name each node once")
         for ep in self.listen:
-            if _endpoint_port(ep) == 0:
+            if endpoint_port(ep) == 0:
                 raise ConfigError("--listen", ep, "must name its port: the nodes connect to this endpoint as given, and "
                                                   "port 0 is no address (omit --listen for a free loopback port)")
-
-
-def _endpoint_port(endpoint: str) -> int | None:
-    """The port of ``<proto>/<host>:<port>[?…][#…]``; None when there is none to read (Zenoh judges the rest)."""
-    try:
-        return parse_endpoint("--listen", endpoint).port
-    except ConfigError:
-        return None
 
 
 def default_out_dir(rig: str, base: str | Path = "runs") -> Path:
@@ -166,8 +158,10 @@ def default_out_dir(rig: str, base: str | Path = "runs") -> Path:
     return p
 
 
-RUN_FILES = ("summary.json", "run.mcap", "plan.json", "scenario.toml")
-"""What a run writes into its directory: a directory holding one of them holds an earlier run."""
+RUN_FILES = ("summary.json", "run.mcap")
+"""What only a run that started leaves in its directory: a directory holding one of them holds an
+earlier run. (``plan.json`` and ``scenario.toml`` are written before the last checks: an attempt
+refused by them, exit 2, leaves only those, and the next attempt writes them again.)"""
 
 
 def prepare_out_dir(path: Path, fresh: bool = False) -> Path:
@@ -180,6 +174,7 @@ def prepare_out_dir(path: Path, fresh: bool = False) -> Path:
         if found:
             raise ConfigError("--out", str(path), f"must not hold an earlier run (it has {', '.join(found)}): a run never "
                                                   "overwrites one; choose another --out or remove that directory")
+
     try:
         path.mkdir(parents=True, exist_ok=True)
         probe = path / ".write-test"
@@ -188,6 +183,17 @@ def prepare_out_dir(path: Path, fresh: bool = False) -> Path:
     except OSError as exc:
         raise ConfigError("--out", str(path), f"must be a directory this user can create and write ({exc.strerror})") from None
     return path
+
+
+def check_scenario_file_outside(out_dir: Path, scenario_file: str | os.PathLike[str] | None) -> None:
+    """ConfigError when the scenario file given is DIR/scenario.toml, which the run overwrites with the
+    resolved scenario."""
+    if scenario_file is None:
+        return
+    ours = (Path(out_dir) / "scenario.toml").resolve()
+    if Path(scenario_file).resolve() == ours:
+        raise ConfigError("--scenario", str(scenario_file), f"must not be {ours}: the run writes its resolved "
+                                                            "scenario there; choose another --out")
 
 
 class Orchestrator:

@@ -336,6 +336,9 @@ def command_lines(plan: RunPlan, files: SecurityFiles, router: str, *, scenario_
         lines.append(f"{n.name}: {shlex.join(argv)}")
     lines.append("note: the orchestrator's line marks every node --external (each started by hand with its line); "
                  "drop the --external of a node the orchestrator should start on its own host")
+    if any(n.name == "recorder" for n in plan.nodes):
+        lines.append("note: the recorder writes run.mcap into the directory it starts in (or --run-dir DIR) and never "
+                     "overwrites one: start each run's recorder in a fresh directory, or add --run-dir DIR")
     proto = scheme(files.mode)
     if parse_endpoint("--router", router).loopback:
         lines.append(f"warning: the router endpoint {router} is loopback: nodes on other hosts cannot reach it; "

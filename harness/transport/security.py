@@ -335,6 +335,14 @@ def parse_endpoint(name: str, endpoint: str) -> Endpoint:
     return Endpoint(proto, host, int(port))
 
 
+def endpoint_port(endpoint: str) -> int | None:
+    """The port of ``endpoint`` (``parse_endpoint``); None for one it does not read (Zenoh judges those)."""
+    try:
+        return parse_endpoint("endpoint", endpoint).port
+    except ConfigError:
+        return None
+
+
 def check_endpoint(name: str, endpoint: str, mode: SecurityMode, *, connected_to: bool) -> Endpoint:
     """``endpoint`` parsed (``parse_endpoint``) and checked for ``mode``: its protocol is the mode's
     (tcp/ for acl, tls/ for tls); ``connected_to``: other sessions connect to exactly this endpoint

@@ -34,7 +34,6 @@ Callbacks only hand the sample on (bytes and receive time); they never call Zeno
 
 from __future__ import annotations
 
-import ipaddress
 import json
 import re
 import socket
@@ -47,6 +46,7 @@ import zenoh
 
 from controller.errors import ConfigError, TransportError
 from harness.transport.base import Sample, SampleCallback, TokenCallback
+from harness.transport.security import endpoint_port, parse_endpoint
 from harness.wire.topics import Qos
 
 T = TypeVar("T")
@@ -89,17 +89,11 @@ class ZenohArgs:
 
 
 def _is_loopback_endpoint(endpoint: str) -> bool:
-    """True for ``<proto>/<loopback address>:<port>`` (127.x, ::1, localhost)."""
-    _, sep, rest = endpoint.partition("/")
-    if not sep:
-        return False
-    addr = rest.split("#", 1)[0].split("?", 1)[0]
-    host = addr.rsplit(":", 1)[0].strip("[]")
-    if host == "localhost":
-        return True
+    """True for ``<proto>/<loopback address>:<port>`` (127.x, ::1, localhost); False for anything else,
+    an endpoint this parser does not read included (Zenoh judges those)."""
     try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
+        return parse_endpoint("--connect", endpoint).loopback
+    except ConfigError:
         return False
 
 
@@ -168,6 +162,8 @@ def zenoh_config(args: ZenohArgs) -> zenoh.Config:
         for ep in endpoints:
             if not isinstance(ep, str) or "/" not in ep:
                 raise TransportConfigError(flag, ep, "must be an endpoint like tcp/127.0.0.1:7447")
+            if flag == "--connect" and endpoint_port(ep) == 0:
+                raise TransportConfigError(flag, ep, "must name the port to connect to (port 0 is no address)")
             _insert(conf, f"{flag[2:]}/endpoints", json.dumps([ep]), flag, ep)  # validate one by one
     if args.connect:
         _insert(conf, "connect/endpoints", json.dumps(list(args.connect)), "--connect", args.connect)

@@ -698,8 +698,8 @@ def test_a_run_that_ends_within_the_transient_warns_that_tracking_was_not_judged
 
     short = run_lockstep(Scenario(duration_s=1.0)).summary  # sim.transient_s = 2 s by default
     assert short.rms_tracking_error_rad is None
-    assert any(w.startswith("tracking not judged: no plant samples at t >= sim.transient_s = 2 s") for w in short.warnings), \
-        short.warnings
+    assert any(w.startswith("tracking not judged: the run window (1 s) ended before t = sim.transient_s = 2 s")
+               for w in short.warnings), short.warnings
     from harness.report.text import summary_table
 
     assert "tracking not judged" in summary_table(short)

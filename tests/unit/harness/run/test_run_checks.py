@@ -29,8 +29,31 @@ def test_a_run_never_writes_into_the_directory_of_an_earlier_one(tmp_path: Path,
     assert (old / name).read_text(encoding="utf-8") == "the earlier run's"
     empty = tmp_path / "empty"
     empty.mkdir()
-    (empty / "notes.txt").write_text("mine", encoding="utf-8")
+    for other in ("notes.txt", "plan.json", "scenario.toml"):  # what an attempt refused at exit 2 may leave
+        (empty / other).write_text("mine", encoding="utf-8")
     assert prepare_out_dir(empty, fresh=True) == empty  # other files do not make it a run's
+
+
+def test_an_attempt_refused_late_leaves_no_earlier_run_behind(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A run refused by a check after configure wrote plan.json and scenario.toml (a security bundle that is
+    not there): the next attempt into the same --out reports its own problem again, not an earlier run."""
+    out = tmp_path / "out"
+    argv = ["run", "--duration", "1", "--can", "none", "--no-theory", "--quiet", "--out", str(out),
+            "--set", "transport.security=acl", "--set", f"transport.security_dir={tmp_path / 'no-bundle'}"]
+    for _ in range(2):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert "security_dir" in err and "earlier run" not in err, err
+
+
+def test_the_scenario_file_a_run_would_overwrite_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    exp = tmp_path / "exp1"
+    exp.mkdir()
+    mine = exp / "scenario.toml"
+    mine.write_text("duration_s = 1.0\n", encoding="utf-8")
+    assert main(["run", "--scenario", str(mine), "--can", "none", "--out", str(exp)]) == 2
+    assert "the run writes its resolved scenario there" in capsys.readouterr().err
+    assert mine.read_text(encoding="utf-8") == "duration_s = 1.0\n"
 
 
 @pytest.mark.parametrize("ep", ["tcp/127.0.0.1:0", "tls/127.0.0.1:0#iface=lo", "udp/[::1]:0?x=1"])
@@ -73,7 +96,7 @@ def test_replay_refuses_a_wait_timeout_that_is_no_time(tmp_path: Path, bad: str,
 
 
 def test_a_node_named_external_twice_is_refused() -> None:
-    with pytest.raises(ConfigError, match="--external='plant': names each node once"):
+    with pytest.raises(ConfigError, match="--external='plant': must name each node once"):
         RunOptions(external=("plant", "controller", "plant")).check()
     RunOptions(external=("plant", "controller")).check()
 

@@ -265,3 +265,9 @@ def test_a_value_zenoh_cannot_parse_is_named_without_the_parsers_debug_dump(tmp_
     assert main(["node", "plant", "--cfg", "transport/unicast/max_links:abc"]) == 2
     err = capsys.readouterr().err
     assert "not JSON5" in err and "scheduling" not in err
+
+
+def test_a_connect_endpoint_on_port_0_is_refused() -> None:
+    with pytest.raises(TransportConfigError, match="--connect='tcp/127.0.0.1:0': must name the port to connect to"):
+        zenoh_config(ZenohArgs(connect=["tcp/127.0.0.1:0"]))
+    zenoh_config(ZenohArgs(connect=["tcp/127.0.0.1:7447"], listen=["tcp/127.0.0.1:0"]))  # a listener may take any port
