@@ -15,7 +15,7 @@ from typing import Any
 from controller.errors import TarcHilError
 from harness.evaluate.summary import RunSummary
 from harness.report.series import TheoryBounds
-from harness.report.text import cpu_cell, cpu_note, fmt
+from harness.report.text import cpu_cell, cpu_note, fmt, theory_check_notes, theory_check_table
 
 TITLES = {
     "path": "x–y path vs desired",
@@ -62,6 +62,13 @@ def render_html(summary: RunSummary, plots: Mapping[str, Path], bounds: TheoryBo
              f"controller {_e(s.controller)}, plant {_e(s.plant)}, h = {_e(s.h_s)} s, rig {_e(s.rig)}.</p>"]
     if s.reasons:
         parts.append("<h2>Why it failed</h2><ul>" + "".join(f"<li>{_e(r)}</li>" for r in s.reasons) + "</ul>")
+    if s.warnings:
+        parts.append("<h2>Warnings (what was not judged or did not fail the run)</h2><ul>"
+                     + "".join(f"<li>{_e(w)}</li>" for w in s.warnings) + "</ul>")
+    if s.theory_check is not None:
+        notes = theory_check_notes(s.theory_check)
+        parts.append("<h2>Theory check</h2><pre>" + _e(theory_check_table(s.theory_check)) + "</pre>"
+                     + ("<ul class=\"note\">" + "".join(f"<li>{_e(n)}</li>" for n in notes) + "</ul>" if notes else ""))
     parts.append("<h2>Figures</h2>" + _table(["figure", "value"], [
         ("duration (s)", s.duration_s), ("commands applied", s.commands_applied), ("watchdog trips", s.watchdog_trips),
         ("diverged", s.diverged), ("rms tracking error (rad)", s.rms_tracking_error_rad),

@@ -6,6 +6,7 @@ import base64
 import json
 import re
 import struct
+from html import escape as html_escape
 from pathlib import Path
 
 import pytest
@@ -70,6 +71,10 @@ def test_plots_and_html(run, tmp_path: Path) -> None:  # type: ignore[no-untyped
     assert len(imgs) == len(PLOTS)
     assert [base64.b64decode(i) for i in imgs] == [p.read_bytes() for p in rep.plots.values()]
     assert "<script" not in html and "<link" not in html and 'src="http' not in html  # self-contained
+    # a pass still shows what was not judged (the 1 s run ends within the transient) and the theory check
+    assert rep.summary.verdict == "pass" and rep.summary.warnings
+    assert "<h2>Warnings" in html and all(html_escape(w) in html for w in rep.summary.warnings)
+    assert "<h2>Theory check</h2><pre>" in html and "within sampled region" in html
     b = rep.series.bounds
     assert b.h_s == 0.01 and b.sampled_h_high_s is not None and b.sampled_h_high_s > 0.01
     assert b.sampled_latency_max_s is not None and b.sampled_latency_max_s > 0.0
