@@ -348,6 +348,9 @@ def stable_h_intervals(spec: LoopSpec, h_lo_s: float = H_LO_S, h_hi_s: float = H
     """
     d = spec.latency_s if latency_s is None else latency_s
     lo = max(h_lo_s, d / MAX_DELAY_SAMPLES)
+    if lo >= h_hi_s and h_lo_s < h_hi_s:
+        raise ConfigError("latency_s", d, f"must be below {MAX_DELAY_SAMPLES} samples of the scan's largest h "
+                                          f"({h_hi_s * 1e3:g} ms): {MAX_DELAY_SAMPLES * h_hi_s:g} s")
 
     def stable(h: float) -> bool:
         return spectral_radius(spec, h, d) < 1.0

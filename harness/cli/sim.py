@@ -72,6 +72,10 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
         scalar_gains(load_from_args(args))
     scenario = load_from_args(args)
+    if scenario.duration_s <= scenario.sim.transient_s:
+        print(f"tarc-hil sim: note: the tracking metrics use t >= sim.transient_s = {scenario.sim.transient_s:g} s: a "
+              f"{scenario.duration_s:g} s run has none (they print '-', growth inf): run longer or lower sim.transient_s",
+              file=sys.stderr)
     if scenario.links:
         print(f"tarc-hil sim: note: the scenario's links ({', '.join(link.name for link in scenario.links)}) are not "
               "applied: sim runs the law and the plant in one loop, with no transport to impair (`tarc-hil run` and "

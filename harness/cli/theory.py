@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import sys
 from pathlib import Path
 from typing import Any, Callable
 
@@ -86,6 +87,17 @@ def check_args(args: argparse.Namespace) -> dict[str, Any]:
     if args.lam is not None and args.lam < 2:
         raise ConfigError("lambda", args.lam, "Λ must be an integer >= 2 (the derivative order F-TDC/TARC need)")
     latencies = _numbers("--latency-ms", args.latency_ms, "input latency must be finite and >= 0 ms", strict=False)
+    from controller.theory.sampled import H_HI_S, MAX_DELAY_SAMPLES
+
+    most_ms = MAX_DELAY_SAMPLES * H_HI_S * 1e3
+    if latencies is not None and any(v >= most_ms for v in latencies):
+        raise ConfigError("--latency-ms", args.latency_ms, f"must be below {most_ms:g} ms: the sampled-data analysis "
+                                                           f"takes at most {MAX_DELAY_SAMPLES} samples of latency at the "
+                                                           f"largest h it scans ({H_HI_S * 1e3:g} ms)")
+    if args.n < 1:
+        raise ConfigError("--n", args.n, "plant dimension must be an integer >= 1")
+    if args.gains_file and (args.k1 is not None or args.k2 is not None):
+        raise ConfigError("--gains-file", args.gains_file, "sets K1 and K2: give it or --k1/--k2, not both")
     ratios = _numbers("--m-hat-ratio", args.m_hat_ratio, "M̂/M must be finite and > 0", strict=True)
     if args.sampled:
         if latencies is not None and len(latencies) != 1:
@@ -160,7 +172,26 @@ def cmd_validate(args: argparse.Namespace, parsed: dict[str, Any]) -> int:
         print_json(rows)
     else:
         print(format_bounds_table(rows, markdown=args.markdown))
+    for note in validate_notes(laws, args.sim_duration, sc):
+        print(f"note: {note}", file=sys.stderr)
     return EXIT_OK
+
+
+def validate_notes(laws: tuple[str, ...], sim_duration_s: float | None, sc: Any) -> list[str]:
+    """What a --validate table does not show: a sim too short to judge growth, and the laws whose
+    predicted boundary is their linear loop (TARC's F-TDC loop at ĉ = 0, ASMC's at its starting ĉ)."""
+    from harness.theory_sampled import SIM_DURATION_S
+
+    notes = []
+    duration = SIM_DURATION_S if sim_duration_s is None else sim_duration_s
+    if duration < SIM_DURATION_S:
+        notes.append(f"--sim-duration {duration:g} s is below the default {SIM_DURATION_S:g} s: the sim breakdown judges "
+                     f"growth over thirds of t >= sim.transient_s = {sc.sim.transient_s:g} s, and short runs can put "
+                     "the measured boundary far from where longer runs put it")
+    if "tarc" in laws or "asmc" in laws:
+        notes.append("the predicted boundary of tarc and asmc is their linear loop's (TARC's F-TDC loop; ASMC at its "
+                     "starting ĉ): their switching term is not in it, and the sim rows measure the whole law")
+    return notes
 
 
 def cmd_readings(args: argparse.Namespace) -> int:

@@ -343,7 +343,8 @@ def format_theory_report(report: dict[str, Any]) -> str:
     ]
     emp = report.get("empirical_margin_s")
     if emp:
-        rows += [(f"empirical breakdown ({law})", f"{_g(h)} s", "emulator") for law, h in emp.items()]
+        rows += [(f"empirical breakdown ({law})", f"{_g(h)} s", "sim: max ‖e1‖ < 2 rad (a saturated limit cycle counts)")
+                 for law, h in emp.items()]
     w0 = max(len(r[0]) for r in rows)
     w1 = max(len(r[1]) for r in rows)
     lines = [f"K1 = {report['gains']['k1']}", f"K2 = {report['gains']['k2']}", ""]
@@ -356,6 +357,10 @@ def format_theory_report(report: dict[str, Any]) -> str:
         lines.append(f"Theorem 2 status: {THEOREM2_STATUS}")
     if t2.get("reason"):
         lines.append(f"Theorem 2: {t2['reason']}")
+    if emp:
+        lines.append("empirical breakdown: the largest h whose sim run stays within 2 rad; a bounded but saturated "
+                     "limit cycle passes it, so it can lie above the exact region and the delay margin (tarc-hil theory "
+                     "--validate judges stability by growth and saturation instead)")
     return "\n".join(lines)
 
 
@@ -429,7 +434,8 @@ def format_bounds_table(rows: list[dict[str, Any]], markdown: bool = False) -> s
                "sim h_low ms", "Δ low", "sampled h_max ms", "sim h_high ms", "Δ high"]
     body = []
     for r in rows:
-        thm1 = _ms_or_dash(r["theorem1_h_allowed_s"]) if r["controller"] == "tdc" else "— (Thm 2: none)"
+        thm1 = (_ms_or_dash(r["theorem1_h_allowed_s"]) if r["controller"] == "tdc" else
+                "— (Thm 2: none)" if r["controller"] in ("ftdc", "tarc") else "— (no paper bound)")
         if r["predicted_h_max_s"] is None and r["sim_h_high_s"] is None and r["sim_h_low_s"] is None:
             cells = ["none stable", "none stable", "—", "none stable", "none stable", "—"]
         else:

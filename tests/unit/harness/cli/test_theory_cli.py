@@ -42,6 +42,9 @@ def test_sampled_text_and_map(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     (["--sampled", "--h", "-1"], "--h=-1.0"),
     (["--sampled", "--h", "inf"], "--h=inf"),
     (["--sampled", "--latency-ms", "-2"], "--latency-ms='-2'"),
+    (["--sampled", "--latency-ms", "100000"], "--latency-ms='100000': must be below 100000 ms"),
+    (["--n", "-3"], "--n=-3: plant dimension must be an integer >= 1"),
+    (["--k1", "30", "--gains-file", "g.json"], "--gains-file='g.json': sets K1 and K2: give it or --k1/--k2, not both"),
     (["--sampled", "--latency-ms", "1,2"], "one latency"),
     (["--sampled", "--m-hat-ratio", "0"], "--m-hat-ratio='0'"),
     (["--sampled", "--m-hat-ratio", "1,x"], "--m-hat-ratio='1,x'"),
@@ -130,3 +133,26 @@ def test_sampled_analyses_the_scenario_given_by_set_and_payload(capsys: pytest.C
     assert "controller.k1" in capsys.readouterr().err
     assert main(["theory", "--set", "h_s=1"]) == 2
     assert "use them with --sampled or --validate" in capsys.readouterr().err
+
+
+def test_the_empirical_breakdown_says_what_it_counts_as_bounded() -> None:
+    from harness.report.text import format_theory_report
+    from harness.theory import theory_report
+
+    text = format_theory_report(theory_report(25.0, 10.0, n=2, lam=2, varsigma=0.025, empirical=True,
+                                              empirical_fn=lambda k1, k2, law: 0.137))
+    assert "empirical breakdown (ftdc)" in text and "max ‖e1‖ < 2 rad (a saturated limit cycle counts)" in text
+    assert "can lie above the exact region" in text
+    assert "empirical breakdown" not in format_theory_report(theory_report(25.0, 10.0, n=2, lam=2, varsigma=0.025))
+
+
+def test_validate_notes_a_short_sim_and_the_laws_judged_on_their_linear_loop() -> None:
+    from harness.cli.theory import validate_notes
+    from harness.scenario import Scenario
+
+    sc = Scenario()
+    assert validate_notes(("tdc", "ftdc"), None, sc) == []
+    short = validate_notes(("tdc",), 5.0, sc)
+    assert len(short) == 1 and short[0].startswith("--sim-duration 5 s is below the default")
+    assert any("linear loop" in n for n in validate_notes(("asmc",), None, sc))
+    assert any("linear loop" in n for n in validate_notes(("tarc",), None, sc))
