@@ -5,16 +5,23 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from controller.errors import ConfigError
 from harness.cli.common import EXIT_OK, Formatter, add_json_flag, print_json
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
     from harness.report.text import format_bench
 
+    given = [(flag, v) for flag, v in (("--duration", args.duration), ("--repeats", args.repeats),
+                                       ("--profile", args.profile or None)) if v is not None]
+    if args.what != "lockstep" and given:
+        raise ConfigError.collect([ConfigError(flag, v, f"belongs to `bench lockstep`, not `bench {args.what}`")
+                                   for flag, v in given])
     if args.what == "lockstep":
         from harness.bench.lockstep import bench_lockstep, format_lockstep_bench
 
-        res = bench_lockstep(duration_s=args.duration, repeats=args.repeats, profile=args.profile)
+        res = bench_lockstep(duration_s=20.0 if args.duration is None else args.duration,
+                             repeats=3 if args.repeats is None else args.repeats, profile=args.profile)
         print_json(res) if args.json else print(format_lockstep_bench(res))
         return EXIT_OK
     if args.what == "controller":
@@ -46,11 +53,13 @@ def register(sub: Any) -> None:
                                    "in-process sim.",
                        formatter_class=Formatter)
     p.add_argument("what", choices=["controller", "transport", "lockstep"], help="what to measure")
-    p.add_argument("--steps", type=int, default=10_000, help="samples per measurement (>= 10000 for p99)")
+    p.add_argument("--steps", type=int, default=10_000,
+                   help="controller: steps per law (at least 10000, for a meaningful p99); transport: round trips "
+                        "(at least 1000)")
     p.add_argument("--idle-steps", type=int, default=200,
                    help="controller: steps of PD and TARC each after 10 ms asleep (the 100 Hz loop's case; 0: none)")
-    p.add_argument("--duration", type=float, default=20.0, help="lockstep: simulated seconds per run")
-    p.add_argument("--repeats", type=int, default=3, help="lockstep: runs per case (the best is reported)")
+    p.add_argument("--duration", type=float, default=None, help="lockstep: simulated seconds per run (default 20)")
+    p.add_argument("--repeats", type=int, default=None, help="lockstep: runs per case, the best reported (default 3)")
     p.add_argument("--profile", action="store_true", help="lockstep: also show where the time goes, by part of the code")
     add_json_flag(p)
     p.set_defaults(func=cmd_bench)

@@ -132,7 +132,8 @@ class TransportSection(ValidatedModel):
         "plant subtracts it from controller timestamps. 0: one machine or network namespaces sharing "
         "CLOCK_MONOTONIC; \"auto\": measured before start by the clock exchange (separate hosts)")
     clock_sync_rounds: int = Field(
-        8, ge=0, description="rounds of the NTP-style clock exchange controller <-> plant before start (the one with "
+        8, ge=0, description="rounds of the NTP-style clock exchange between the controller and the sensor publisher (the "
+        "plant; over CAN the bridge) before start (the one with "
         "the smallest round trip gives the offset, reported in summary.json clock_sync); 0 = no exchange")
     clock_sync_interval_s: float = Field(0.002, gt=0.0, le=1.0, description="between two clock probes, s")
     run_ahead: bool | None = Field(

@@ -76,3 +76,10 @@ def test_theory_gains_file_sets_dimension(tmp_path: Path, capsys: pytest.Capture
 def test_theory_bad_omega_sweep_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["theory", "--omega-sweep", "1,x"]) == 2
     assert "--omega-sweep='1,x'" in capsys.readouterr().err
+
+
+def test_bench_refuses_the_lockstep_flags_for_the_other_benchmarks(capsys: pytest.CaptureFixture[str]) -> None:
+    for what in ("controller", "transport"):
+        assert main(["bench", what, "--repeats", "2", "--profile"]) == 2
+        err = capsys.readouterr().err
+        assert f"--repeats=2: belongs to `bench lockstep`, not `bench {what}`" in err and "--profile" in err
