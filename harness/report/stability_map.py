@@ -19,6 +19,19 @@ from controller.errors import ConfigError
 from controller.theory.sampled import RegionMap
 
 
+def line_label(name: str, value_s: float, h_range_ms: tuple[float, float], d_top_ms: float) -> str:
+    """The legend text of the line h + d = value: with where it lies when the axes do not show it
+    (the axes span h_range_ms × [0, d_top_ms]: the line crosses them when h_lo <= value <= h_hi + d_top)."""
+    value_ms = 1e3 * value_s
+    text = f"{name}: h + d = {value_ms:.1f} ms"
+    h_lo, h_hi = h_range_ms
+    if value_ms > h_hi + d_top_ms:
+        return text + f" (beyond the axes, which reach h + d = {h_hi + d_top_ms:.1f} ms)"
+    if value_ms < h_lo:
+        return text + f" (below the axes, which start at h = {h_lo:.1f} ms)"
+    return text
+
+
 def draw_stability_map(region: RegionMap, path: str | Path, *, title: str = "",
                        theorem1_h_max_s: float | None = None, delay_margin_s: float | None = None,
                        point: tuple[float, float] | None = None,
@@ -38,7 +51,7 @@ def draw_stability_map(region: RegionMap, path: str | Path, *, title: str = "",
     h_ms = 1e3 * region.h_s
     d_ms = 1e3 * region.latency_s
     rho = np.where(np.isfinite(region.rho), region.rho, np.nan)
-    fig = Figure(figsize=(7.5, 5.0), dpi=120)
+    fig = Figure(figsize=(7.5, 5.8), dpi=120, layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)
     stable = np.where(rho < 1.0, rho, np.nan)
@@ -49,11 +62,13 @@ def draw_stability_map(region: RegionMap, path: str | Path, *, title: str = "",
     if np.any(np.isfinite(rho)) and np.nanmin(rho) < 1.0 < np.nanmax(rho):
         ax.contour(h_ms, d_ms, rho, levels=[1.0], colors="k", linewidths=1.2)
     h_line = np.array([h_ms[0], h_ms[-1]])
+    span = (float(h_ms[0]), float(h_ms[-1]))
     lines = []
     if theorem1_h_max_s is not None:
-        lines.append((f"Theorem 1: h + d = {1e3 * theorem1_h_max_s:.1f} ms", theorem1_h_max_s, "tab:red", "--"))
+        lines.append((line_label("Theorem 1", theorem1_h_max_s, span, float(d_ms[-1])), theorem1_h_max_s, "tab:red", "--"))
     if delay_margin_s is not None:
-        lines.append((f"continuous-delay margin: h + d = {1e3 * delay_margin_s:.1f} ms", delay_margin_s, "tab:blue", ":"))
+        lines.append((line_label("continuous-delay margin", delay_margin_s, span, float(d_ms[-1])), delay_margin_s,
+                      "tab:blue", ":"))
     for label, value in extra_lines:
         lines.append((label, value, "tab:purple", "-."))
     for label, value, colour, style in lines:
@@ -66,9 +81,8 @@ def draw_stability_map(region: RegionMap, path: str | Path, *, title: str = "",
     ax.set_xlabel("sampling interval h, ms")
     ax.set_ylabel("input latency d, ms")
     ax.set_title(title or "exact sampled-data stability region (black: ρ = 1)")
-    if lines or point is not None:
-        ax.legend(loc="upper right", fontsize=8)
-    fig.tight_layout()
+    if lines or point is not None:  # below the axes: it hides none of the region
+        fig.legend(loc="outside lower center", ncol=2, fontsize=8, frameon=False)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out)
     return out

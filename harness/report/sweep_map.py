@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from controller.theory.sampled import region_map
+from harness.report.stability_map import line_label
 from harness.scenario import Scenario
 from harness.theory_sampled import loop_spec, scenario_with_flags
 
@@ -42,19 +43,6 @@ def draw_sweep_map(spec: Any, rows: Sequence[dict[str, Any]], theory: dict[str, 
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out)
     return out
-
-
-def line_label(name: str, value_s: float, h_range_ms: tuple[float, float], d_top_ms: float) -> str:
-    """The legend text of the line h + d = value: with where it lies when the axes do not show it
-    (the axes span h_range_ms × [0, d_top_ms]: the line crosses them when h_lo <= value <= h_hi + d_top)."""
-    value_ms = 1e3 * value_s
-    text = f"{name}: h + d = {value_ms:.1f} ms"
-    h_lo, h_hi = h_range_ms
-    if value_ms > h_hi + d_top_ms:
-        return text + f" (beyond the axes, which reach h + d = {h_hi + d_top_ms:.1f} ms)"
-    if value_ms < h_lo:
-        return text + f" (below the axes, which start at h = {h_lo:.1f} ms)"
-    return text
 
 
 def sweep_map_figure(spec: Any, rows: Sequence[dict[str, Any]], theory: dict[str, Any],

@@ -480,7 +480,8 @@ def format_sweep_markdown(rows: list[dict[str, Any]]) -> str:
         for law in r["empirical_margin_s"] or {}:
             if law not in laws:
                 laws.append(law)
-    head = ["ω (rad/s)", "K1", "K2", "Thm 1 h_max (s)", "Thm 2 h_max (s)", "exact margin (s)", "exact/Thm 1", "exact/Thm 2"]
+    head = ["ω (rad/s)", "K1", "K2", "Thm 1 h_max (s)", "Thm 2 h_max (s)", "continuous-delay margin (s)",
+            "continuous/Thm 1", "continuous/Thm 2"]
     head += [f"empirical {law} (s)" for law in laws] + [f"empirical {law}/Thm 1" for law in laws]
     out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
@@ -498,6 +499,10 @@ def format_sweep_markdown(rows: list[dict[str, Any]]) -> str:
         ]
         cells += [_g(emp.get(law)) for law in laws] + [_g(er.get(law)) for law in laws]
         out.append("| " + " | ".join(cells) + " |")
+    out.append("")
+    out.append("The continuous-delay margin is that of ë = −K2 ė(t−h) − K1 e(t−h), not of the sampled loop: its ratio "
+               "to Theorem 1 is no measure of the theorem's conservatism (the sampled loop's region: tarc-hil theory "
+               "--sampled).")
     return "\n".join(out)
 
 

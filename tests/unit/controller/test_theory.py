@@ -289,7 +289,9 @@ def test_theory_sweep_and_markdown():
         assert r["empirical_over_theorem1"]["tdc"] == pytest.approx(0.05 / r["theorem1_h_max_s"])
     json.loads(json.dumps(rows))
     md = format_sweep_markdown(rows)
-    assert md.count("\n") == 3 and "exact/Thm 1" in md and "empirical tdc (s)" in md
+    table, note = md.split("\n\n")
+    assert table.count("\n") == 3 and "continuous/Thm 1" in table and "empirical tdc (s)" in table
+    assert "exact" not in table and "not of the sampled loop" in note
 
 
 def test_load_gain_file(tmp_path):
