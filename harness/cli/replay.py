@@ -1,12 +1,13 @@
-"""Republish a recording's topics on Zenoh with their recorded timing (for subscribers that log,
-plot or bridge them).
+"""Republish a recording's topics on Zenoh with their recorded timing (for subscribers that log, plot
+or bridge them).
 
 The messages of --topics (default: sensors/wheels) are put on hil/<rig>/<stream> (the recording's
 rig unless --rig) in log-time order, at their recorded receive times scaled by 1/--speed, byte for
 byte as recorded: their time stamps stay the recording's, so a live controller node fed this way
-judges every measurement stale and answers zero torque (docs/recording.md). The first message waits for --wait-for NODE's liveliness token (Zenoh drops what nobody
-subscribes to; a node declares its token after its subscriptions). Exit codes: 0 replayed,
-1 interrupted or the node did not appear, 2 a bad file argument or option.
+judges every measurement stale and answers zero torque (docs/recording.md). The first message waits
+for --wait-for NODE's liveliness token (Zenoh drops what nobody subscribes to; a node declares its
+token after its subscriptions). Exit codes: 0 replayed, 1 interrupted or the node did not appear, 2
+a bad file argument or option.
 """
 
 from __future__ import annotations
