@@ -498,7 +498,7 @@ def sampled_report(spec: LoopSpec, h_s: float | None = None, *, h_lo_s: float = 
                                             if k in FtdcConfig.model_fields and k != "kind"}))
         bscan = stable_h_intervals(base, h_lo_s, h_hi_s, points, rel_tol)
         out["base_ftdc"] = {"stable_h_intervals_s": bscan.intervals_s, "h_min_s": bscan.h_min_s,
-                            "h_max_s": bscan.h_max_s}
+                            "h_max_s": bscan.h_max_s, "open_low": bscan.open_low}
         if h_s is not None:
             out["base_ftdc"]["spectral_radius_at_h"] = closed_loop(base, h_s).spectral_radius
     return out

@@ -412,7 +412,7 @@ def format_sampled_report(out: dict[str, Any]) -> str:
     if "base_ftdc" in r:
         b = r["base_ftdc"]
         lines.append(f"F-TDC loop (ĉ = 0, bounds TARC in every regime): stable h-intervals (ms) "
-                     f"{_intervals_ms(b['stable_h_intervals_s'])}" +
+                     f"{_intervals_ms(b['stable_h_intervals_s'], bool(b.get('open_low')))}" +
                      (f"; at h: ρ = {b['spectral_radius_at_h']:.6g}" if "spectral_radius_at_h" in b else ""))
     if "map" in out:
         m = out["map"]

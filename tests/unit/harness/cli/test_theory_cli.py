@@ -156,3 +156,12 @@ def test_validate_notes_a_short_sim_and_the_laws_judged_on_their_linear_loop() -
     assert len(short) == 1 and short[0].startswith("--sim-duration 5 s is below the default")
     assert any("linear loop" in n for n in validate_notes(("asmc",), None, sc))
     assert any("linear loop" in n for n in validate_notes(("tarc",), None, sc))
+
+
+def test_tarcs_f_tdc_loop_marks_an_interval_open_at_the_scans_floor(capsys: pytest.CaptureFixture[str]) -> None:
+    from harness.cli.main import main
+
+    assert main(["theory", "--sampled", "--h", "0.01"]) == 0
+    out = capsys.readouterr().out
+    assert "stable h-intervals (ms): [≤0.5, " in out  # TARC's own line
+    assert "F-TDC loop (ĉ = 0, bounds TARC in every regime): stable h-intervals (ms) [≤0.5, " in out  # and its loop's
