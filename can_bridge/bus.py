@@ -51,8 +51,10 @@ Interface = Literal["socketcan", "udp_multicast", "virtual"]
 class BusNameError(ConfigError, BusError):
     """A bus name that does not parse (a configuration error about the bus)."""
 
-    def __init__(self, value: object, rule: str) -> None:
+    def __init__(self, value: object, rule: str, unknown_kind: bool = False) -> None:
         super().__init__("can", value, rule)
+        self.unknown_kind = unknown_kind
+        """True when the name is no bus kind at all (a caller may list the kinds it takes)."""
 
 
 @dataclass(frozen=True)
@@ -78,7 +80,7 @@ def parse_bus_name(name: str) -> BusSpec:
     """The spec of a bus name (``auto`` is resolved by :func:`open_bus`, not here)."""
     if not isinstance(name, str) or not name:
         raise BusNameError(name, "a bus name is 'socketcan:<channel>', 'udp_multicast[:<group>][:<port>][?ttl=N]', "
-                                 "'virtual[:<channel>]' or 'auto'")
+                                 "'virtual[:<channel>]' or 'auto'", unknown_kind=True)
     kind, _, rest = name.partition(":")
     if kind.startswith("udp_multicast?"):  # options straight after the kind: udp_multicast?ttl=1
         kind, rest = "udp_multicast", name[len("udp_multicast"):]
@@ -90,7 +92,8 @@ def parse_bus_name(name: str) -> BusSpec:
         return BusSpec("virtual", rest or DEFAULT_VIRTUAL_CHANNEL)
     if kind == "udp_multicast":
         return _parse_udp(name, rest)
-    raise BusNameError(name, "unknown interface: use socketcan:<channel>, udp_multicast[...], virtual[:<channel>] or auto")
+    raise BusNameError(name, "unknown interface: use socketcan:<channel>, udp_multicast[...], virtual[:<channel>] or auto",
+                       unknown_kind=True)
 
 
 def _parse_udp(name: str, rest: str) -> BusSpec:

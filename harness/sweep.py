@@ -557,7 +557,7 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, jobs: int = 1, executor: 
     belonged to an earlier sweep): ``SweepResult.removed_map`` names it."""
     import json
 
-    from harness.run.orchestrator import RUN_FILES, prepare_out_dir
+    from harness.run.orchestrator import earlier_run_files, prepare_out_dir
 
     problems = spec.problems() + run_problems(jobs, executor, spec.mode)
     if problems:
@@ -567,7 +567,7 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, jobs: int = 1, executor: 
     wall0 = time.monotonic()
     cells = spec.cells()
     if spec.mode == "realtime":  # each cell's run directory must be fresh (a run never overwrites one)
-        earlier = [c.name for c in cells if any((out / "runs" / c.name / f).is_file() for f in RUN_FILES)]
+        earlier = [c.name for c in cells if earlier_run_files(out / "runs" / c.name)]
         if earlier:
             raise ConfigError("--out", str(out), f"holds the runs of an earlier realtime sweep ({len(earlier)} of this "
                                                  f"grid's cells, e.g. runs/{earlier[0]}): a run never overwrites one; "

@@ -27,13 +27,9 @@ def cmd_node(args: argparse.Namespace) -> int:
                                              f"(available: {', '.join(map(str, available_roles()))})")
     scenario = load_scenario(args.scenario, {"rig": args.rig})
     if args.run_dir is not None:
-        run_dir = Path(args.run_dir)
-        if run_dir.exists() and not run_dir.is_dir():
-            raise ConfigError("--run-dir", args.run_dir, "must be a directory (it names an existing file)")
-        try:
-            run_dir.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise ConfigError("--run-dir", args.run_dir, f"must be a directory this user can create ({exc.strerror})") from None
+        from harness.run.orchestrator import prepare_out_dir
+
+        prepare_out_dir(Path(args.run_dir), flag="--run-dir")
     plan = None
     if args.plan:
         try:

@@ -89,7 +89,7 @@ def resolve_can(scenario: Scenario, can: str, *, emulator: bool = True, log: str
     try:
         spec = parse_bus_name(can)
     except BusNameError as exc:
-        if exc.rule.startswith(("unknown interface", "a bus name is")):  # which kinds this run takes
+        if exc.unknown_kind:  # which kinds this run takes
             kinds = ("virtual[:<channel>] or socketcan:<channel>" if in_process else
                      "socketcan:<channel>, udp_multicast[:<group>][:<port>][?ttl=N] or auto")
             raise ConfigError("--can", can, f"unknown bus: use {kinds}; or none (direct over Zenoh)") from None

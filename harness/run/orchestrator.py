@@ -164,24 +164,27 @@ earlier run. (``plan.json`` and ``scenario.toml`` are written before the last ch
 refused by them, exit 2, leaves only those, and the next attempt writes them again.)"""
 
 
-def prepare_out_dir(path: Path, fresh: bool = False) -> Path:
-    """Create the run directory; ConfigError naming the path when it is a file or cannot be created,
-    and with ``fresh`` when it holds an earlier run (``RUN_FILES``): a run never overwrites one."""
-    if path.exists() and not path.is_dir():
-        raise ConfigError("--out", str(path), "must be a directory (it names an existing file)")
-    if fresh and path.is_dir():
-        found = [name for name in RUN_FILES if (path / name).is_file()]
-        if found:
-            raise ConfigError("--out", str(path), f"must not hold an earlier run (it has {', '.join(found)}): a run never "
-                                                  "overwrites one; choose another --out or remove that directory")
+def earlier_run_files(path: Path) -> list[str]:
+    """The ``RUN_FILES`` that ``path`` holds (none: no earlier run there)."""
+    return [name for name in RUN_FILES if (path / name).is_file()]
 
+
+def prepare_out_dir(path: Path, fresh: bool = False, flag: str = "--out") -> Path:
+    """Create the run directory; ConfigError naming ``flag`` and the path when it is a file or cannot be
+    created, and with ``fresh`` when it holds an earlier run (``RUN_FILES``): a run never overwrites one."""
+    if path.exists() and not path.is_dir():
+        raise ConfigError(flag, str(path), "must be a directory (it names an existing file)")
+    found = earlier_run_files(path) if fresh else []
+    if found:
+        raise ConfigError(flag, str(path), f"must not hold an earlier run (it has {', '.join(found)}): a run never "
+                                           f"overwrites one; choose another {flag} or remove that directory")
     try:
         path.mkdir(parents=True, exist_ok=True)
         probe = path / ".write-test"
         probe.write_bytes(b"")
         probe.unlink()
     except OSError as exc:
-        raise ConfigError("--out", str(path), f"must be a directory this user can create and write ({exc.strerror})") from None
+        raise ConfigError(flag, str(path), f"must be a directory this user can create and write ({exc.strerror})") from None
     return path
 
 

@@ -135,7 +135,11 @@ def parse_cfg_item(item: str, what: str = "--cfg") -> tuple[str, str]:
 def check_cfg_items(items: list[str], what: str = "transport.zenoh_cfg") -> None:
     """Each ``KEY:VALUE`` item as Zenoh takes it (path and value); TransportConfigError naming ``what``
     and the first item it refuses."""
-    conf = zenoh.Config()
+    _insert_items(zenoh.Config(), items, what)
+
+
+def _insert_items(conf: zenoh.Config, items: list[str], what: str) -> None:
+    """Each ``KEY:VALUE`` item inserted into ``conf``; TransportConfigError naming ``what`` and the item."""
     for item in items:
         _insert(conf, *parse_cfg_item(item, what), what, item)
 
@@ -172,10 +176,7 @@ def zenoh_config(args: ZenohArgs) -> zenoh.Config:
         listen = ["tcp/127.0.0.1:0"]
     if listen:
         _insert(conf, "listen/endpoints", json.dumps(listen), "--listen", listen)
-    for item in args.cfg:  # the scenario's transport.zenoh_cfg items, then the --cfg flags
-        what = "--cfg/transport.zenoh_cfg"
-        path, value = parse_cfg_item(item, what)
-        _insert(conf, path, value, what, item)
+    _insert_items(conf, list(args.cfg), "--cfg/transport.zenoh_cfg")  # transport.zenoh_cfg's items, then --cfg's
     return conf
 
 
