@@ -34,8 +34,9 @@ def test_bench_transport_measures_every_row() -> None:
     # the controller sampling on each arriving measurement (transport.sampling = "on_sensor")
     assert rows["loop_latency_100hz_on_sensor"]["sampling"] == "on_sensor"
     assert rows["loop_latency_100hz_on_sensor"]["measurement_age_p50_us"] > 0
-    # timer mode runs the law as the instant's measurement arrives (the command path starts after it)
-    assert rows["loop_latency_100hz"]["precomputed"] > 0 and rows["loop_latency_100hz_on_sensor"]["precomputed"] == 0
+    # on_sensor runs the law on the arriving measurement: nothing runs ahead (timer mode's run ahead depends on
+    # when the measurements arrive here: tests/process/test_run_ahead.py gives it the time)
+    assert rows["loop_latency_100hz_on_sensor"]["precomputed"] == 0
     # issue 12's targets judged on this run's figures (met or not: behaviour, not speed)
     targets = {t["name"]: t for t in res["targets"]}
     assert rows["loop_latency_1khz_recorder_can"]["recorder"] and rows["loop_latency_1khz_recorder_can"]["bus"]
