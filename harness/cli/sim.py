@@ -56,6 +56,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
     if args.seeds is not None and args.seeds < 1:
         raise ConfigError("--seeds", args.seeds, "need at least 1 seed")
+    if args.markdown and args.json:
+        raise ConfigError("--markdown", True, "cannot be combined with --json (one output form)")
     seeded = args.seeds is not None or args.match is not None or bool(args.law_gains) or len(args.sweep or []) > 1
     if seeded and not (args.compare or args.sweep):
         given = [(flag, value) for flag, value, on in (
@@ -102,7 +104,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     if args.json:
         print_json(result.to_json())
     else:
-        print(sim_table(result))
+        print(sim_table(result, markdown=args.markdown))
     return EXIT_FAIL if result.diverged else EXIT_OK
 
 

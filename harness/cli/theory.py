@@ -76,6 +76,12 @@ def check_args(args: argparse.Namespace) -> dict[str, Any]:
         raise ConfigError("--map", args.map, "draws the sampled-data region: use it with --sampled")
     if args.omega_sweep and modes:
         raise ConfigError("--omega-sweep", args.omega_sweep, f"is a Theorem 1/2 table: not with --{modes[0].replace('_', '-')}")
+    if args.markdown and args.json:
+        raise ConfigError("--markdown", True, "cannot be combined with --json (one output form)")
+    if args.markdown and not (args.validate or args.theorem2_readings):
+        where = f"--{modes[0].replace('_', '-')}" if modes else ("--omega-sweep" if args.omega_sweep else "the Theorem 1/2 report")
+        already = " (its table is Markdown already)" if args.omega_sweep and not modes else ""
+        raise ConfigError("--markdown", True, f"applies to the --validate and --theorem2-readings tables, not to {where}{already}")
     if args.empirical and modes:
         raise ConfigError("--empirical", True, f"belongs to the Theorem 1/2 report: not with --{modes[0].replace('_', '-')}")
     for name, v in (("k1", args.k1), ("k2", args.k2)):

@@ -46,10 +46,10 @@ def markdown_table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str
 
 
 # ============================================================================ sim
-def sim_table(r: SimResult) -> str:
-    """Key/value table of one run."""
+def sim_table(r: SimResult, markdown: bool = False) -> str:
+    """Key/value table of one run (as Markdown with ``markdown``)."""
     rows = [(k, v) for k, v in r.to_json().items()]
-    return table(["metric", "value"], rows)
+    return (markdown_table if markdown else table)(["metric", "value"], rows)
 
 
 COMPARE_HEADERS = (

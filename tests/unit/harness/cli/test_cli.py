@@ -58,6 +58,14 @@ def test_sim_sweep(capsys: pytest.CaptureFixture[str]) -> None:
     assert all(len(r["results"]) == 4 for r in rows)
 
 
+def test_sim_markdown_prints_the_metrics_as_a_markdown_table(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["sim", "--duration", "1", "--set", "sim.transient_s=0.5", "--markdown"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[:3] == ["| metric | value |", "|---|---|", "| controller | tarc |"], lines
+    assert main(["sim", "--duration", "1", "--markdown", "--json"]) == 2
+    assert "--markdown=True: cannot be combined with --json" in capsys.readouterr().err
+
+
 def test_parse_sweep_errors() -> None:
     assert parse_sweep('path.kind="circle","line"') == ("path.kind", ["circle", "line"])
     for bad in ("h_s", "=1,2", "h_s=", "h_s=1,,2"):

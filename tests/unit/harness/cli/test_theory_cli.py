@@ -58,6 +58,10 @@ def test_sampled_text_and_map(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     (["--sampled", "--validate"], "cannot be combined"),
     (["--sampled", "--empirical"], "--empirical"),
     (["--validate", "--sim-duration", "0"], "--sim-duration=0.0"),
+    (["--markdown"], "--markdown=True: applies to the --validate and --theorem2-readings tables, not to the Theorem 1/2"),
+    (["--sampled", "--markdown"], "not to --sampled"),
+    (["--omega-sweep", "3,5", "--markdown"], "its table is Markdown already"),
+    (["--validate", "--markdown", "--json"], "cannot be combined with --json"),
 ])
 def test_bad_values_exit_2_naming_the_value(args: list[str], needle: str, tmp_path: Path,
                                             capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
