@@ -5,7 +5,8 @@ Each printed line (after its label) works pasted into a shell and runs the plan 
 for. On separate hosts every endpoint must be reachable from the others: give --router and, in acl
 mode, --listen NODE=tcp/HOST:PORT for each accepting node (the output warns of loopback endpoints).
 An --out that already holds a bundle is refused unless --force: a new bundle replaces its CA, keys
-and passwords, and the copies on other hosts stop working.
+and passwords (the old bundle's own files are removed first), and the copies on other hosts stop
+working.
 
 Single-machine runs need none of this: the orchestrator generates fresh credentials for every run
 in DIR/security/."""

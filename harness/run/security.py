@@ -12,7 +12,8 @@ the ready events or summary.json (the scenario holds only the mode and the direc
 ``python -m harness.run.security --scenario FILE --out DIR [--mode tls] [--listen NODE=ENDPOINT]… [--force]``
 makes such a bundle (with ``plan.json``, the plan it was made for) and prints the orchestrator's and
 every node's command line, shell-quoted, that run that plan (docs/security.md); every bad value is a
-ConfigError before anything is written, and an ``--out`` holding a bundle is kept unless ``--force``.
+ConfigError before anything is written, and an ``--out`` holding a bundle is kept unless ``--force``
+(which removes the earlier bundle's own files first: ``remove_bundle``).
 """
 
 from __future__ import annotations
@@ -256,7 +257,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-record", action="store_true", help="the runs have no recorder (as tarc-hil run --no-record)")
     p.add_argument("--force", action="store_true",
                    help="replace a bundle DIR already holds (new CA, keys and passwords: every copy of the old one "
-                        "on other hosts stops working); without it an existing bundle is refused")
+                        "on other hosts stops working; the old bundle's files are removed first, other files kept); "
+                        "without it an existing bundle is refused")
 
 
 def parse_listen(items: Sequence[str], what: str = "--listen") -> tuple[dict[str, str], list[ConfigError]]:
@@ -310,13 +312,37 @@ def bundle(args: argparse.Namespace) -> int:
                                                        "working; give --force to replace it, or another --out"))
     if problems:
         raise ConfigError.collect(problems)
+    removed = remove_bundle(out) if args.force else []
     files = prepare_security(plan, mode, out, zenoh_mode=scenario.transport.mode, listen=listen,
                              hosts=("127.0.0.1", "::1", "localhost", *hosts))
     _write_secret(out / PLAN, plan.model_dump_json(indent=2).encode())
     for line in command_lines(plan, files, router, scenario_file=args.scenario, record=not args.no_record,
                               given_listen=listen):
         print(line)
+    stale = sorted(p.name for p in removed if not p.exists())
+    if stale:
+        print(f"note: --force removed the earlier bundle's {', '.join(stale)} (no part of the new bundle)")
     return 0
+
+
+def remove_bundle(directory: Path) -> list[Path]:
+    """Remove the files an earlier bundle wrote in ``directory`` — its manifest, plan.json and the
+    NAME.json5 / NAME.users of each identity its manifest names — so that no old credential stays
+    beside a new bundle (e.g. a node the new plan has not, or a .users file tls mode has not);
+    nothing else in the directory is touched. Returns what was removed."""
+    names: list[str] = []
+    try:
+        identities_ = json.loads((directory / MANIFEST).read_text(encoding="utf-8")).get("identities", {})
+        names = [who for who in identities_ if isinstance(who, str) and who and Path(who).name == who]
+    except (OSError, ValueError, AttributeError):
+        pass  # no readable manifest: its own file and plan.json only
+    removed = []
+    for path in [directory / MANIFEST, directory / PLAN,
+                 *(directory / f"{who}{ext}" for who in names for ext in (".json5", ".users"))]:
+        if path.is_file():
+            path.unlink()
+            removed.append(path)
+    return removed
 
 
 def command_lines(plan: RunPlan, files: SecurityFiles, router: str, *, scenario_file: str | None, record: bool,

@@ -167,6 +167,24 @@ def test_an_existing_bundle_is_kept_unless_forced(tmp_path: Path, capsys: pytest
     assert (out / "plant.json5").read_bytes() != before["plant.json5"]  # new credentials
 
 
+def test_force_removes_the_earlier_bundles_files_and_keeps_the_rest(tmp_path: Path,
+                                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "b"
+    assert main(["--rig", "r11", "--out", str(out), "--mode", "acl", "--can", "udp_multicast"]) == 0
+    old = {p.name for p in out.iterdir()}
+    assert "bridge.json5" in old and any(n.endswith(".users") for n in old), old
+    (out / "notes.txt").write_text("mine")
+    capsys.readouterr()
+    assert main(["--rig", "r11", "--out", str(out), "--mode", "tls", "--force"]) == 0  # no bridge, no .users
+    printed = capsys.readouterr().out
+    now = {p.name for p in out.iterdir()}
+    gone = sorted(old - now)
+    assert "bridge.json5" in gone and not any(n.endswith(".users") for n in now), now
+    assert "notes.txt" in now and (out / "notes.txt").read_text() == "mine"
+    assert f"note: --force removed the earlier bundle's {', '.join(gone)} (no part of the new bundle)" in printed
+    assert load_security(out, RunPlan.model_validate_json((out / PLAN).read_text()), "tls").mode == "tls"
+
+
 def test_force_is_documented_in_the_help(capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit):
         build_parser().parse_args(["security", "--help"])
