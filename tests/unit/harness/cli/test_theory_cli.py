@@ -5,11 +5,14 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import pytest
 
 from harness.cli import main
+
+from tests.conftest import REPO
 
 
 def test_sampled_json_has_the_issue_keys(capsys: pytest.CaptureFixture[str]) -> None:
@@ -169,3 +172,28 @@ def test_tarcs_f_tdc_loop_marks_an_interval_open_at_the_scans_floor(capsys: pyte
     out = capsys.readouterr().out
     assert "stable h-intervals (ms): [≤0.5, " in out  # TARC's own line
     assert "F-TDC loop (ĉ = 0, bounds TARC in every regime): stable h-intervals (ms) [≤0.5, " in out  # and its loop's
+
+
+def _keys(value: object, prefix: str = "") -> set[str]:
+    """Every key of a JSON document, nested ones included (rows of a list: the first row's)."""
+    if isinstance(value, list) and value and isinstance(value[0], dict):
+        return _keys(value[0], prefix)
+    if not isinstance(value, dict):
+        return set()
+    out = set()
+    for k, v in value.items():
+        out.add(k)
+        if k not in ("certificate", "plant", "gains"):  # matrices and certificate parts, named by their parent
+            out |= _keys(v)
+    return out
+
+
+@pytest.mark.parametrize("args", [[], ["--sampled", "--h", "0.01", "--map", "MAP"], ["--omega-sweep", "5"],
+                                  ["--sampled", "--controller", "tdc", "--m-hat-ratio", "1.6"]])
+def test_every_json_key_is_documented(args: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    doc = (REPO / "docs" / "theory.md").read_text(encoding="utf-8")
+    section = doc.split("### `--json`: the keys", 1)[1].split("\n## ", 1)[0]
+    args = [str(tmp_path / "m.png") if a == "MAP" else a for a in args]
+    assert main(["theory", *args, "--json"]) == 0
+    missing = sorted(k for k in _keys(json.loads(capsys.readouterr().out)) if not re.search(rf"\b{re.escape(k)}\b", section))
+    assert missing == [], f"keys of theory {' '.join(args)} --json not in docs/theory.md: {missing}"
