@@ -403,12 +403,14 @@ def format_sampled_report(out: dict[str, Any]) -> str:
                                                               else f"= {1e3 * w['window_s']:.4g} ms (fixed)"))
     lines += ["", f"stable h-intervals (ms): {_intervals_ms(r['stable_h_intervals_s'], scan['open_low'])}"]
     lines += textwrap.wrap(
-        f"h_min = {_ms_or_dash(r['h_min_s'])} ms, h_max = {_ms_or_dash(r['h_max_s'])} ms (the interval holding the "
+        f"h_min {'≤' if scan['open_low'] and r['h_min_s'] is not None else '='} {_ms_or_dash(r['h_min_s'])} ms, h_max = {_ms_or_dash(r['h_max_s'])} ms (the interval holding the "
         f"smallest stable h; scan {1e3 * scan['h_lo_s']:.3g}-{1e3 * scan['h_hi_s']:.4g} ms, {scan['grid_points']} points, "
         f"boundaries to {scan['rel_tol']:g} relative)", WIDTH, subsequent_indent="  ")
     if "spectral_radius_at_h" in r:
         lines.append(f"at h = {1e3 * r['h_s']:.4g} ms: spectral radius {r['spectral_radius_at_h']:.6g} "
                      f"({'stable' if r['stable_at_h'] else 'UNSTABLE'}; derivatives: {r['derivative_at_h']})")
+    else:
+        lines.append("(--h S adds the spectral radius at that h)")
     if "base_ftdc" in r:
         b = r["base_ftdc"]
         lines.append(f"F-TDC loop (ĉ = 0, bounds TARC in every regime): stable h-intervals (ms) "

@@ -39,6 +39,11 @@ def test_sampled_text_and_map(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     assert "exact sampled-data stability of TDC" in out and "at h = 10 ms: spectral radius" in out
     assert f"map: {png}" in out
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # the interval reaching the scan's floor has h_min at most that floor; without --h, how to get ρ
+    assert "stable h-intervals (ms): [≤0.5, " in out and "h_min ≤ 0.5 ms, h_max = " in out
+    assert "--h S adds the spectral radius" not in out
+    assert main(["theory", "--sampled", "--controller", "tdc"]) == 0
+    assert "(--h S adds the spectral radius at that h)" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize("args, needle", [
