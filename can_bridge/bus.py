@@ -96,12 +96,17 @@ def parse_bus_name(name: str) -> BusSpec:
                        unknown_kind=True)
 
 
+def _is_decimal(text: str) -> bool:
+    """ASCII digits only: ``str.isdigit`` also takes '²' or '٣', which ``int`` then refuses."""
+    return text.isascii() and text.isdigit()
+
+
 def _parse_udp(name: str, rest: str) -> BusSpec:
     rest, _, query = rest.partition("?")
     ttl = DEFAULT_UDP_TTL
     if query:
         key, _, value = query.partition("=")
-        if key != "ttl" or not value.isdigit() or not 0 <= int(value) <= 255:
+        if key != "ttl" or not _is_decimal(value) or not 0 <= int(value) <= 255:
             raise BusNameError(name, "the only option is ?ttl=N with N in 0..255 (0: this host only)")
         ttl = int(value)
     group, port_text = DEFAULT_UDP_GROUP, ""
@@ -112,13 +117,13 @@ def _parse_udp(name: str, rest: str) -> BusSpec:
         port_text = tail[1:]
     elif rest.count(":") == 1:
         group, port_text = rest.split(":")
-    elif rest and rest.isdigit():
+    elif rest and _is_decimal(rest):
         port_text = rest
     elif rest:
         group = rest
     port = DEFAULT_UDP_PORT
     if port_text:
-        if not port_text.isdigit() or not 1 <= int(port_text) <= 65535:
+        if not _is_decimal(port_text) or not 1 <= int(port_text) <= 65535:
             raise BusNameError(name, f"port {port_text!r} must be an integer in 1..65535")
         port = int(port_text)
     try:

@@ -70,6 +70,8 @@ def test_bus_names_parse_and_print_back(name, canonical) -> None:
     ("foo", "unknown interface"), ("socketcan:", "interface name"), ("udp_multicast:10.0.0.1:5", "not a multicast"),
     ("udp_multicast:x", "not an IP"), ("udp_multicast:70000", "1..65535"), ("udp_multicast:5000?ttl=300", "ttl"),
     ("", "bus name"),
+    # digits str.isdigit takes but int refuses: a ConfigError, not a ValueError from int()
+    ("udp_multicast:239.1.2.3:²", "1..65535"), ("udp_multicast?ttl=²", "ttl"), ("udp_multicast:²", "not an IP"),
 ])
 def test_bad_bus_names_are_config_errors_naming_the_value(name, words) -> None:
     with pytest.raises(BusNameError) as info:
