@@ -72,8 +72,7 @@ def resolve_can(scenario: Scenario, can: str, *, emulator: bool = True, log: str
     if can == "none":
         if not emulator:
             raise ConfigError("--no-emulator", True, "needs a CAN bus to the real robot, e.g. --can socketcan:can0")
-        if log is not None:
-            raise ConfigError("--can-log", str(log), "needs a CAN bus (it logs the bridge's frames); not --can none")
+        _no_bus_options("not --can none", log, clear_estop, sample_time)
         return None
     if can == "auto":
         if not emulator:
@@ -81,8 +80,10 @@ def resolve_can(scenario: Scenario, can: str, *, emulator: bool = True, log: str
                               "needs an explicit bus to the real robot, e.g. --can socketcan:can0")
         if in_process:
             can = f"virtual:{sc.rig}"
-        elif limit > TORQUE_MAX_NM:
-            return None  # the frame set cannot carry this plant's torque: direct (``auto_note`` says why)
+        elif limit > TORQUE_MAX_NM:  # the frame set cannot carry this plant's torque: direct (``auto_note`` says why)
+            _no_bus_options(f"--can auto runs the {sc.plant} direct (its {limit:g} N·m torque limit exceeds a "
+                            f"TorqueCmd's ±{TORQUE_MAX_NM:g} N·m)", log, clear_estop, sample_time)
+            return None
         else:
             can = default_bus_name()
             note = f"auto: {can}"
@@ -125,6 +126,21 @@ def resolve_can(scenario: Scenario, can: str, *, emulator: bool = True, log: str
                    log=None if log is None else str(Path(log).resolve()), controller_timeout_ns=timeout_ns,
                    robot_timeout_ns=timeout_ns, clear_estop=clear_estop, sample_time=sample_time,  # type: ignore[arg-type]
                    note=note)
+
+
+def _no_bus_options(why: str, log: str | Path | None, clear_estop: bool, sample_time: str) -> None:
+    """A run without a CAN link: the options that act on the bus are refused, not ignored (``why``: the
+    reason the run has no bus)."""
+    problems = []
+    if log is not None:
+        problems.append(ConfigError("--can-log", str(log), f"needs a CAN bus (it logs the bridge's frames); {why}"))
+    if clear_estop:
+        problems.append(ConfigError("--can-clear-estop", True, f"needs a CAN bus (it clears the robot's e-stop); {why}"))
+    if sample_time != "robot":
+        problems.append(ConfigError("--can-sample-time", sample_time,
+                                    f"needs a CAN bus (it stamps the bridge's sensor messages); {why}"))
+    if problems:
+        raise ConfigError.collect(problems)
 
 
 def _check_log(log: str | Path) -> Path:

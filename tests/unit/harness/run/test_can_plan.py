@@ -59,6 +59,9 @@ def test_an_explicit_port_is_kept_and_names_parse_to_canonical_buses(tmp_path: P
     ("none", {"emulator": False}, ["--no-emulator", "socketcan:can0"]),
     ("auto", {"emulator": False}, ["--no-emulator", "explicit"]),
     ("none", {"log": "x.log"}, ["--can-log", "none"]),
+    # the options acting on the bus are refused without one, not ignored
+    ("none", {"clear_estop": True}, ["--can-clear-estop=True", "needs a CAN bus", "not --can none"]),
+    ("none", {"sample_time": "receive"}, ["--can-sample-time='receive'", "needs a CAN bus", "not --can none"]),
     ("udp_multicast:45125", {"log": "frames.csv"}, ["--can-log", ".log"]),
 ])
 def test_what_does_not_fit_is_a_config_error_naming_the_value(can: str, kw: dict, words: list[str]) -> None:
@@ -93,6 +96,10 @@ def test_the_arm_does_not_fit_the_frame_set() -> None:
     plan = build_plan(arm, "auto")
     assert plan.can is None and [n.name for n in plan.nodes] == ["plant", "controller"]
     assert "CAN path off" in can_line(arm, "auto", plan)
+    with pytest.raises(ConfigError) as info:  # run direct: the options acting on the bus are refused, all named
+        resolve_can(arm, "auto", log="x.log", clear_estop=True, sample_time="receive")
+    assert [p[0] for p in info.value.problems] == ["--can-log", "--can-clear-estop", "--can-sample-time"]
+    assert "--can auto runs the arm2 direct" in str(info.value)
 
 
 def test_plans_rekey_the_loop_through_the_bridge() -> None:
