@@ -22,12 +22,24 @@ def read_delay_trace_csv(path: str | Path, column: str = "delay_s") -> tuple[flo
     """The delays (s) of ``column`` in the CSV file ``path``, NaN for lost messages, in file order.
 
     Raises ``ConfigError`` naming the file, the row and the value that breaks a rule: the file
-    must exist and have a header holding ``column``; each value must be a finite number >= 0 s,
+    must exist, be UTF-8 text and have a header holding ``column``; each value must be a finite number >= 0 s,
     empty or ``nan``; at least one row.
     """
     p = Path(path)
     if not p.is_file():
         raise ConfigError("trace.csv_path", str(p), "must name an existing CSV file")
+    try:
+        return _read_delays(p, column)
+    except UnicodeDecodeError as exc:
+        raise ConfigError("trace.csv_path", str(p), f"must be a UTF-8 text CSV file ({exc.reason}: "
+                                                    f"{exc.object[exc.start:exc.end]!r})") from None
+    except csv.Error as exc:
+        raise ConfigError("trace.csv_path", str(p), f"must be a CSV file ({exc})") from None
+    except OSError as exc:
+        raise ConfigError("trace.csv_path", str(p), f"cannot be read ({exc.strerror or exc})") from None
+
+
+def _read_delays(p: Path, column: str) -> tuple[float, ...]:
     out: list[float] = []
     problems: list[ConfigError] = []
     with p.open(newline="", encoding="utf-8") as fh:

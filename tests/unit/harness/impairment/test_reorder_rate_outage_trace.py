@@ -228,3 +228,16 @@ def test_trace_csv_errors_name_file_row_and_rule(tmp_path: Path) -> None:
     (tmp_path / "empty.csv").write_text("delay_s\n", encoding="utf-8")
     with pytest.raises(ConfigError, match="no rows"):
         read_delay_trace_csv(tmp_path / "empty.csv")
+
+
+def test_a_trace_file_that_is_no_utf8_csv_is_a_config_error_naming_the_file(tmp_path: Path) -> None:
+    latin = tmp_path / "latin.csv"
+    latin.write_bytes(b"delay_s,note\n0.001,caf\xe9\n")  # Latin-1, not UTF-8
+    with pytest.raises(ConfigError) as e:
+        read_delay_trace_csv(latin)
+    assert e.value.name == "trace.csv_path" and e.value.value == str(latin) and "UTF-8" in e.value.rule
+    unclosed = tmp_path / "unclosed.csv"
+    unclosed.write_text('delay_s\n"0.001\n' + "0.002\n" * 30000, encoding="utf-8")  # one quoted field past csv's limit
+    with pytest.raises(ConfigError) as e:
+        read_delay_trace_csv(unclosed)
+    assert e.value.name == "trace.csv_path" and "field larger than field limit" in e.value.rule
