@@ -89,5 +89,12 @@ def check_trace_files(scenario: Scenario) -> None:
             continue
         try:
             load_trace_files(link.impairment())
-        except ConfigError as exc:
-            raise ConfigError(f"links[{link.name!r}].trace.csv_path", trace.csv_path, exc.rule) from None
+        except ConfigError as exc:  # every problem kept, each under the link's name
+            raise ConfigError.collect([ConfigError(_trace_problem_name(link.name, name), value, rule)
+                                       for name, value, rule in exc.problems]) from None
+
+
+def _trace_problem_name(link: str, name: str) -> str:
+    """``trace.column`` -> ``links['up'].trace.column``; a row (``delays.csv:3.delay_s``) -> ``links['up'].trace
+    delays.csv:3.delay_s``."""
+    return f"links[{link!r}].{name}" if name.startswith("trace.") else f"links[{link!r}].trace {name}"

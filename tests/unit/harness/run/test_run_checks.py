@@ -69,10 +69,16 @@ def test_a_link_trace_file_that_cannot_be_read_is_refused_naming_the_link(tmp_pa
     with pytest.raises(ConfigError, match=r"links\['tr'\]\.trace\.csv_path.*must name an existing CSV file"):
         check_trace_files(sc)
     bad = tmp_path / "bad.csv"
-    bad.write_text("delay_s\n0.001\nabc\n", encoding="utf-8")
-    with pytest.raises(ConfigError, match=r"links\['tr'\]"):
+    bad.write_text("delay_s\n0.001\nabc\n-1\n", encoding="utf-8")
+    with pytest.raises(ConfigError) as info:  # every row named with its value, under the link
         check_trace_files(Scenario(links=[{"name": "tr", "direction": "sensors",
                                            "trace": {"csv_path": str(bad), "column": "delay_s"}}]))
+    assert [(n, v) for n, v, _ in info.value.problems] == [("links['tr'].trace bad.csv:3.delay_s", "abc"),
+                                                          ("links['tr'].trace bad.csv:4.delay_s", "-1")]
+    with pytest.raises(ConfigError) as info:  # a column the header lacks: the column named, not the file
+        check_trace_files(Scenario(links=[{"name": "tr", "direction": "sensors",
+                                           "trace": {"csv_path": str(bad), "column": "latency"}}]))
+    assert info.value.name == "links['tr'].trace.column" and info.value.value == "latency"
     good = tmp_path / "good.csv"
     good.write_text("delay_s\n0.001\n0.002\n", encoding="utf-8")
     check_trace_files(Scenario(links=[{"name": "tr", "direction": "sensors",
