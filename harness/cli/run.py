@@ -58,9 +58,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     from harness.run.orchestrator import RunOptions, check_scenario_file_outside, default_out_dir, run_hil
     from harness.run.plan import build_plan
 
+    from harness.run.links import check_trace_files
+
     scenario = scenario_with_links(args)
     if args.rig is not None:
         scenario = scenario.with_overrides({"rig": args.rig})
+    check_trace_files(scenario)  # --plan refuses what the run would; the run: before its directory is made
     if args.plan:
         plan = build_plan(scenario.resolved(), args.can, tuple(args.external), record=not args.no_record,
                           emulator=not args.no_emulator, can_log=args.can_log,

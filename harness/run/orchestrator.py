@@ -309,8 +309,8 @@ class Orchestrator:
 
     # ================================================================ phases
     def configure(self) -> None:
+        check_trace_files(self.scenario)  # a link's trace that cannot be read: before the directory or any node
         prepare_out_dir(self.out_dir, fresh=True)
-        check_trace_files(self.scenario)  # a link's trace that cannot be read: before any node starts
         self.scenario_path = write_scenario(self.scenario, self.out_dir / "scenario.toml")
         self.plan_path = self.out_dir / "plan.json"
         self.plan_path.write_text(self.plan.model_dump_json(indent=2), encoding="utf-8")

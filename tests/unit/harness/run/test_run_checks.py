@@ -85,6 +85,18 @@ def test_a_link_trace_file_that_cannot_be_read_is_refused_naming_the_link(tmp_pa
                                        "trace": {"csv_path": str(good), "column": "delay_s"}}]))
 
 
+def test_run_and_its_plan_refuse_a_missing_trace_file_before_making_the_run_directory(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    scenario = tmp_path / "sc.toml"
+    scenario.write_text('[[links]]\nname = "up"\ndirection = "commands"\n[links.trace]\ncsv_path = "gone.csv"\n',
+                        encoding="utf-8")
+    assert main(["run", "--plan", "--can", "none", "--scenario", str(scenario)]) == 2
+    assert "links['up'].trace.csv_path=" in capsys.readouterr().err
+    out = tmp_path / "run"
+    assert main(["run", "--can", "none", "--scenario", str(scenario), "--out", str(out), "--quiet"]) == 2
+    assert "gone.csv" in capsys.readouterr().err and not out.exists()
+
+
 def test_run_plan_json_prints_the_plan_a_run_writes(capsys: pytest.CaptureFixture[str]) -> None:
     from harness.wire.plan import RunPlan
 
