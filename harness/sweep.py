@@ -141,14 +141,26 @@ def grid_problems(h_values_s: Sequence[float] | None, axis_count: int | None, se
     return problems
 
 
+def _dask_address_ok(address: str) -> bool:
+    """HOST:PORT as a Dask scheduler address: a host without ':' (or [IPv6] in brackets), PORT in 1..65535."""
+    host, sep, port = address.rpartition(":")
+    if host.startswith("[") and host.endswith("]"):
+        host = host[1:-1]
+    elif ":" in host:
+        return False
+    return (bool(sep) and bool(host) and not any(c.isspace() or c in "/[]" for c in host)
+            and port.isascii() and port.isdigit() and 1 <= int(port) <= 65535)
+
+
 def run_problems(jobs: int, executor: str, mode: str) -> list[ConfigError]:
     """How the cells run: jobs >= 1; executor 'local' or dask://HOST:PORT (a Dask cluster: lockstep only)."""
     problems: list[ConfigError] = []
     if jobs < 1:
         problems.append(ConfigError("--jobs", jobs, "must be an integer >= 1"))
     if executor.startswith("dask://"):
-        if not executor[len("dask://"):]:
-            problems.append(ConfigError("--executor", executor, "must be dask://HOST:PORT (the scheduler's address)"))
+        if not _dask_address_ok(executor[len("dask://"):]):
+            problems.append(ConfigError("--executor", executor, "must be dask://HOST:PORT (the scheduler's address; "
+                                                                "PORT an integer in 1..65535, an IPv6 HOST in brackets)"))
         elif mode != "lockstep":
             problems.append(ConfigError("--executor", executor, "a Dask cluster runs lockstep cells only (--mode lockstep)"))
     elif executor != "local":

@@ -118,6 +118,12 @@ def test_a_missing_or_doubled_axis_says_which_flag_is_needed(tmp_path: Path, cap
     (["--seeds", "0"], "--seeds=0: must be an integer >= 1"),
     (["--jobs", "0"], "--jobs=0: must be an integer >= 1"),
     (["--executor", "bogus"], "--executor='bogus': must be 'local' or dask://HOST:PORT"),
+    # no scheduler address (dask's own parser raised ValueError on these)
+    (["--executor", "dask://host"], "--executor='dask://host': must be dask://HOST:PORT"),
+    (["--executor", "dask://host:notaport"], "--executor='dask://host:notaport': must be dask://HOST:PORT"),
+    (["--executor", "dask://a:b:c"], "--executor='dask://a:b:c': must be dask://HOST:PORT"),
+    (["--executor", "dask://host:99999"], "PORT an integer in 1..65535"),
+    (["--executor", "dask://:8786"], "--executor='dask://:8786': must be dask://HOST:PORT"),
     (["--h", "0:0.02:2"], "--h='0:0.02:2': values must be finite and > 0"),
     (["--h", "0.005:0.02:100000"], "--h='0.005:0.02:100000': N in A:B:N must be <= 10000"),
 ])
