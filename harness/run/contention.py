@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import signal
 import sys
 import time
@@ -40,6 +41,10 @@ class CpuBurn:
             raise ConfigError(f"cpu_burn[{index}].period_s", self.period_s, "must be between 0.5 ms and 1 s")
         if self.cpu is not None and self.cpu < 0:
             raise ConfigError(f"cpu_burn[{index}].cpu", self.cpu, "must be a core number >= 0")
+        cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
+        if self.cpu is not None and cores is not None and self.cpu not in cores:
+            raise ConfigError(f"cpu_burn[{index}].cpu", self.cpu,
+                              f"must be a core this process may run on ({', '.join(map(str, cores))})")
 
     def argv(self, python: str | None = None) -> list[str]:
         args = ["--duty", repr(self.duty), "--period-ms", repr(self.period_s * 1e3)]
@@ -91,8 +96,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"contention: configuration error: {exc}", file=sys.stderr)
         return 2
     if spec.cpu is not None:
-        import os
-
         os.sched_setaffinity(0, {spec.cpu})
     stop = [False]
 
