@@ -68,6 +68,11 @@ def cmd_run(args: argparse.Namespace) -> int:
         plan = build_plan(scenario.resolved(), args.can, tuple(args.external), record=not args.no_record,
                           emulator=not args.no_emulator, can_log=args.can_log,
                           clear_estop=args.can_clear_estop, can_sample_time=args.can_sample_time)
+        from harness.run.can_plan import auto_note
+
+        note = auto_note(scenario.resolved(), args.can)  # why --can auto gave the plan no bus, as the run says
+        if note is not None:
+            print(f"tarc-hil run: {note}", file=sys.stderr)
         print(plan.model_dump_json(indent=2) if args.json else plan.describe())  # --json: the plan.json a run writes
         return EXIT_OK
     out = Path(args.out) if args.out else default_out_dir(scenario.rig)

@@ -97,6 +97,14 @@ def test_run_and_its_plan_refuse_a_missing_trace_file_before_making_the_run_dire
     assert "gone.csv" in capsys.readouterr().err and not out.exists()
 
 
+def test_run_plan_says_why_auto_wires_the_arm_directly(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["run", "--plan", "--plant", "arm2"]) == 0
+    captured = capsys.readouterr()
+    assert "CAN path off: the arm2 torque limit 80 N·m" in captured.err and "bridge" not in captured.out
+    assert main(["run", "--plan", "--plant", "arm2", "--can", "none"]) == 0  # asked for: nothing to explain
+    assert "CAN path off" not in capsys.readouterr().err
+
+
 def test_run_plan_json_prints_the_plan_a_run_writes(capsys: pytest.CaptureFixture[str]) -> None:
     from harness.wire.plan import RunPlan
 
