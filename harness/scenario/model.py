@@ -23,6 +23,7 @@ h = 10 ms, K1 = 25, K2 = 10, M̂ = nominal (unloaded) inertia.
 from __future__ import annotations
 
 import math
+import typing
 from typing import Any, Literal
 
 import numpy as np
@@ -453,21 +454,36 @@ def _resolved_values(s: Scenario) -> dict[str, Any]:
 
 
 def apply_overrides(data: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
-    """Set dotted keys in a nested dict (copying the path), creating tables as needed; None skips."""
+    """Set dotted keys in a nested dict (copying the path), creating tables as needed; None skips.
+
+    A key cannot reach into a list (``links.0.delay_s``): ConfigError naming the key, where it used to
+    replace the whole list with a table."""
     out = _deep_copy(data)
     for dotted, value in overrides.items():
         if value is None:
             continue
         keys = dotted.split(".")
         node = out
-        for key in keys[:-1]:
+        for i, key in enumerate(keys[:-1]):
             child = node.get(key)
+            if i == 0 and child is None and key in _list_fields():
+                child = []  # a list the data leaves out (no [[links]] yet): still a list
+            if isinstance(child, (list, tuple)):
+                where = ".".join(keys[:i + 1])
+                raise ConfigError(dotted, value, f"{where} is a list ({len(child)} entries, e.g. [[{where}]] tables): "
+                                                 f"a dotted key cannot reach into it; set the whole list "
+                                                 f"({where} = [{{...}}, ...]) or edit the scenario file")
             if not isinstance(child, dict):
                 child = {}
                 node[key] = child
             node = child
         node[keys[-1]] = value
     return out
+
+
+def _list_fields() -> frozenset[str]:
+    """The Scenario's top-level fields that are lists (``links``)."""
+    return frozenset(n for n, f in Scenario.model_fields.items() if typing.get_origin(f.annotation) in (list, tuple))
 
 
 def _deep_copy(d: dict[str, Any]) -> dict[str, Any]:

@@ -65,6 +65,19 @@ def test_invalid_values_name_value_and_rule(overrides: dict, needle: str) -> Non
     assert needle in str(info.value)
 
 
+def test_a_dotted_key_into_a_list_names_the_key_instead_of_replacing_the_list(tmp_path: Path) -> None:
+    f = tmp_path / "s.toml"
+    f.write_text('[[links]]\nname = "wan"\ndelay_s = 0.01\n', encoding="utf-8")
+    for key in ("links.0.delay_s", "links.wan.delay_s"):
+        with pytest.raises(ConfigError) as info:
+            load_scenario(f, {key: 0.02})
+        assert info.value.name == key and info.value.value == 0.02
+        assert "links is a list (1 entries" in info.value.rule and "cannot reach into it" in info.value.rule
+    assert load_scenario(f, {"links": [{"name": "lan", "delay_s": 0.002}]}).links[0].name == "lan"  # the whole list
+    with pytest.raises(ConfigError, match=r"links is a list \(0 entries"):  # a scenario without [[links]]
+        load_scenario(overrides={"links.0.delay_s": 0.02})
+
+
 def test_bad_files(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="readable"):
         load_scenario(tmp_path / "missing.toml")
