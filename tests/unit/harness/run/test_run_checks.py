@@ -69,14 +69,40 @@ def test_a_link_trace_file_that_cannot_be_read_is_refused_naming_the_link(tmp_pa
     with pytest.raises(ConfigError, match=r"links\['tr'\]\.trace\.csv_path.*must name an existing CSV file"):
         check_trace_files(sc)
     bad = tmp_path / "bad.csv"
-    bad.write_text("delay_s\n0.001\nabc\n", encoding="utf-8")
-    with pytest.raises(ConfigError, match=r"links\['tr'\]"):
+    bad.write_text("delay_s\n0.001\nabc\n-1\n", encoding="utf-8")
+    with pytest.raises(ConfigError) as info:  # every row named with its value, under the link
         check_trace_files(Scenario(links=[{"name": "tr", "direction": "sensors",
                                            "trace": {"csv_path": str(bad), "column": "delay_s"}}]))
+    assert [(n, v) for n, v, _ in info.value.problems] == [("links['tr'].trace bad.csv:3.delay_s", "abc"),
+                                                          ("links['tr'].trace bad.csv:4.delay_s", "-1")]
+    with pytest.raises(ConfigError) as info:  # a column the header lacks: the column named, not the file
+        check_trace_files(Scenario(links=[{"name": "tr", "direction": "sensors",
+                                           "trace": {"csv_path": str(bad), "column": "latency"}}]))
+    assert info.value.name == "links['tr'].trace.column" and info.value.value == "latency"
     good = tmp_path / "good.csv"
     good.write_text("delay_s\n0.001\n0.002\n", encoding="utf-8")
     check_trace_files(Scenario(links=[{"name": "tr", "direction": "sensors",
                                        "trace": {"csv_path": str(good), "column": "delay_s"}}]))
+
+
+def test_run_and_its_plan_refuse_a_missing_trace_file_before_making_the_run_directory(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    scenario = tmp_path / "sc.toml"
+    scenario.write_text('[[links]]\nname = "up"\ndirection = "commands"\n[links.trace]\ncsv_path = "gone.csv"\n',
+                        encoding="utf-8")
+    assert main(["run", "--plan", "--can", "none", "--scenario", str(scenario)]) == 2
+    assert "links['up'].trace.csv_path=" in capsys.readouterr().err
+    out = tmp_path / "run"
+    assert main(["run", "--can", "none", "--scenario", str(scenario), "--out", str(out), "--quiet"]) == 2
+    assert "gone.csv" in capsys.readouterr().err and not out.exists()
+
+
+def test_run_plan_says_why_auto_wires_the_arm_directly(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["run", "--plan", "--plant", "arm2"]) == 0
+    captured = capsys.readouterr()
+    assert "CAN path off: the arm2 torque limit 80 N·m" in captured.err and "bridge" not in captured.out
+    assert main(["run", "--plan", "--plant", "arm2", "--can", "none"]) == 0  # asked for: nothing to explain
+    assert "CAN path off" not in capsys.readouterr().err
 
 
 def test_run_plan_json_prints_the_plan_a_run_writes(capsys: pytest.CaptureFixture[str]) -> None:
