@@ -56,9 +56,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     from harness.report.text import summary_table
     from harness.run.contention import CpuBurn
     from harness.run.orchestrator import RunOptions, check_scenario_file_outside, default_out_dir, run_hil
-    from harness.run.plan import build_plan
-
     from harness.run.links import check_trace_files
+    from harness.run.plan import build_plan
 
     scenario = scenario_with_links(args)
     if args.rig is not None:
