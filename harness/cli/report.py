@@ -4,7 +4,8 @@ It prints the summary table and where the files are. DIR (default: report/ besid
 where `tarc-hil run` puts its own) gets summary.json (the same keys and values as the run's),
 report.html and one PNG per plot. Exit codes: 0 written (whatever the run's verdict), 2 a bad
 file argument (not an MCAP file, a truncated or corrupt one — `tarc-hil recover FILE` salvages
-it —, a foreign recording) or an unusable --out.
+it —, a foreign recording) or an unusable --out (a file, a run's own directory — DIR/summary.json
+is the run's: report into DIR/report —, or one that cannot be written).
 """
 
 from __future__ import annotations

@@ -22,7 +22,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from controller.errors import ConfigError, RecordingError
+from controller.errors import ConfigError, RecordingError, TarcHilError
 from harness.evaluate.data import RunData
 from harness.evaluate.facts import record_from_events
 from harness.evaluate.summary import RunSummary, summarize
@@ -107,9 +107,19 @@ def recovered_holes(meta: Mapping[str, str] | None) -> str | None:
               f"(metadata {METADATA_RECOVERED}; `tarc-hil recover` printed where)")
 
 
+RUN_DIR_FILES = ("run.mcap", "plan.json")
+"""What ``tarc-hil run`` leaves in a run directory and never in a report directory: an ``--out`` holding
+one is a run's directory, whose own summary.json a report must not replace."""
+
+
 def _prepare(out: Path) -> Path:
     if out.exists() and not out.is_dir():
         raise ConfigError("--out", str(out), "must be a directory (it names an existing file)")
+    found = [name for name in RUN_DIR_FILES if (out / name).is_file()]
+    if found:
+        raise ConfigError("--out", str(out), f"must not be a run directory (it has {', '.join(found)}): the report's "
+                                             f"summary.json would replace the run's own; use {out / REPORT_DIR} "
+                                             f"or another directory")
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -122,25 +132,31 @@ def build_report(mcap: str | os.PathLike[str], out_dir: str | os.PathLike[str] |
     """Read the recording, write DIR/summary.json, the PNG plots and DIR/report.html.
 
     Raises RecordingError (foreign, truncated or corrupt file; not a run's recording) before
-    anything is written, ConfigError for an unusable ``out_dir``. ``theory``: compute the
+    anything is written, ConfigError for an unusable ``out_dir`` (empty, a file, a run's own directory —
+    its summary.json is the run's —, or a file in it that cannot be written). ``theory``: compute the
     sampled-data bounds marked on the histograms (a few hundred ms).
     """
     from harness.report.html import render_html, write_html
     from harness.report.plots import write_plots
 
     rec = open_recording(mcap)
+    if out_dir is not None and os.fspath(out_dir) == "":
+        raise ConfigError("--out", "", "must name a directory (it is empty; omit --out for report/ beside the recording)")
     out = _prepare(Path(out_dir) if out_dir is not None else default_report_dir(mcap))
     html_path = (out / HTML_FILE).resolve()
     artifacts: dict[str, str | None] = {"mcap": str(Path(mcap).resolve()), "report": str(html_path)}
     data = RunData.of(rec)
     summary = summary_from_recording(rec, artifacts, data)
     series = report_series(data, summary, theory=theory)
-    plots = write_plots(series, out)
-    write_html(html_path, render_html(summary, plots, series.bounds, rec.metadata, source=str(Path(mcap).resolve())))
     summary_path = out / SUMMARY_FILE
+    try:
+        plots = write_plots(series, out)
+        write_html(html_path, render_html(summary, plots, series.bounds, rec.metadata, source=str(Path(mcap).resolve())))
+    except TarcHilError as exc:  # a plot or report.html that cannot be written (its message names the file)
+        raise ConfigError("--out", str(out), f"must be a writable directory ({exc})") from None
     try:
         summary_path.write_text(json.dumps(summary.to_json(), indent=2), encoding="utf-8")
     except OSError as exc:
-        raise ConfigError("--out", str(out), f"must be writable ({exc.strerror})") from None
+        raise ConfigError("--out", str(out), f"must be a writable directory ({summary_path}: {exc.strerror})") from None
     return Report(summary=summary, out_dir=out, summary_path=summary_path, html_path=html_path, plots=plots,
                   series=series)

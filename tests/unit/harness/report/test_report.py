@@ -160,3 +160,29 @@ def test_the_process_table_shows_the_scheduling_and_the_cpu_latency_limit_a_node
     assert _scheduling_cell(fifo) == "SCHED_FIFO 50, mlocked"
     assert _scheduling_cell(fifo.model_copy(update={"cpu_latency_us": 0})) == "SCHED_FIFO 50, mlocked, CPU latency 0 us"
     assert _scheduling_cell(None) == "-"
+
+
+def test_report_out_must_not_be_a_run_directory(run, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:  # type: ignore[no-untyped-def]
+    """`--out DIR` of a run's own directory would replace the run's summary.json: exit 2, naming it."""
+    _, path = run
+    run_dir = tmp_path / "rundir"
+    run_dir.mkdir()
+    (run_dir / "run.mcap").write_bytes(path.read_bytes())
+    (run_dir / "summary.json").write_text('{"the": "run\'s own"}')
+    assert main(["report", str(run_dir / "run.mcap"), "--out", str(run_dir), "--no-theory"]) == 2
+    err = capsys.readouterr().err
+    assert f"--out='{run_dir}'" in err and "run directory" in err and "run.mcap" in err
+    assert (run_dir / "summary.json").read_text() == '{"the": "run\'s own"}'
+    assert main(["report", str(run_dir / "run.mcap"), "--out", "", "--no-theory"]) == 2
+    assert "--out=''" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("blocked", ["report.html", "path.png", "summary.json"])
+def test_report_out_that_cannot_be_written_is_exit_2_naming_the_file(run, tmp_path: Path, blocked: str,  # type: ignore[no-untyped-def]
+                                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    _, path = run
+    out = tmp_path / "o"
+    (out / blocked).mkdir(parents=True)
+    assert main(["report", str(path), "--out", str(out), "--no-theory"]) == 2
+    err = capsys.readouterr().err
+    assert f"--out='{out}'" in err and blocked in err, err
