@@ -3,7 +3,9 @@
 After SIGKILL or a full disk, run.mcap has no footer; this walks the file record by record, keeps
 every complete chunk whose CRC matches, and writes FILE.recovered.mcap (or --out). It prints what
 was kept and what was lost, and where. Exit codes: 0 recovered (even partly: the report says what
-was lost), 2 a bad file argument (missing, not an MCAP file, or the output exists).
+was lost), 2 a bad file argument (missing, not an MCAP file; the output exists, is a directory or
+cannot be written). The output appears only when complete: a failure leaves no partial file and
+an existing OUT.mcap (--force) as it was.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ import argparse
 import sys
 from typing import Any
 
-from controller.errors import RecordingError
+from controller.errors import ConfigError, RecordingError
 from harness.cli.common import EXIT_CONFIG, EXIT_OK, Formatter
 
 
@@ -21,7 +23,9 @@ def cmd_recover(args: argparse.Namespace) -> int:
 
     from harness.record import recover
 
-    out = args.out or str(Path(args.file).with_suffix(".recovered.mcap"))
+    if args.out == "":
+        raise ConfigError("--out", "", "must name the output file (it is empty; omit --out for FILE.recovered.mcap)")
+    out = args.out if args.out is not None else str(Path(args.file).with_suffix(".recovered.mcap"))
     try:
         report = recover(args.file, out, overwrite=args.force)
     except RecordingError as exc:

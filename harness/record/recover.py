@@ -194,11 +194,14 @@ def recover(path: str | os.PathLike[str], out_path: str | os.PathLike[str], *, o
     """Rewrite every intact record of ``path`` into a valid MCAP at ``out_path``; report what happened.
 
     Raises RecordingError if ``path`` cannot be read or is not an MCAP file at all, if
-    ``out_path`` is the source, exists (unless ``overwrite``) or cannot be written.
+    ``out_path`` is the source (a symbolic or hard link to it included), a directory, exists
+    (unless ``overwrite``) or cannot be written. The output is written beside ``out_path`` under a
+    temporary name and renamed into place when complete: a failure leaves no partial file, and an
+    existing ``out_path`` (``overwrite``) stays as it was.
     """
     src, dst = Path(path), Path(out_path)
     try:
-        if dst.exists() and src.resolve() == dst.resolve():
+        if dst.exists() and (src.resolve() == dst.resolve() or os.path.samefile(src, dst)):
             raise RecordingError(f"{dst}: recover never writes over its source; choose another output file")
         total = src.stat().st_size
         fin = open(src, "rb")
@@ -208,17 +211,27 @@ def recover(path: str | os.PathLike[str], out_path: str | os.PathLike[str], *, o
     with fin:
         if fin.read(len(MAGIC)) != MAGIC:
             raise RecordingError(f"{src}: not an MCAP file (no MCAP magic at the start): nothing to recover")
+        if dst.is_dir():
+            raise RecordingError(f"{dst}: is a directory: recover writes one file; name it, e.g. "
+                                 f"{dst / src.with_suffix('.recovered.mcap').name}")
+        if dst.exists() and not overwrite:
+            raise RecordingError(f"{dst}: already exists: recover replaces a file only when told to (`tarc-hil recover --force`)")
+        part = dst.with_name(f".{dst.name}.{os.getpid()}.part")
         try:
-            fout = open(dst, "wb" if overwrite else "xb")
-        except FileExistsError:
-            raise RecordingError(f"{dst}: already exists: recover replaces a file only when told to (`tarc-hil recover --force`)") from None
+            fd = os.open(part, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
         except OSError as exc:
             raise RecordingError(f"{dst}: cannot create: {exc.strerror or exc}") from None
-        with fout:
-            try:
+        try:
+            with os.fdopen(fd, "wb") as fout:
                 _walk(fin, total, _Copier(fout, report))
-            except OSError as exc:
-                raise RecordingError(f"{dst}: writing the recovered file failed: {exc.strerror or exc}") from None
+            if not overwrite and dst.exists():
+                raise RecordingError(f"{dst}: already exists (created while recovering): recover replaces a file "
+                                     f"only when told to (`tarc-hil recover --force`)")
+            os.replace(part, dst)
+        except OSError as exc:
+            raise RecordingError(f"{dst}: writing the recovered file failed: {exc.strerror or exc}") from None
+        finally:
+            part.unlink(missing_ok=True)
     return report
 
 

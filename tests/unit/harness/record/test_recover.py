@@ -153,3 +153,40 @@ def test_refusals(tmp_path: Path) -> None:
         recover(text, tmp_path / "o.mcap")
     with pytest.raises(RecordingError, match="cannot read"):
         recover(tmp_path / "missing.mcap", tmp_path / "o2.mcap")
+
+
+def test_an_output_directory_or_a_hard_link_to_the_source_is_refused(tmp_path: Path) -> None:
+    src = tmp_path / "run.mcap"
+    _write(src, n=3)
+    (tmp_path / "outdir").mkdir()
+    with pytest.raises(RecordingError, match="is a directory: recover writes one file") as err:
+        recover(src, tmp_path / "outdir", overwrite=True)
+    assert "--force" not in str(err.value)
+    before = src.read_bytes()
+    (tmp_path / "link.mcap").hardlink_to(src)
+    with pytest.raises(RecordingError, match="never writes over its source"):
+        recover(src, tmp_path / "link.mcap", overwrite=True)
+    assert src.read_bytes() == before
+
+
+def test_a_failed_recovery_leaves_no_partial_file_and_keeps_the_earlier_output(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import importlib
+
+    mod = importlib.import_module("harness.record.recover")  # the module (harness.record exports the function)
+
+    src = tmp_path / "run.mcap"
+    _write(src, n=3)
+    out = tmp_path / "out.mcap"
+    out.write_bytes(b"the earlier output")
+
+    def full_disk(*_a: object) -> None:
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(mod, "_walk", full_disk)
+    with pytest.raises(RecordingError, match="No space left on device"):
+        recover(src, out, overwrite=True)
+    assert out.read_bytes() == b"the earlier output"
+    with pytest.raises(RecordingError):
+        recover(src, tmp_path / "new.mcap")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.mcap", "run.mcap"]

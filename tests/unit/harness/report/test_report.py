@@ -186,3 +186,10 @@ def test_report_out_that_cannot_be_written_is_exit_2_naming_the_file(run, tmp_pa
     assert main(["report", str(path), "--out", str(out), "--no-theory"]) == 2
     err = capsys.readouterr().err
     assert f"--out='{out}'" in err and blocked in err, err
+
+
+def test_recover_cli_refuses_an_empty_out(run, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:  # type: ignore[no-untyped-def]
+    _, path = run
+    assert main(["recover", str(path), "--out", ""]) == 2
+    assert "--out=''" in capsys.readouterr().err
+    assert not path.with_suffix(".recovered.mcap").exists()
