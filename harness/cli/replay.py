@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 import sys
 import threading
 from typing import Any
@@ -25,9 +26,13 @@ from harness.cli.common import EXIT_CONFIG, EXIT_FAIL, EXIT_OK, Formatter, add_z
 def cmd_replay(args: argparse.Namespace) -> int:
     from harness.record import open_recording
     from harness.record.replay import replay, replay_plan
+    from harness.scenario.model import RIG_PATTERN
     from harness.transport.lifecycle import on_signals
     from harness.transport.zenoh_backend import ZenohTransport
 
+    if args.rig is not None and re.fullmatch(RIG_PATTERN, args.rig) is None:
+        raise ConfigError("--rig", args.rig, "must be a rig name: letters, digits, '_' and '-' only (one Zenoh key "
+                                             "segment of hil/<rig>/…)")
     if not (math.isfinite(args.wait_timeout) and args.wait_timeout > 0):
         raise ConfigError("--wait-timeout", args.wait_timeout, "must be a finite number of seconds > 0")
     try:
@@ -36,7 +41,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         print(f"tarc-hil replay: bad recording: {exc}", file=sys.stderr)
         return EXIT_CONFIG
     items = replay_plan(rec, args.topics or None, args.speed)
-    rig = args.rig or rec.rig
+    rig = args.rig if args.rig is not None else rec.rig
     streams = sorted({i.stream for i in items})
     stop = threading.Event()
     span = items[-1].offset_ns / 1e9 if items else 0.0

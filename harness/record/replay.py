@@ -69,7 +69,11 @@ def replay_plan(rec: Recording, streams: Sequence[str] | None = None, speed: flo
         wanted = available
     missing = [s for s in wanted if s not in available]
     if missing:
-        raise ConfigError("--topics", missing, f"must be streams of {rec.path} (it has: {', '.join(available)})")
+        records = [s for s in missing if s in rec.per_stream]
+        why = (f"; {', '.join(records)}: recorded, but as the recorder's own records, not wire messages"
+               if records else "")
+        raise ConfigError("--topics", missing, f"must be wire streams recorded in {rec.path} (replayable there: "
+                                               f"{', '.join(available)}{why})")
     items: list[ReplayItem] = []
     first: int | None = None
     for raw in rec.raw_messages(wanted):

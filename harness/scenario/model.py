@@ -50,6 +50,8 @@ _FINITE = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
 LawKind = Literal["tarc", "ftdc", "tdc", "asmc"]
 PlantKind = Literal["pioneer3dx", "arm2"]
+RIG_PATTERN = r"^[A-Za-z0-9_\-]+$"
+"""A rig name: one Zenoh key segment (``hil/<rig>/…``)."""
 LAW_KINDS: tuple[LawKind, ...] = ("tarc", "ftdc", "tdc", "asmc")
 PLANT_KINDS: tuple[PlantKind, ...] = ("pioneer3dx", "arm2")
 
@@ -279,7 +281,7 @@ class Scenario(ValidatedModel):
 
     model_config = _FROZEN
     name: str = "default"
-    rig: str = Field("rig0", pattern=r"^[A-Za-z0-9_\-]+$", description="namespaces Zenoh keys hil/<rig>/…")
+    rig: str = Field("rig0", pattern=RIG_PATTERN, description="namespaces Zenoh keys hil/<rig>/…")
     plant: PlantKind = "pioneer3dx"
     pioneer3dx: Pioneer3DXConfig = Pioneer3DXConfig(payload_kg=5.0)
     arm2: Arm2Config = Arm2Config(payload_kg=1.0)

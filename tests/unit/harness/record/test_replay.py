@@ -84,3 +84,22 @@ def test_cli_replay_refuses_a_bad_file(tmp_path: Path, capsys: pytest.CaptureFix
     bad.write_bytes(b"nope")
     assert main(["replay", str(bad), "--wait-for", ""]) == 2
     assert "not an MCAP file" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("rig", ["a/b", "*", ""])
+def test_cli_replay_refuses_a_rig_that_is_no_key_segment(recording, rig: str,  # type: ignore[no-untyped-def]
+                                                          capsys: pytest.CaptureFixture[str]) -> None:
+    """--rig names hil/<rig>/…: the scenario's rule for a rig (one key segment); '' is no rig either."""
+    from harness.cli.main import main
+
+    _, rec = recording
+    assert main(["replay", str(rec.path), "--rig", rig, "--wait-for", "", "--connect", "tcp/127.0.0.1:1"]) == 2
+    err = capsys.readouterr().err
+    assert f"--rig={rig!r}" in err and "rig name" in err
+
+
+def test_replay_topics_says_why_a_recorded_record_stream_is_not_replayable(recording) -> None:  # type: ignore[no-untyped-def]
+    _, rec = recording
+    assert "foxglove/pose" in rec.per_stream
+    with pytest.raises(ConfigError, match="foxglove/pose: recorded, but as the recorder's own records"):
+        replay_plan(rec, ["foxglove/pose"], 1.0)
