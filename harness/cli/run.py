@@ -61,6 +61,14 @@ def cmd_run(args: argparse.Namespace) -> int:
     scenario = scenario_with_links(args)
     if args.rig is not None:
         scenario = scenario.with_overrides({"rig": args.rig})
+    opts = RunOptions(external=tuple(args.external), listen=tuple(args.listen), connect=tuple(args.connect),
+                      can=args.can, emulator=not args.no_emulator, can_log=args.can_log,
+                      can_clear_estop=args.can_clear_estop, can_sample_time=args.can_sample_time,
+                      grace_s=args.grace, progress=sys.stderr,
+                      progress_line=not args.quiet, theory=not args.no_theory,
+                      cpu_burn=tuple(CpuBurn(d) for d in args.cpu_burn), record=not args.no_record,
+                      report=not args.no_report, foxglove_port=args.foxglove)
+    opts.check()  # --plan too: what a run would refuse is refused before anything is printed
     if args.plan:
         plan = build_plan(scenario.resolved(), args.can, tuple(args.external), record=not args.no_record,
                           emulator=not args.no_emulator, can_log=args.can_log,
@@ -69,13 +77,6 @@ def cmd_run(args: argparse.Namespace) -> int:
         return EXIT_OK
     out = Path(args.out) if args.out else default_out_dir(scenario.rig)
     check_scenario_file_outside(out, args.scenario)
-    opts = RunOptions(external=tuple(args.external), listen=tuple(args.listen), connect=tuple(args.connect),
-                      can=args.can, emulator=not args.no_emulator, can_log=args.can_log,
-                      can_clear_estop=args.can_clear_estop, can_sample_time=args.can_sample_time,
-                      grace_s=args.grace, progress=sys.stderr,
-                      progress_line=not args.quiet, theory=not args.no_theory,
-                      cpu_burn=tuple(CpuBurn(d) for d in args.cpu_burn), record=not args.no_record,
-                      report=not args.no_report, foxglove_port=args.foxglove)
     summary = run_hil(scenario, out, opts)
     if args.json:
         print(json.dumps(summary.to_json(), indent=2))

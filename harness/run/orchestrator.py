@@ -141,6 +141,10 @@ class RunOptions:
         twice = sorted({n for n in self.external if list(self.external).count(n) > 1})
         if twice:
             raise ConfigError("--external", ",".join(twice), "must name each node once")
+        for flag, endpoints in (("--listen", self.listen), ("--connect", self.connect)):
+            for ep in endpoints:
+                if "/" not in ep or not ep.split("/", 1)[1]:
+                    raise ConfigError(flag, ep, "must be an endpoint like tcp/127.0.0.1:7447")
         for ep in self.listen:
             if endpoint_port(ep) == 0:
                 raise ConfigError("--listen", ep, "must name its port: the nodes connect to this endpoint as given, and "

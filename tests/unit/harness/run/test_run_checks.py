@@ -108,3 +108,17 @@ def test_a_node_refuses_a_run_dir_it_cannot_make_before_anything(tmp_path: Path,
                       (afile / "x", "must be a directory this user can create")):
         assert main(["node", "recorder", "--run-dir", str(bad)]) == 2
         assert f"--run-dir='{bad}': {rule}" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("flag", ["--listen", "--connect"])
+def test_run_names_the_flag_of_an_endpoint_that_is_none(flag: str, capsys: pytest.CaptureFixture[str]) -> None:
+    """`run --listen foo` was refused as endpoint='foo', `--connect foo` inside the router's session error."""
+    with pytest.raises(ConfigError, match=f"{flag}='foo': must be an endpoint like tcp/127.0.0.1:7447"):
+        RunOptions(**{flag[2:]: ("foo",)}).check()  # type: ignore[arg-type]
+    assert main(["run", "--plan", "--can", "none", flag, "tcp/"]) == 2
+    assert f"{flag}='tcp/': must be an endpoint" in capsys.readouterr().err
+
+
+def test_run_plan_refuses_a_node_named_external_twice(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["run", "--plan", "--external", "plant", "--external", "plant"]) == 2
+    assert "--external='plant': must name each node once" in capsys.readouterr().err
