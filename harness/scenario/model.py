@@ -26,7 +26,7 @@ import math
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import ConfigDict, Field, ValidationError, model_validator
+from pydantic import ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from controller.config import (
     AnyLawConfig,
@@ -97,6 +97,10 @@ HARNESS_ZENOH_KEYS: dict[tuple[str, ...], str] = {
     ("adminspace",): "the admin space stays off: it would let any session read and change the others' configs",
 }
 """Zenoh config paths (by leading segments) that ``transport.zenoh_cfg`` may not set, and what to use instead."""
+
+
+CLOCK_OFFSET_RULE = ('must be an integer number of ns (controller clock − plant clock; 0 on one host) or "auto" '
+                     '(measured by the clock exchange)')
 
 
 class TransportSection(ValidatedModel):
@@ -171,6 +175,21 @@ class TransportSection(ValidatedModel):
         "run, the orchestrator's router included, after the harness's own settings (README Limits: Zenoh's "
         "low-latency transport, measured). Endpoints, mode and scouting stay the harness's (transport.connect, "
         "transport.listen, transport.mode)")
+
+    @field_validator("clock_offset_ns", mode="before")
+    @classmethod
+    def _offset_word(cls, v: Any) -> Any:
+        if isinstance(v, str) and v != "auto" or isinstance(v, float) and not (math.isfinite(v) and v.is_integer()):
+            raise ValueError(CLOCK_OFFSET_RULE)
+        return v
+
+    @field_validator("clock_offset_ns", mode="after")
+    @classmethod
+    def _offset_range(cls, v: int | Literal["auto"]) -> int | Literal["auto"]:
+        if isinstance(v, int) and not -(2**63) < v < 2**63:
+            raise ValueError("must be within ±2⁶³ ns, a time stamp's range (two hosts' monotonic clocks differ by "
+                             "at most their uptimes)")
+        return v
 
     @model_validator(mode="after")
     def _check_priority(self) -> "TransportSection":

@@ -226,3 +226,20 @@ def test_a_boolean_for_a_number_is_named_beside_every_other_problem() -> None:
     names = [n for n, _, _ in info.value.problems]
     assert {"h_s", "plant", "seed", "transport.realtime_priority", "transport.bogus"} <= set(names), names
     assert len(names) == len(set(names))  # each once
+
+
+@pytest.mark.parametrize("offset", ["AUTO", "auto ", "123", "5ms", 1.5, float("nan"), 2**63, -(2**63)])
+def test_a_clock_offset_that_is_neither_ns_nor_auto_is_refused_naming_both(offset: object) -> None:
+    """Pydantic said 'unable to parse string as an integer' (never naming "auto"), read "123" as 123,
+    and took offsets beyond any time stamp's range."""
+    with pytest.raises(ConfigError) as info:
+        load_scenario(overrides={"transport.clock_offset_ns": offset})
+    msg = str(info.value)
+    assert msg.startswith(f"transport.clock_offset_ns={offset!r}: must be"), msg
+    assert ('or "auto"' in msg) if not isinstance(offset, int) else ("±2⁶³ ns" in msg)
+
+
+@pytest.mark.parametrize("offset", [0, -7_000_000_000, 2**63 - 1, 1000.0, "auto"])
+def test_a_clock_offset_of_integer_ns_or_auto_loads(offset: object) -> None:
+    got = load_scenario(overrides={"transport.clock_offset_ns": offset}).transport.clock_offset_ns
+    assert got == offset and type(got) is (str if offset == "auto" else int)
