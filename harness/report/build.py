@@ -62,7 +62,11 @@ def summary_from_recording(rec: Recording, artifacts: dict[str, str | None] | No
     try:
         record = record_from_events(data)
     except ValueError as exc:
-        raise RecordingError(f"{rec.path}: cannot rebuild the run's summary: {exc}") from None
+        recovered = rec.metadata.get(METADATA_RECOVERED)
+        lost = recovered.get("lost_parts", "?") if recovered is not None else None
+        why = ("" if lost is None else f"; this file is a `tarc-hil recover` salvage with {lost} lost part(s) "
+               f"(metadata {METADATA_RECOVERED}): the event was in one of them, so no report can be built from it")
+        raise RecordingError(f"{rec.path}: cannot rebuild the run's summary: {exc}{why}") from None
     facts = record.facts
     if not any(isinstance(m, Event) and m.node == Role.ORCHESTRATOR and m.kind == EventKind.RUN_END
                for m in data.of_type(Event)):

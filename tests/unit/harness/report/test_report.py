@@ -193,3 +193,20 @@ def test_recover_cli_refuses_an_empty_out(run, tmp_path: Path, capsys: pytest.Ca
     assert main(["recover", str(path), "--out", ""]) == 2
     assert "--out=''" in capsys.readouterr().err
     assert not path.with_suffix(".recovered.mcap").exists()
+
+
+def test_a_recovered_recording_that_lost_its_run_info_says_it_was_lost(tmp_path: Path) -> None:
+    """'no run_info event (not a tarc-hil run recording?)' misled for a salvage whose damaged chunk held it."""
+    from harness.record import recover
+    from tests.unit.harness.record.samples import chunk_spans
+
+    _, path = lockstep_recording(tmp_path / "run.mcap", chunk_size_bytes=20_000)
+    data = bytearray(path.read_bytes())
+    off, length = chunk_spans(bytes(data))[0]  # the run's first chunk: run_info
+    data[off + length - 20] ^= 0x55
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    recover(bad, tmp_path / "bad.recovered.mcap")
+    with pytest.raises(RecordingError, match="no run_info event") as info:
+        build_report(tmp_path / "bad.recovered.mcap", tmp_path / "r", theory=False)
+    assert "`tarc-hil recover` salvage with 1 lost part(s)" in str(info.value)
