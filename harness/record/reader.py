@@ -266,6 +266,9 @@ def open_recording(path: str | os.PathLike[str], topics: Sequence[Topic] = ALL_T
             tail = f.read(len(MAGIC))
     except OSError as exc:
         raise RecordingError(f"{p}: cannot read the recording: {exc.strerror or exc}") from None
+    if head != MAGIC and size > 0 and MAGIC.startswith(head):
+        raise RecordingError(f"{p}: truncated MCAP recording ({size} bytes: it ends inside the MCAP magic, so "
+                             f"no record of it was written; nothing to recover)")
     if head != MAGIC:
         what = "empty file" if size == 0 else f"starts with {head[:8]!r}, not the MCAP magic"
         raise RecordingError(f"{p}: not an MCAP file ({what})")

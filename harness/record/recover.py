@@ -209,8 +209,13 @@ def recover(path: str | os.PathLike[str], out_path: str | os.PathLike[str], *, o
         raise RecordingError(f"{src}: cannot read: {exc.strerror or exc}") from None
     report = RecoverReport(source=src, out=dst, bytes_total=total)
     with fin:
-        if fin.read(len(MAGIC)) != MAGIC:
-            raise RecordingError(f"{src}: not an MCAP file (no MCAP magic at the start): nothing to recover")
+        head = fin.read(len(MAGIC))
+        if head and head != MAGIC and MAGIC.startswith(head):
+            raise RecordingError(f"{src}: truncated MCAP recording ({total} bytes: it ends inside the MCAP magic, so "
+                                 f"no record of it was written): nothing to recover")
+        if head != MAGIC:
+            raise RecordingError(f"{src}: not an MCAP file ({'empty file' if not head else 'no MCAP magic at the start'}): "
+                                 f"nothing to recover")
         if dst.is_dir():
             raise RecordingError(f"{dst}: is a directory: recover writes one file; name it, e.g. "
                                  f"{dst / src.with_suffix('.recovered.mcap').name}")

@@ -138,3 +138,19 @@ def test_formats_this_reader_knows(tmp_path: Path, monkeypatch: pytest.MonkeyPat
     else:
         with pytest.raises(RecordingError, match=f"recording format '{fmt}' is not one this reader knows"):
             open_recording(path)
+
+
+@pytest.mark.parametrize("cut", [1, 5, 7])
+def test_a_file_cut_inside_the_magic_is_truncated_not_foreign(tmp_path: Path, cut: int) -> None:
+    """It said "starts with b'\\x89MCAP', not the MCAP magic"; recover said "no MCAP magic at the start"."""
+    from harness.record import recover
+
+    path = tmp_path / "run.mcap"
+    _write(path)
+    cut_path = tmp_path / "cut.mcap"
+    cut_path.write_bytes(path.read_bytes()[:cut])
+    with pytest.raises(RecordingError, match=f"truncated MCAP recording \\({cut} bytes: it ends inside the MCAP magic"):
+        open_recording(cut_path)
+    with pytest.raises(RecordingError, match=f"truncated MCAP recording \\({cut} bytes: it ends inside the MCAP magic"):
+        recover(cut_path, tmp_path / "out.mcap")
+    assert not (tmp_path / "out.mcap").exists()
