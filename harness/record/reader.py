@@ -42,6 +42,7 @@ from harness.record.channels import (
     RunMetadata,
     UndecodablePayload,
 )
+from harness.record.recover import directory_rule
 from harness.wire.codec import MessageRejected, decode
 from harness.wire.messages import Header
 from harness.wire.topics import ALL_TOPICS, Topic, topic_of_stream
@@ -258,6 +259,8 @@ def _corrupt(path: Path, what: str, exc: BaseException) -> RecordingError:
 def open_recording(path: str | os.PathLike[str], topics: Sequence[Topic] = ALL_TOPICS) -> Recording:
     """Open and check a recording (see the module docstring for the errors it raises)."""
     p = Path(path)
+    if p.is_dir():
+        raise RecordingError(directory_rule(p))
     try:
         size = p.stat().st_size
         with open(p, "rb") as f:

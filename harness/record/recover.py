@@ -190,6 +190,12 @@ def _attachment(body: bytes) -> Attachment:
     return att
 
 
+def directory_rule(p: Path) -> str:
+    """What to say of a directory given where a recording goes (a run's directory: its run.mcap)."""
+    inside = p / "run.mcap"
+    return f"{p}: is a directory, not a recording" + (f" (its recording: {inside})" if inside.is_file() else "")
+
+
 def recover(path: str | os.PathLike[str], out_path: str | os.PathLike[str], *, overwrite: bool = False) -> RecoverReport:
     """Rewrite every intact record of ``path`` into a valid MCAP at ``out_path``; report what happened.
 
@@ -200,6 +206,8 @@ def recover(path: str | os.PathLike[str], out_path: str | os.PathLike[str], *, o
     existing ``out_path`` (``overwrite``) stays as it was.
     """
     src, dst = Path(path), Path(out_path)
+    if src.is_dir():
+        raise RecordingError(directory_rule(src))
     try:
         if dst.exists() and (src.resolve() == dst.resolve() or os.path.samefile(src, dst)):
             raise RecordingError(f"{dst}: recover never writes over its source; choose another output file")

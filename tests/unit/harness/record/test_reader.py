@@ -154,3 +154,21 @@ def test_a_file_cut_inside_the_magic_is_truncated_not_foreign(tmp_path: Path, cu
     with pytest.raises(RecordingError, match=f"truncated MCAP recording \\({cut} bytes: it ends inside the MCAP magic"):
         recover(cut_path, tmp_path / "out.mcap")
     assert not (tmp_path / "out.mcap").exists()
+
+
+def test_a_directory_is_named_as_one_with_the_run_recording_it_holds(tmp_path: Path) -> None:
+    """`tarc-hil report DIR` said "cannot read the recording: Is a directory"."""
+    from harness.record import recover
+
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(RecordingError) as info:
+        open_recording(empty)
+    assert str(info.value) == f"{empty}: is a directory, not a recording"
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    _write(run_dir / "run.mcap")
+    for attempt in (lambda: open_recording(run_dir), lambda: recover(run_dir, tmp_path / "out.mcap")):
+        with pytest.raises(RecordingError) as info:
+            attempt()
+        assert str(info.value) == f"{run_dir}: is a directory, not a recording (its recording: {run_dir / 'run.mcap'})"
