@@ -42,6 +42,7 @@ from harness.record.channels import (
     RunMetadata,
     UndecodablePayload,
 )
+from harness.record.recover import directory_rule
 from harness.wire.codec import MessageRejected, decode
 from harness.wire.messages import Header
 from harness.wire.topics import ALL_TOPICS, Topic, topic_of_stream
@@ -258,6 +259,8 @@ def _corrupt(path: Path, what: str, exc: BaseException) -> RecordingError:
 def open_recording(path: str | os.PathLike[str], topics: Sequence[Topic] = ALL_TOPICS) -> Recording:
     """Open and check a recording (see the module docstring for the errors it raises)."""
     p = Path(path)
+    if p.is_dir():
+        raise RecordingError(directory_rule(p))
     try:
         size = p.stat().st_size
         with open(p, "rb") as f:
@@ -266,6 +269,9 @@ def open_recording(path: str | os.PathLike[str], topics: Sequence[Topic] = ALL_T
             tail = f.read(len(MAGIC))
     except OSError as exc:
         raise RecordingError(f"{p}: cannot read the recording: {exc.strerror or exc}") from None
+    if head != MAGIC and size > 0 and MAGIC.startswith(head):
+        raise RecordingError(f"{p}: truncated MCAP recording ({size} bytes: it ends inside the MCAP magic, so "
+                             f"no record of it was written; nothing to recover)")
     if head != MAGIC:
         what = "empty file" if size == 0 else f"starts with {head[:8]!r}, not the MCAP magic"
         raise RecordingError(f"{p}: not an MCAP file ({what})")

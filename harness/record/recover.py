@@ -190,15 +190,26 @@ def _attachment(body: bytes) -> Attachment:
     return att
 
 
+def directory_rule(p: Path) -> str:
+    """What to say of a directory given where a recording goes (a run's directory: its run.mcap)."""
+    inside = p / "run.mcap"
+    return f"{p}: is a directory, not a recording" + (f" (its recording: {inside})" if inside.is_file() else "")
+
+
 def recover(path: str | os.PathLike[str], out_path: str | os.PathLike[str], *, overwrite: bool = False) -> RecoverReport:
     """Rewrite every intact record of ``path`` into a valid MCAP at ``out_path``; report what happened.
 
     Raises RecordingError if ``path`` cannot be read or is not an MCAP file at all, if
-    ``out_path`` is the source, exists (unless ``overwrite``) or cannot be written.
+    ``out_path`` is the source (a symbolic or hard link to it included), a directory, exists
+    (unless ``overwrite``) or cannot be written. The output is written beside ``out_path`` under a
+    temporary name and renamed into place when complete: a failure leaves no partial file, and an
+    existing ``out_path`` (``overwrite``) stays as it was.
     """
     src, dst = Path(path), Path(out_path)
+    if src.is_dir():
+        raise RecordingError(directory_rule(src))
     try:
-        if dst.exists() and src.resolve() == dst.resolve():
+        if dst.exists() and (src.resolve() == dst.resolve() or os.path.samefile(src, dst)):
             raise RecordingError(f"{dst}: recover never writes over its source; choose another output file")
         total = src.stat().st_size
         fin = open(src, "rb")
@@ -206,19 +217,34 @@ def recover(path: str | os.PathLike[str], out_path: str | os.PathLike[str], *, o
         raise RecordingError(f"{src}: cannot read: {exc.strerror or exc}") from None
     report = RecoverReport(source=src, out=dst, bytes_total=total)
     with fin:
-        if fin.read(len(MAGIC)) != MAGIC:
-            raise RecordingError(f"{src}: not an MCAP file (no MCAP magic at the start): nothing to recover")
+        head = fin.read(len(MAGIC))
+        if head and head != MAGIC and MAGIC.startswith(head):
+            raise RecordingError(f"{src}: truncated MCAP recording ({total} bytes: it ends inside the MCAP magic, so "
+                                 f"no record of it was written): nothing to recover")
+        if head != MAGIC:
+            raise RecordingError(f"{src}: not an MCAP file ({'empty file' if not head else 'no MCAP magic at the start'}): "
+                                 f"nothing to recover")
+        if dst.is_dir():
+            raise RecordingError(f"{dst}: is a directory: recover writes one file; name it, e.g. "
+                                 f"{dst / src.with_suffix('.recovered.mcap').name}")
+        if dst.exists() and not overwrite:
+            raise RecordingError(f"{dst}: already exists: recover replaces a file only when told to (`tarc-hil recover --force`)")
+        part = dst.with_name(f".{dst.name}.{os.getpid()}.part")
         try:
-            fout = open(dst, "wb" if overwrite else "xb")
-        except FileExistsError:
-            raise RecordingError(f"{dst}: already exists: recover replaces a file only when told to (`tarc-hil recover --force`)") from None
+            fd = os.open(part, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
         except OSError as exc:
             raise RecordingError(f"{dst}: cannot create: {exc.strerror or exc}") from None
-        with fout:
-            try:
+        try:
+            with os.fdopen(fd, "wb") as fout:
                 _walk(fin, total, _Copier(fout, report))
-            except OSError as exc:
-                raise RecordingError(f"{dst}: writing the recovered file failed: {exc.strerror or exc}") from None
+            if not overwrite and dst.exists():
+                raise RecordingError(f"{dst}: already exists (created while recovering): recover replaces a file "
+                                     f"only when told to (`tarc-hil recover --force`)")
+            os.replace(part, dst)
+        except OSError as exc:
+            raise RecordingError(f"{dst}: writing the recovered file failed: {exc.strerror or exc}") from None
+        finally:
+            part.unlink(missing_ok=True)
     return report
 
 

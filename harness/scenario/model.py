@@ -27,7 +27,7 @@ import typing
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import ConfigDict, Field, ValidationError, model_validator
+from pydantic import ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from controller.config import (
     AnyLawConfig,
@@ -51,6 +51,8 @@ _FINITE = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
 LawKind = Literal["tarc", "ftdc", "tdc", "asmc"]
 PlantKind = Literal["pioneer3dx", "arm2"]
+RIG_PATTERN = r"^[A-Za-z0-9_\-]+$"
+"""A rig name: one Zenoh key segment (``hil/<rig>/…``)."""
 LAW_KINDS: tuple[LawKind, ...] = ("tarc", "ftdc", "tdc", "asmc")
 PLANT_KINDS: tuple[PlantKind, ...] = ("pioneer3dx", "arm2")
 
@@ -96,6 +98,10 @@ HARNESS_ZENOH_KEYS: dict[tuple[str, ...], str] = {
     ("adminspace",): "the admin space stays off: it would let any session read and change the others' configs",
 }
 """Zenoh config paths (by leading segments) that ``transport.zenoh_cfg`` may not set, and what to use instead."""
+
+
+CLOCK_OFFSET_RULE = ('must be an integer number of ns (controller clock − plant clock; 0 on one host) or "auto" '
+                     '(measured by the clock exchange)')
 
 
 class TransportSection(ValidatedModel):
@@ -170,6 +176,21 @@ class TransportSection(ValidatedModel):
         "run, the orchestrator's router included, after the harness's own settings (README Limits: Zenoh's "
         "low-latency transport, measured). Endpoints, mode and scouting stay the harness's (transport.connect, "
         "transport.listen, transport.mode)")
+
+    @field_validator("clock_offset_ns", mode="before")
+    @classmethod
+    def _offset_word(cls, v: Any) -> Any:
+        if isinstance(v, str) and v != "auto" or isinstance(v, float) and not (math.isfinite(v) and v.is_integer()):
+            raise ValueError(CLOCK_OFFSET_RULE)
+        return v
+
+    @field_validator("clock_offset_ns", mode="after")
+    @classmethod
+    def _offset_range(cls, v: int | Literal["auto"]) -> int | Literal["auto"]:
+        if isinstance(v, int) and not -(2**63) < v < 2**63:
+            raise ValueError("must be within ±2⁶³ ns, a time stamp's range (two hosts' monotonic clocks differ by "
+                             "at most their uptimes)")
+        return v
 
     @model_validator(mode="after")
     def _check_priority(self) -> "TransportSection":
@@ -280,7 +301,7 @@ class Scenario(ValidatedModel):
 
     model_config = _FROZEN
     name: str = "default"
-    rig: str = Field("rig0", pattern=r"^[A-Za-z0-9_\-]+$", description="namespaces Zenoh keys hil/<rig>/…")
+    rig: str = Field("rig0", pattern=RIG_PATTERN, description="namespaces Zenoh keys hil/<rig>/…")
     plant: PlantKind = "pioneer3dx"
     pioneer3dx: Pioneer3DXConfig = Pioneer3DXConfig(payload_kg=5.0)
     arm2: Arm2Config = Arm2Config(payload_kg=1.0)
