@@ -54,11 +54,12 @@ def loopback_endpoint() -> str:
 
 SERIAL = ("tests/process/", "tests/multihost/")
 """Node ids of the tests that spawn real runs: one after another, never beside each other."""
-BESIDE_THE_GUEST = ("tests/process/test_cli_defects.py", "tests/process/test_transport.py", "tests/process/test_bench.py",
+BESIDE_THE_GUEST = ("tests/process/test_cli_defects.py", "tests/process/test_transport.py",
                     "tests/process/test_links.py::test_a_realtime_sweep_runs_the_real_processes_and_writes_its_files")
 """Serial tests that judge no run's timing (configuration errors, node behaviour by event order, a
-benchmark's rows and a sweep's files, never their figures or verdicts): they run last of the serial
-ones, beside the SocketCAN guest."""
+sweep's files, never their figures or verdicts): they run last of the serial ones, beside the
+SocketCAN guest. Not the transport bench (tests/process/test_bench.py): its rows need loops that
+work, and beside the guest's boot a 1.5 s 1 kHz row once applied no command in its window."""
 WANTS_PROGRAMS = ("tests/socketcan/test_vcan.py", "tests/socketcan/test_vcan_nodes.py")
 """Node ids of the tests that read the SocketCAN programs' outcome (tests/socketcan/programs.py)."""
 SHARED_ENV = "TARC_TESTS_SHARED"

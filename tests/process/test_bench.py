@@ -19,7 +19,7 @@ def test_bench_transport_measures_every_row() -> None:
         assert rows[name]["n"] + rows[name]["lost"] == 1000 and 0 < rows[name]["p50_us"] <= rows[name]["p99_us"]
     for name in ("loop_latency_100hz", "loop_latency_100hz_queue", "loop_latency_100hz_can", "loop_latency_1khz",
                  "loop_latency_1khz_recorder_can"):
-        assert rows[name]["n"] > 0 and rows[name]["commands_applied"] > 0
+        assert rows[name]["n"] > 0 and rows[name]["commands_applied"] > 0, (name, rows[name])
     assert rows["loop_latency_100hz"]["delivery"] == "inline" and rows["loop_latency_100hz_queue"]["delivery"] == "queue"
     assert rows["loop_latency_100hz"]["bus"] is None and rows["loop_latency_100hz_can"]["bus"]
     # the loop stage by stage (issue 12), in loop order; over CAN the frames carry no stage times
