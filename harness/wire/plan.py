@@ -172,6 +172,10 @@ class RunPlan(BaseModel):
                          + (f"; candump log {c.log}" if c.log else "") + (f" ({c.note})" if c.note else ""))
         for h in self.links:
             lines.append(f"  link {h.link} ({h.direction}): {self.key(h.raw_stream)} -> [{h.node}] -> {self.key(h.out_stream)}")
+        lines.append(f"  and {self.key('events')}: every node and the orchestrator -> every node, {COLLECTOR}; "
+                     f"{self.key('stats')}/<node>: each node -> {COLLECTOR}")
+        if any(n.role == Role.RECORDER for n in self.nodes):
+            lines.append(f"  recorder: records every key of {self.key('**')}")
         return "\n".join(lines)
 
 

@@ -27,6 +27,14 @@ def test_a_link_re_keys_the_port_it_impairs_and_the_consumers_keep_their_keys() 
     assert "link wan (sensors): hil/r/link/wan/raw/sensors/wheels -> [link] -> hil/r/sensors/wheels" in plan.describe()
 
 
+@pytest.mark.parametrize("record", [False, True])
+def test_the_plan_listing_names_the_events_and_stats_keys_and_what_the_recorder_takes(record: bool) -> None:
+    lines = standard_plan("r", record=record).describe().splitlines()
+    assert "  and hil/r/events: every node and the orchestrator -> every node, orchestrator; hil/r/stats/<node>: each " \
+           "node -> orchestrator" in lines
+    assert ("  recorder: records every key of hil/r/**" in lines) is record
+
+
 def test_two_links_on_one_direction_chain_in_order() -> None:
     plan = with_links(standard_plan("r"), [("a", ["sensors"]), ("b", ["sensors"])])
     hops = {h.link: h for h in plan.links}
