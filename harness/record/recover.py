@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import io
 import os
+import stat
 import struct
 import zlib
 from dataclasses import dataclass, field
@@ -203,7 +204,9 @@ def recover(path: str | os.PathLike[str], out_path: str | os.PathLike[str], *, o
     ``out_path`` is the source (a symbolic or hard link to it included), a directory, exists
     (unless ``overwrite``) or cannot be written. The output is written beside ``out_path`` under a
     temporary name and renamed into place when complete: a failure leaves no partial file, and an
-    existing ``out_path`` (``overwrite``) stays as it was.
+    existing ``out_path`` (``overwrite``) stays as it was. A symbolic link ``out_path`` is written
+    through (its file replaced, keeping its mode, as is an existing file's); a special file
+    (``/dev/null``, a FIFO) is written in place: there is no file to replace.
     """
     src, dst = Path(path), Path(out_path)
     if src.is_dir():
@@ -227,20 +230,31 @@ def recover(path: str | os.PathLike[str], out_path: str | os.PathLike[str], *, o
         if dst.is_dir():
             raise RecordingError(f"{dst}: is a directory: recover writes one file; name it, e.g. "
                                  f"{dst / src.with_suffix('.recovered.mcap').name}")
-        if dst.exists() and not overwrite:
+        if (dst.exists() or dst.is_symlink()) and not overwrite:
             raise RecordingError(f"{dst}: already exists: recover replaces a file only when told to (`tarc-hil recover --force`)")
-        part = dst.with_name(f".{dst.name}.{os.getpid()}.part")
+        target = Path(os.path.realpath(dst))  # a symbolic link's file, not the link, is what --force replaces
+        if target.exists() and not target.is_file():  # /dev/null, a FIFO: renaming onto it would replace the node
+            try:
+                with open(target, "wb") as fout:
+                    _walk(fin, total, _Copier(fout, report))
+            except OSError as exc:
+                raise RecordingError(f"{dst}: writing the recovered file failed: {exc.strerror or exc}") from None
+            return report
+        part = target.with_name(f".{target.name}.{os.getpid()}.part")
         try:
+            mode = stat.S_IMODE(target.stat().st_mode) if target.exists() else None
             fd = os.open(part, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
         except OSError as exc:
             raise RecordingError(f"{dst}: cannot create: {exc.strerror or exc}") from None
         try:
             with os.fdopen(fd, "wb") as fout:
+                if mode is not None:
+                    os.fchmod(fout.fileno(), mode)  # the replaced file's permissions, as writing into it kept them
                 _walk(fin, total, _Copier(fout, report))
-            if not overwrite and dst.exists():
+            if not overwrite and target.exists():
                 raise RecordingError(f"{dst}: already exists (created while recovering): recover replaces a file "
                                      f"only when told to (`tarc-hil recover --force`)")
-            os.replace(part, dst)
+            os.replace(part, target)
         except OSError as exc:
             raise RecordingError(f"{dst}: writing the recovered file failed: {exc.strerror or exc}") from None
         finally:

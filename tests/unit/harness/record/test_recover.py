@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import io
+import os
+import stat
 from pathlib import Path
 
 import pytest
@@ -190,3 +192,40 @@ def test_a_failed_recovery_leaves_no_partial_file_and_keeps_the_earlier_output(
     with pytest.raises(RecordingError):
         recover(src, tmp_path / "new.mcap")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.mcap", "run.mcap"]
+
+
+def test_force_writes_through_a_symbolic_link_and_keeps_the_replaced_files_mode(tmp_path: Path) -> None:
+    """The link stays a link (its file replaced, as writing through it did), the file keeps its permissions."""
+    src = tmp_path / "run.mcap"
+    _write(src, n=3)
+    (tmp_path / "elsewhere").mkdir()
+    real = tmp_path / "elsewhere" / "kept.mcap"
+    real.write_bytes(b"the earlier output")
+    real.chmod(0o640)
+    link = tmp_path / "link.mcap"
+    link.symlink_to(real)
+    recover(src, link, overwrite=True)
+    assert link.is_symlink() and link.resolve() == real.resolve()
+    assert _messages(real) == _messages(src) and stat.S_IMODE(real.stat().st_mode) == 0o640
+    assert sorted(p.name for p in real.parent.iterdir()) == ["kept.mcap"]  # no temporary file left
+    dangling = tmp_path / "dangling.mcap"
+    dangling.symlink_to(tmp_path / "nowhere.mcap")
+    with pytest.raises(RecordingError, match="already exists"):
+        recover(src, dangling)
+
+
+
+def test_force_onto_a_special_file_writes_into_it_and_never_renames_over_it(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """`--out /dev/null --force` (a dry run) renamed a regular file over the device node (as root: /dev/null
+    gone). os.replace is stubbed, so a regression fails here without touching /dev/null."""
+    null = Path(os.devnull)
+    if not stat.S_ISCHR(os.stat(null).st_mode):
+        pytest.skip(f"{null} is no character device here")
+    src = tmp_path / "run.mcap"
+    _write(src, n=3)
+    renamed: list[tuple[object, object]] = []
+    monkeypatch.setattr(os, "replace", lambda a, b: renamed.append((a, b)))
+    report = recover(src, null, overwrite=True)
+    assert renamed == [] and report.complete and report.total_messages == len(_messages(src))
+    assert stat.S_ISCHR(os.stat(null).st_mode)
