@@ -22,8 +22,8 @@ def read_delay_trace_csv(path: str | Path, column: str = "delay_s") -> tuple[flo
     """The delays (s) of ``column`` in the CSV file ``path``, NaN for lost messages, in file order.
 
     Raises ``ConfigError`` naming the file, the row and the value that breaks a rule: the file
-    must exist, be UTF-8 text and have a header holding ``column``; each value must be a finite number >= 0 s,
-    empty or ``nan``; at least one row.
+    must exist, be UTF-8 text (a leading byte-order mark is skipped) and have a header holding
+    ``column``; each value must be a finite number >= 0 s, empty or ``nan``; at least one row.
     """
     p = Path(path)
     if not p.is_file():
@@ -42,7 +42,8 @@ def read_delay_trace_csv(path: str | Path, column: str = "delay_s") -> tuple[flo
 def _read_delays(p: Path, column: str) -> tuple[float, ...]:
     out: list[float] = []
     problems: list[ConfigError] = []
-    with p.open(newline="", encoding="utf-8") as fh:
+    # utf-8-sig: a leading byte-order mark (a spreadsheet's "CSV UTF-8") is no part of the header
+    with p.open(newline="", encoding="utf-8-sig") as fh:
         reader = csv.DictReader(fh)
         if reader.fieldnames is None or column not in reader.fieldnames:
             raise ConfigError("trace.column", column, f"must be a column of the header of {p} "

@@ -241,3 +241,11 @@ def test_a_trace_file_that_is_no_utf8_csv_is_a_config_error_naming_the_file(tmp_
     with pytest.raises(ConfigError) as e:
         read_delay_trace_csv(unclosed)
     assert e.value.name == "trace.csv_path" and "field larger than field limit" in e.value.rule
+
+
+def test_a_utf8_trace_with_a_byte_order_mark_reads_its_header(tmp_path: Path) -> None:
+    """A spreadsheet's "CSV UTF-8" starts with a BOM: the header was read as '\\ufeffdelay_s', no column delay_s."""
+    bom = tmp_path / "excel.csv"
+    bom.write_bytes(b"\xef\xbb\xbfdelay_s,seq\r\n0.001,1\r\n,2\r\n")
+    got = read_delay_trace_csv(bom)
+    assert got[0] == 0.001 and math.isnan(got[1]) and len(got) == 2
