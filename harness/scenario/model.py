@@ -23,11 +23,12 @@ h = 10 ms, K1 = 25, K2 = 10, M̂ = nominal (unloaded) inertia.
 from __future__ import annotations
 
 import math
+import types
 import typing
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from controller.config import (
     AnyLawConfig,
@@ -487,13 +488,17 @@ def apply_overrides(data: dict[str, Any], overrides: dict[str, Any]) -> dict[str
         node = out
         for i, key in enumerate(keys[:-1]):
             child = node.get(key)
-            if i == 0 and child is None and key in _list_fields():
-                child = []  # a list the data leaves out (no [[links]] yet): still a list
-            if isinstance(child, (list, tuple)):
+            listed = _listed_field(keys[:i + 1]) if child is None else None
+            if listed is not None:  # a list the data leaves out (no [[links]], no transport.connect): still a list
+                tables, count = listed
+                entries = f"{count} entries by default"
+            elif isinstance(child, (list, tuple)):
+                tables, entries = any(isinstance(c, dict) for c in child), f"{len(child)} entries"
+            if listed is not None or isinstance(child, (list, tuple)):
                 where = ".".join(keys[:i + 1])
-                raise ConfigError(dotted, value, f"{where} is a list ({len(child)} entries, e.g. [[{where}]] tables): "
-                                                 f"a dotted key cannot reach into it; set the whole list "
-                                                 f"({where} = [{{...}}, ...]) or edit the scenario file")
+                whole = f"{where} = [{{...}}, ...], or [[{where}]] tables" if tables else f"{where} = [...]"
+                raise ConfigError(dotted, value, f"{where} is a list ({entries}): a dotted key cannot reach into it; "
+                                                 f"set the whole list ({whole}) or edit the scenario file")
             if not isinstance(child, dict):
                 child = {}
                 node[key] = child
@@ -502,9 +507,31 @@ def apply_overrides(data: dict[str, Any], overrides: dict[str, Any]) -> dict[str
     return out
 
 
-def _list_fields() -> frozenset[str]:
-    """The Scenario's top-level fields that are lists (``links``)."""
-    return frozenset(n for n, f in Scenario.model_fields.items() if typing.get_origin(f.annotation) in (list, tuple))
+def _listed_field(keys: list[str]) -> tuple[bool, int] | None:
+    """Whether the Scenario field at the dotted path ``keys`` lists tables (``links``) rather than values
+    (``transport.connect``, ``arm2.link_lengths_m``), and its default's length; None when it is no list
+    (or no field)."""
+    model: Any = Scenario
+    for i, key in enumerate(keys):
+        field = model.model_fields.get(key) if isinstance(model, type) and issubclass(model, BaseModel) else None
+        if field is None:
+            return None
+        ann = field.annotation
+        arms = [a for a in (typing.get_args(ann) if typing.get_origin(ann) in (typing.Union, types.UnionType) else (ann,))
+                if a is not type(None)]
+        if i < len(keys) - 1:
+            models = [a for a in arms if isinstance(a, type) and issubclass(a, BaseModel)]
+            if len(models) != 1:
+                return None
+            model = models[0]
+            continue
+        if not arms or any(typing.get_origin(a) not in (list, tuple) for a in arms):
+            return None  # not a list, or a list as one form of several (controller.k1: a number too)
+        item = (typing.get_args(arms[0]) or (Any,))[0]
+        default = field.get_default(call_default_factory=True)
+        return (isinstance(item, type) and issubclass(item, BaseModel),
+                len(default) if isinstance(default, (list, tuple)) else 0)
+    return None
 
 
 def _deep_copy(d: dict[str, Any]) -> dict[str, Any]:

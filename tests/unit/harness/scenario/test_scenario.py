@@ -256,3 +256,18 @@ def test_a_clock_offset_that_is_neither_ns_nor_auto_is_refused_naming_both(offse
 def test_a_clock_offset_of_integer_ns_or_auto_loads(offset: object) -> None:
     got = load_scenario(overrides={"transport.clock_offset_ns": offset}).transport.clock_offset_ns
     assert got == offset and type(got) is (str if offset == "auto" else int)
+
+
+@pytest.mark.parametrize("key, rule", [
+    ("transport.connect.0", "transport.connect is a list (0 entries by default)"),
+    ("transport.zenoh_cfg.mode", "transport.zenoh_cfg is a list (0 entries by default)"),
+    ("arm2.link_lengths_m.0", "arm2.link_lengths_m is a list (2 entries by default)"),
+])
+def test_a_dotted_key_into_a_nested_list_the_data_leaves_out_names_the_key(key: str, rule: str) -> None:
+    """Only the top-level links was known as a list: transport.connect.0 became {'0': …} and pydantic said
+    'transport.connect={'0': 'x'}: Input should be a valid list', naming a table nobody wrote."""
+    with pytest.raises(ConfigError) as info:
+        load_scenario(overrides={key: "x"})
+    assert info.value.name == key and info.value.value == "x" and info.value.rule.startswith(rule), info.value.rule
+    assert "cannot reach into it" in info.value.rule
+    assert load_scenario(overrides={"pioneer3dx.friction.coulomb_nm": 0.2}).pioneer3dx.friction.coulomb_nm == 0.2
