@@ -42,7 +42,7 @@ from harness.record.channels import (
     RunMetadata,
     UndecodablePayload,
 )
-from harness.record.recover import directory_rule
+from harness.record.recover import MAGIC, cut_inside_magic, directory_rule
 from harness.wire.codec import MessageRejected, decode
 from harness.wire.messages import Header
 from harness.wire.topics import ALL_TOPICS, Topic, topic_of_stream
@@ -53,7 +53,6 @@ except ImportError:  # pragma: no cover - without zstandard a zstd chunk fails a
     class ZstdError(Exception):  # type: ignore[no-redef]
         pass
 
-MAGIC = b"\x89MCAP0\r\n"
 FOOTER_BYTES = 1 + 8 + 8 + 8 + 4  # opcode, length, summary_start, summary_offset_start, summary_crc
 _READ_ERRORS = (McapError, CRCValidationError, struct.error, EOFError, ValueError, KeyError, UnicodeDecodeError,
                 MemoryError, IndexError, ZstdError)
@@ -269,9 +268,9 @@ def open_recording(path: str | os.PathLike[str], topics: Sequence[Topic] = ALL_T
             tail = f.read(len(MAGIC))
     except OSError as exc:
         raise RecordingError(f"{p}: cannot read the recording: {exc.strerror or exc}") from None
-    if head != MAGIC and size > 0 and MAGIC.startswith(head):
-        raise RecordingError(f"{p}: truncated MCAP recording ({size} bytes: it ends inside the MCAP magic, so "
-                             f"no record of it was written; nothing to recover)")
+    cut = cut_inside_magic(p, head, size)
+    if cut is not None:
+        raise RecordingError(cut)
     if head != MAGIC:
         what = "empty file" if size == 0 else f"starts with {head[:8]!r}, not the MCAP magic"
         raise RecordingError(f"{p}: not an MCAP file ({what})")

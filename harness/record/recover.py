@@ -191,6 +191,15 @@ def _attachment(body: bytes) -> Attachment:
     return att
 
 
+def cut_inside_magic(p: Path, head: bytes, size: int) -> str | None:
+    """What to say of a file of ``size`` bytes starting with ``head`` that ends inside the MCAP magic (a
+    recorder killed before its first write); None when it does not (for report and recover alike)."""
+    if 0 < len(head) < len(MAGIC) and MAGIC.startswith(head):
+        return (f"{p}: truncated MCAP recording ({size} bytes: it ends inside the MCAP magic, so no record of it "
+                f"was written): nothing to recover")
+    return None
+
+
 def directory_rule(p: Path) -> str:
     """What to say of a directory given where a recording goes (a run's directory: its run.mcap)."""
     inside = p / "run.mcap"
@@ -221,9 +230,9 @@ def recover(path: str | os.PathLike[str], out_path: str | os.PathLike[str], *, o
     report = RecoverReport(source=src, out=dst, bytes_total=total)
     with fin:
         head = fin.read(len(MAGIC))
-        if head and head != MAGIC and MAGIC.startswith(head):
-            raise RecordingError(f"{src}: truncated MCAP recording ({total} bytes: it ends inside the MCAP magic, so "
-                                 f"no record of it was written): nothing to recover")
+        cut = cut_inside_magic(src, head, total)
+        if cut is not None:
+            raise RecordingError(cut)
         if head != MAGIC:
             raise RecordingError(f"{src}: not an MCAP file ({'empty file' if not head else 'no MCAP magic at the start'}): "
                                  f"nothing to recover")
