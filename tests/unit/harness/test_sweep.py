@@ -257,3 +257,12 @@ def test_clamped_realtime_jobs_are_said(tmp_path: Path, capsys, monkeypatch: pyt
     assert main([*argv, "--jobs", "1"]) == 0
     assert "clamped" not in capsys.readouterr().err
     assert sweep_mod.realtime_jobs_note(4, cpus=16) is None and "clamped to 2" in str(sweep_mod.realtime_jobs_note(4, cpus=8))
+
+
+@pytest.mark.parametrize("address", ["localhost:8786", "10.0.0.7:8786", "sched.example.com:1", "[::1]:8786",
+                                     "[fe80::1%eth0]:65535"])
+def test_a_dask_scheduler_address_of_host_and_port_is_taken(address: str) -> None:
+    """The address check refuses what dask cannot parse, never a HOST:PORT it can (an IPv6 host in brackets)."""
+    from harness.sweep import run_problems
+
+    assert run_problems(1, f"dask://{address}", "lockstep") == []
