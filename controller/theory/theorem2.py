@@ -151,7 +151,12 @@ def _t2_inner(s: SysMatrices, q: FloatArray, w: FloatArray, mm: FloatArray, gam:
         gmin = float(np.linalg.eigvalsh(r)[0])
         if gmin <= 0.0:
             return -gmin
-        li = inv_chol(r)
+        try:
+            li = inv_chol(r)
+        except np.linalg.LinAlgError:
+            # eigvalsh calls r positive definite by a rounding error's margin, Cholesky does not: r is
+            # singular to working precision, where −t/λ_max(L⁻¹GL⁻ᵀ) tends to 0 — the boundary
+            return 0.0
         return -t / float(np.linalg.eigvalsh(sym(li @ gq @ li.T))[-1])
 
     res_x, res_fun = fminbound(ext, a, b, xatol=1e-10)
