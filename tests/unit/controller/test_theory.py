@@ -309,3 +309,32 @@ def test_load_gain_file(tmp_path):
         load_gain_file(bad)
     with pytest.raises(ConfigError, match="gain_file"):
         load_gain_file(tmp_path / "missing.json")
+
+
+def test_a_cholesky_failure_inside_theorem_2s_inner_search_is_the_boundary_not_an_exception(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Where eigvalsh calls r = I − τX − Y/τ positive definite by a rounding error's margin,
+    Cholesky refuses it (seen in the 'B̄ and B̆ swapped' reading at ς = ∞): that τ is the boundary."""
+    import dataclasses
+
+    import controller.theory.theorem2 as t2
+    from controller.theory.kernel import kbar_of
+
+    prob = t2._T2Problem(np.array([[25.0]]), np.array([[10.0]]), "axis", kbar_of(2, math.inf))
+    prob.s = dataclasses.replace(prob.s, bbrv=0.0 * prob.s.bbrv)  # the 'PB̆ coupling dropped' reading
+    # a feasible point of that reading (its search from one start, 200 evaluations)
+    x = np.array([0.36023314511996546, -0.04464857069484066, 0.013495413876291194, -1.079993266833405,
+                  0.3278991057612963, -0.0025964826226567684, 0.007072995012198476, -0.001209873431649685])
+    args = prob.unpack(x)
+    assert t2._t2_inner(prob.s, *args, prob.kbar)[0] > 0.0  # feasible: the inner search factors r
+    real, calls = t2.inv_chol, []
+
+    def refusing(m: np.ndarray) -> np.ndarray:
+        calls.append(m)
+        if len(calls) == 1:  # Q's factor; every later one is an r of the inner search
+            return real(m)
+        raise np.linalg.LinAlgError("Matrix is not positive definite")
+
+    monkeypatch.setattr(t2, "inv_chol", refusing)
+    h2, beta, _, _ = t2._t2_inner(prob.s, *args, prob.kbar)
+    assert len(calls) > 1 and h2 == 0.0 and math.isnan(beta)
