@@ -58,8 +58,11 @@ BESIDE_THE_GUEST = ("tests/process/test_cli_defects.py", "tests/process/test_tra
                     "tests/process/test_links.py::test_a_realtime_sweep_runs_the_real_processes_and_writes_its_files")
 """Serial tests that judge no run's timing (configuration errors, node behaviour by event order, a
 sweep's files, never their figures or verdicts): they run last of the serial ones, beside the
-SocketCAN guest. Not the transport bench (tests/process/test_bench.py): its rows need loops that
+SocketCAN guest. Not the transport bench (``LAST_BEFORE_THE_GUEST``): its rows need loops that
 work, and beside the guest's boot a 1.5 s 1 kHz row once applied no command in its window."""
+LAST_BEFORE_THE_GUEST = ("tests/process/test_bench.py",)
+"""Serial tests run after every other timing-judged one and before the guest starts: the transport
+bench, where it ran before (late in the suite), only no longer beside the guest."""
 WANTS_PROGRAMS = ("tests/socketcan/test_vcan.py", "tests/socketcan/test_vcan_nodes.py")
 """Node ids of the tests that read the SocketCAN programs' outcome (tests/socketcan/programs.py)."""
 SHARED_ENV = "TARC_TESTS_SHARED"
@@ -150,8 +153,14 @@ def pytest_configure(config: pytest.Config) -> None:
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    # stable: the serial tests beside the guest after the others, the tests that wait for the guest last
-    items.sort(key=lambda item: 2 if item.nodeid.startswith(WANTS_PROGRAMS) else int(item.nodeid.startswith(BESIDE_THE_GUEST)))
+    # stable: the bench after the other timing-judged serial tests, then the serial tests beside the guest, the
+    # tests that wait for the guest last
+    def rank(item: pytest.Item) -> int:
+        node = item.nodeid
+        return (3 if node.startswith(WANTS_PROGRAMS) else 2 if node.startswith(BESIDE_THE_GUEST)
+                else 1 if node.startswith(LAST_BEFORE_THE_GUEST) else 0)
+
+    items.sort(key=rank)
     for item in items:
         if item.nodeid.startswith(SERIAL):
             item.add_marker(pytest.mark.xdist_group("serial"))

@@ -14,12 +14,15 @@ def test_bench_transport_measures_every_row() -> None:
 
     res = bench_transport(samples=1000, loop_duration_s=1.5)
     rows = {r["name"]: r for r in res["rows"]}
+    # what each loop row's run did, for the message of any check of it below
+    runs = "; ".join(f"{n}: {r.get('verdict')} n={r.get('n')} applied={r.get('commands_applied')} "
+                     f"reasons={r.get('reasons', [])[:2]}" for n, r in rows.items() if n.startswith("loop_"))
     assert {"zenoh_rtt", "udp_rtt", "loop_latency_100hz", "loop_latency_100hz_can", "loop_latency_1khz"} <= set(rows)
     for name in ("zenoh_rtt", "zenoh_rtt_inline", "udp_rtt"):
         assert rows[name]["n"] + rows[name]["lost"] == 1000 and 0 < rows[name]["p50_us"] <= rows[name]["p99_us"]
     for name in ("loop_latency_100hz", "loop_latency_100hz_queue", "loop_latency_100hz_can", "loop_latency_1khz",
-                 "loop_latency_1khz_recorder_can"):
-        assert rows[name]["n"] > 0 and rows[name]["commands_applied"] > 0, (name, rows[name])
+                 "loop_latency_1khz_recorder_can", "loop_latency_100hz_on_sensor"):
+        assert rows[name]["n"] > 0 and rows[name]["commands_applied"] > 0, (name, runs)
     assert rows["loop_latency_100hz"]["delivery"] == "inline" and rows["loop_latency_100hz_queue"]["delivery"] == "queue"
     assert rows["loop_latency_100hz"]["bus"] is None and rows["loop_latency_100hz_can"]["bus"]
     # the loop stage by stage (issue 12), in loop order; over CAN the frames carry no stage times
@@ -33,7 +36,7 @@ def test_bench_transport_measures_every_row() -> None:
     assert res["zenoh_over_udp_p50"] > 0
     # the controller sampling on each arriving measurement (transport.sampling = "on_sensor")
     assert rows["loop_latency_100hz_on_sensor"]["sampling"] == "on_sensor"
-    assert rows["loop_latency_100hz_on_sensor"]["measurement_age_p50_us"] > 0
+    assert rows["loop_latency_100hz_on_sensor"].get("measurement_age_p50_us", 0) > 0, runs
     # on_sensor runs the law on the arriving measurement: nothing runs ahead (timer mode's run ahead depends on
     # when the measurements arrive here: tests/process/test_run_ahead.py gives it the time)
     assert rows["loop_latency_100hz_on_sensor"]["precomputed"] == 0
