@@ -57,6 +57,12 @@ def add_json_flag(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
 
 
+def check_one_output_form(args: argparse.Namespace) -> None:
+    """--markdown and --json name two output forms: ConfigError when both are given."""
+    if getattr(args, "markdown", False) and getattr(args, "json", False):
+        raise ConfigError("--markdown", True, "cannot be combined with --json (one output form)")
+
+
 def add_scenario_flags(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("scenario (file first, then these overrides)")
     g.add_argument("--scenario", metavar="FILE.toml", help="scenario file (default: the documented Pioneer-3 scenario)")

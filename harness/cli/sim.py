@@ -8,7 +8,16 @@ import tomllib
 from typing import Any
 
 from controller.errors import ConfigError
-from harness.cli.common import EXIT_FAIL, EXIT_OK, Formatter, add_json_flag, add_scenario_flags, load_from_args, print_json
+from harness.cli.common import (
+    EXIT_FAIL,
+    EXIT_OK,
+    Formatter,
+    add_json_flag,
+    add_scenario_flags,
+    check_one_output_form,
+    load_from_args,
+    print_json,
+)
 
 
 def parse_sweep(spec: str) -> tuple[str, list[Any]]:
@@ -56,8 +65,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
     if args.seeds is not None and args.seeds < 1:
         raise ConfigError("--seeds", args.seeds, "need at least 1 seed")
-    if args.markdown and args.json:
-        raise ConfigError("--markdown", True, "cannot be combined with --json (one output form)")
+    check_one_output_form(args)
     seeded = args.seeds is not None or args.match is not None or bool(args.law_gains) or len(args.sweep or []) > 1
     if seeded and not (args.compare or args.sweep):
         given = [(flag, value) for flag, value, on in (

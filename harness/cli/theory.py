@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from controller.errors import ConfigError
-from harness.cli.common import EXIT_OK, Formatter, add_json_flag, print_json
+from harness.cli.common import EXIT_OK, Formatter, add_json_flag, check_one_output_form, print_json
 
 DEFAULT_K1 = 25.0
 DEFAULT_K2 = 10.0
@@ -76,8 +76,7 @@ def check_args(args: argparse.Namespace) -> dict[str, Any]:
         raise ConfigError("--map", args.map, "draws the sampled-data region: use it with --sampled")
     if args.omega_sweep and modes:
         raise ConfigError("--omega-sweep", args.omega_sweep, f"is a Theorem 1/2 table: not with --{modes[0].replace('_', '-')}")
-    if args.markdown and args.json:
-        raise ConfigError("--markdown", True, "cannot be combined with --json (one output form)")
+    check_one_output_form(args)
     if args.markdown and not (args.validate or args.theorem2_readings):
         where = f"--{modes[0].replace('_', '-')}" if modes else ("--omega-sweep" if args.omega_sweep else "the Theorem 1/2 report")
         already = " (its table is Markdown already)" if args.omega_sweep and not modes else ""

@@ -121,9 +121,10 @@ def _prepare(out: Path) -> Path:
         raise ConfigError("--out", str(out), "must be a directory (it names an existing file)")
     found = [name for name in RUN_DIR_FILES if (out / name).is_file()]
     if found:
-        raise ConfigError("--out", str(out), f"must not be a run directory (it has {', '.join(found)}): the report's "
-                                             f"summary.json would replace the run's own; use {out / REPORT_DIR} "
-                                             f"or another directory")
+        what = ("the report's summary.json would replace the run's own" if (out / SUMMARY_FILE).is_file()
+                else f"the run's {SUMMARY_FILE} belongs there")
+        raise ConfigError("--out", str(out), f"must not be a run directory (it has {', '.join(found)}): {what}; use "
+                                             f"{out / REPORT_DIR} or another directory")
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

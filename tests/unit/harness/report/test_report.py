@@ -172,7 +172,13 @@ def test_report_out_must_not_be_a_run_directory(run, tmp_path: Path, capsys: pyt
     assert main(["report", str(run_dir / "run.mcap"), "--out", str(run_dir), "--no-theory"]) == 2
     err = capsys.readouterr().err
     assert f"--out='{run_dir}'" in err and "run directory" in err and "run.mcap" in err
+    assert "the report's summary.json would replace the run's own" in err
     assert (run_dir / "summary.json").read_text() == '{"the": "run\'s own"}'
+    (run_dir / "summary.json").unlink()  # a recording alone in its directory: no summary there to replace
+    assert main(["report", str(run_dir / "run.mcap"), "--out", str(run_dir), "--no-theory"]) == 2
+    err = capsys.readouterr().err
+    assert "the run's summary.json belongs there; use" in err and "would replace" not in err, err
+    assert not (run_dir / "summary.json").exists()
     assert main(["report", str(run_dir / "run.mcap"), "--out", "", "--no-theory"]) == 2
     assert "--out=''" in capsys.readouterr().err
 
