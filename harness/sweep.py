@@ -561,6 +561,23 @@ def latency_breakdown(rows: Sequence[dict[str, Any]], base: Scenario, theory: di
     return out
 
 
+def check_sweep(spec: SweepSpec, out_dir: str | Path) -> None:
+    """Everything ``run_sweep`` refuses of the grid and of DIR before it starts (ConfigError): the
+    spec (``SweepSpec.check``) and, in realtime, runs of this grid's cells already in DIR/runs (a run
+    never overwrites one). Reads DIR only."""
+    from harness.run.orchestrator import earlier_run_files
+
+    spec.check()
+    if spec.mode == "realtime":
+        runs = Path(out_dir).resolve() / "runs"
+        earlier = [c.name for c in spec.cells() if earlier_run_files(runs / c.name)]
+        if earlier:
+            raise ConfigError("--out", str(Path(out_dir).resolve()), f"holds the runs of an earlier realtime sweep "
+                                                                     f"({len(earlier)} of this grid's cells, e.g. "
+                                                                     f"runs/{earlier[0]}): a run never overwrites one; "
+                                                                     f"choose another --out or remove {runs}")
+
+
 def run_sweep(spec: SweepSpec, out_dir: str | Path, *, jobs: int = 1, executor: str = "local",
               progress: TextIO | None = None, draw_map: bool = True) -> SweepResult:
     """Run the grid, write DIR/sweep.json and DIR/stability_map.png (module docstring).
@@ -569,21 +586,15 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, jobs: int = 1, executor: 
     belonged to an earlier sweep): ``SweepResult.removed_map`` names it."""
     import json
 
-    from harness.run.orchestrator import earlier_run_files, prepare_out_dir
+    from harness.run.orchestrator import prepare_out_dir
 
     problems = spec.problems() + run_problems(jobs, executor, spec.mode)
     if problems:
         raise ConfigError.collect(problems)
-    spec.check()
+    check_sweep(spec, out_dir)
     out = prepare_out_dir(Path(out_dir))
     wall0 = time.monotonic()
     cells = spec.cells()
-    if spec.mode == "realtime":  # each cell's run directory must be fresh (a run never overwrites one)
-        earlier = [c.name for c in cells if earlier_run_files(out / "runs" / c.name)]
-        if earlier:
-            raise ConfigError("--out", str(out), f"holds the runs of an earlier realtime sweep ({len(earlier)} of this "
-                                                 f"grid's cells, e.g. runs/{earlier[0]}): a run never overwrites one; "
-                                                 f"choose another --out or remove {out / 'runs'}")
     theory = theory_lines(spec.base)
     bar = ProgressBar(len(cells), progress)
     rows = execute(spec, cells, out, jobs, executor, lambda row: bar.advance())

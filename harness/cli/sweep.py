@@ -91,6 +91,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from harness.run.links import absolute_trace_paths
     from harness.sweep import (
         SweepSpec,
+        check_sweep,
         grid_problems,
         is_range,
         realtime_jobs_note,
@@ -131,6 +132,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     spec = SweepSpec(base=scenario, h_values_s=h_values, axis=axis, axis_values_s=axis_values,
                      fixed_delay_s=fixed_delay, fixed_jitter_s=fixed_jitter, seeds=args.seeds, direction=args.link,
                      jitter_dist=args.jitter_dist, mode=args.mode)
+    check_sweep(spec, args.out)  # before any line is printed: a refused sweep prints only its refusal
     jobs = args.jobs
     if args.mode == "realtime" and args.executor == "local":
         note = realtime_jobs_note(args.jobs)

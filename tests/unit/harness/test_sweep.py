@@ -259,6 +259,27 @@ def test_clamped_realtime_jobs_are_said(tmp_path: Path, capsys, monkeypatch: pyt
     assert sweep_mod.realtime_jobs_note(4, cpus=16) is None and "clamped to 2" in str(sweep_mod.realtime_jobs_note(4, cpus=8))
 
 
+def test_a_realtime_sweep_over_earlier_runs_prints_only_its_refusal(tmp_path: Path, capsys,
+                                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    import harness.sweep as sweep_mod
+
+    def never(*a: object, **k: object) -> None:
+        raise AssertionError("the sweep started")
+
+    monkeypatch.setattr(sweep_mod, "run_sweep", never)
+    from harness.scenario import Scenario
+
+    argv = ["sweep", "--mode", "realtime", "--h", "0.01", "--delay-ms", "1:2:2", "--out", str(tmp_path)]
+    cells = sweep_mod.SweepSpec(base=Scenario(), h_values_s=(0.01,), axis="delay", axis_values_s=(0.001, 0.002),
+                                mode="realtime").cells()  # the grid of argv
+    (tmp_path / "runs" / cells[1].name).mkdir(parents=True)
+    (tmp_path / "runs" / cells[1].name / "summary.json").write_text("{}")  # an earlier run of one cell
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "holds the runs of an earlier realtime sweep (1 of this grid's cells" in err, err
+    assert err.startswith("tarc-hil: configuration error: --out="), err  # no header line or note before it
+
+
 @pytest.mark.parametrize("address", ["localhost:8786", "10.0.0.7:8786", "sched.example.com:1", "[::1]:8786",
                                      "[fe80::1%eth0]:65535"])
 def test_a_dask_scheduler_address_of_host_and_port_is_taken(address: str) -> None:
