@@ -46,6 +46,7 @@ import math
 import os
 import shlex
 import signal
+import tempfile
 import threading
 import time
 from dataclasses import dataclass, field, replace
@@ -184,9 +185,11 @@ def prepare_out_dir(path: Path, fresh: bool = False, flag: str = "--out") -> Pat
                                            f"overwrites one; choose another {flag} or remove that directory")
     try:
         path.mkdir(parents=True, exist_ok=True)
-        probe = path / ".write-test"
-        probe.write_bytes(b"")
-        probe.unlink()
+        # a probe of this call's own (the nodes of a run check their --run-dir at once: one shared name
+        # let one process remove the probe another was about to remove, ENOENT killing that node)
+        fd, probe = tempfile.mkstemp(prefix=".write-test-", dir=path)
+        os.close(fd)
+        os.unlink(probe)
     except OSError as exc:
         raise ConfigError(flag, str(path), f"must be a directory this user can create and write ({exc.strerror})") from None
     return path

@@ -34,6 +34,29 @@ def test_a_run_never_writes_into_the_directory_of_an_earlier_one(tmp_path: Path,
     assert prepare_out_dir(empty, fresh=True) == empty  # other files do not make it a run's
 
 
+def _prepare_many(path: str, times: int) -> None:
+    for _ in range(times):
+        prepare_out_dir(Path(path))
+
+
+def test_the_nodes_of_a_run_checking_their_run_dir_at_once_all_pass(tmp_path: Path) -> None:
+    """Every node of a run checks its --run-dir as it starts, at the same moment: each check writes a
+    probe of its own (one shared probe name let one process remove it under another: ENOENT, the node
+    died with exit 2 — seen in the transport bench's runs)."""
+    import multiprocessing
+
+    (tmp_path / ".write-test").write_text("mine", encoding="utf-8")  # a file of that name is no probe
+    ctx = multiprocessing.get_context("fork")
+    procs = [ctx.Process(target=_prepare_many, args=(str(tmp_path), 300)) for _ in range(4)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(timeout=120)
+    assert [p.exitcode for p in procs] == [0, 0, 0, 0]
+    assert sorted(q.name for q in tmp_path.iterdir()) == [".write-test"]  # no probe left behind
+    assert (tmp_path / ".write-test").read_text(encoding="utf-8") == "mine"
+
+
 def test_an_attempt_refused_late_leaves_no_earlier_run_behind(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """A run refused by a check after configure wrote plan.json and scenario.toml (a security bundle that is
     not there): the next attempt into the same --out reports its own problem again, not an earlier run."""
