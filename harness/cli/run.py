@@ -62,7 +62,6 @@ def cmd_run(args: argparse.Namespace) -> int:
     scenario = scenario_with_links(args)
     if args.rig is not None:
         scenario = scenario.with_overrides({"rig": args.rig})
-    check_trace_files(scenario)  # --plan refuses what the run would; the run: before its directory is made
     opts = RunOptions(external=tuple(args.external), listen=tuple(args.listen), connect=tuple(args.connect),
                       can=args.can, emulator=not args.no_emulator, can_log=args.can_log,
                       can_clear_estop=args.can_clear_estop, can_sample_time=args.can_sample_time,
@@ -70,14 +69,16 @@ def cmd_run(args: argparse.Namespace) -> int:
                       progress_line=not args.quiet, theory=not args.no_theory,
                       cpu_burn=tuple(CpuBurn(d) for d in args.cpu_burn), record=not args.no_record,
                       report=not args.no_report, foxglove_port=args.foxglove)
-    opts.check()  # --plan too: what a run would refuse is refused before anything is printed
-    if args.plan:
-        plan = build_plan(scenario.resolved(), args.can, tuple(args.external), record=not args.no_record,
-                          emulator=not args.no_emulator, can_log=args.can_log,
-                          clear_estop=args.can_clear_estop, can_sample_time=args.can_sample_time)
+    if args.plan:  # refused as the run refuses (which checks both itself: Orchestrator), before anything is printed
+        opts.check()
+        check_trace_files(scenario)
         from harness.run.can_plan import auto_note
 
-        note = auto_note(scenario.resolved(), args.can)  # why --can auto gave the plan no bus, as the run says
+        resolved = scenario.resolved()
+        plan = build_plan(resolved, args.can, tuple(args.external), record=not args.no_record,
+                          emulator=not args.no_emulator, can_log=args.can_log,
+                          clear_estop=args.can_clear_estop, can_sample_time=args.can_sample_time)
+        note = auto_note(resolved, args.can)  # why --can auto gave the plan no bus, as the run says
         if note is not None:
             print(f"tarc-hil run: {note}", file=sys.stderr)
         print(plan.model_dump_json(indent=2) if args.json else plan.describe())  # --json: the plan.json a run writes
