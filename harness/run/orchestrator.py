@@ -72,7 +72,14 @@ from harness.run.theory_job import TheoryJob
 from harness.scenario import Scenario, write_scenario
 from harness.transport.lifecycle import on_signals
 from harness.transport.security import ORCHESTRATOR, direct_links, endpoint_port, with_scheme
-from harness.transport.zenoh_backend import ZenohTransport, check_cfg_items, on_free_port, open_router
+from harness.transport.zenoh_backend import (
+    ENDPOINT_RULE,
+    ZenohTransport,
+    check_cfg_items,
+    is_endpoint,
+    on_free_port,
+    open_router,
+)
 from harness.wire.codec import encode
 from harness.wire.enums import EventKind, Role
 from harness.wire.messages import Event, ProcessInfo, RunInfo
@@ -144,8 +151,8 @@ class RunOptions:
             raise ConfigError("--external", ",".join(twice), "must name each node once")
         for flag, endpoints in (("--listen", self.listen), ("--connect", self.connect)):
             for ep in endpoints:
-                if "/" not in ep or not ep.split("/", 1)[1]:
-                    raise ConfigError(flag, ep, "must be an endpoint like tcp/127.0.0.1:7447")
+                if not is_endpoint(ep):
+                    raise ConfigError(flag, ep, ENDPOINT_RULE)
         for ep in self.listen:
             if endpoint_port(ep) == 0:
                 raise ConfigError("--listen", ep, "must name its port: the nodes connect to this endpoint as given, and "

@@ -88,6 +88,15 @@ class ZenohArgs:
         )
 
 
+ENDPOINT_RULE = "must be an endpoint like tcp/127.0.0.1:7447"
+"""What ``is_endpoint`` asks of an endpoint (Zenoh judges the rest)."""
+
+
+def is_endpoint(endpoint: object) -> bool:
+    """``<proto>/<address>``: a string with something after its first '/'."""
+    return isinstance(endpoint, str) and bool(endpoint.partition("/")[2])
+
+
 def _is_loopback_endpoint(endpoint: str) -> bool:
     """True for ``<proto>/<loopback address>:<port>`` (127.x, ::1, localhost); False for anything else,
     an endpoint this parser does not read included (Zenoh judges those)."""
@@ -164,8 +173,8 @@ def zenoh_config(args: ZenohArgs) -> zenoh.Config:
     _insert(conf, "scouting/multicast/enabled", "false", "scouting/multicast/enabled", False)
     for flag, endpoints in (("--connect", args.connect), ("--listen", args.listen)):
         for ep in endpoints:
-            if not isinstance(ep, str) or "/" not in ep:
-                raise TransportConfigError(flag, ep, "must be an endpoint like tcp/127.0.0.1:7447")
+            if not is_endpoint(ep):
+                raise TransportConfigError(flag, ep, ENDPOINT_RULE)
             if flag == "--connect" and endpoint_port(ep) == 0:
                 raise TransportConfigError(flag, ep, "must name the port to connect to (port 0 is no address)")
             _insert(conf, f"{flag[2:]}/endpoints", json.dumps([ep]), flag, ep)  # validate one by one
