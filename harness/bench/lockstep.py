@@ -13,6 +13,11 @@ single-threaded) and per wall second, best of ``repeats``, for the default scena
   (``TARC_HIL_PLANT_CORE=python``) where the C core is built and used by the rows above: what the
   compiled core buys, in the same run.
 
+The floor: what no lockstep run of this design can go below — sim's CPU time (the same plant, law
+and reference) plus building each message of the lockstep run again with its wire model
+(validated, as a node builds it) and encoding it (the bytes a put carries); nothing else (no
+transport, node logic, decoding or evaluation). Its speed bounds the lockstep rows from above.
+
 ``profile=True`` adds where the lockstep run's time goes: the self time of every function (cProfile)
 summed by part of the code (plant physics, law, codec and validation, transport and scheduler,
 node logic, evaluation, numpy, other).
@@ -26,12 +31,13 @@ import os
 import platform
 import pstats
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 from controller.errors import ConfigError
+from harness.evaluate.source import Received
 from harness.scenario import Scenario
-from harness.wire.codec import forget_decoded
+from harness.wire.codec import encode, forget_decoded
 from plant_emulator.plant import PLANT_CORE_ENV, plant_core
 from plant_emulator.reference import forget_references
 
@@ -110,6 +116,27 @@ def time_parts(fn: Callable[[], Any]) -> list[dict[str, Any]]:
             for p, t in sorted(totals.items(), key=lambda kv: -kv[1])]
 
 
+def message_floor(items: Sequence[Received], repeats: int = 3) -> dict[str, Any]:
+    """CPU time of building every message of ``items`` again from its fields (its model's
+    validation) and encoding it, best of ``repeats`` (each model's messages timed as one block: no
+    timer call per message); per model: count and µs per message."""
+    groups: dict[type, list[dict[str, Any]]] = {}
+    for r in items:
+        groups.setdefault(type(r.msg), []).append(dict(r.msg.__dict__))
+    best: dict[str, float] = {}
+    for _ in range(repeats):
+        for model, fields in groups.items():
+            c0 = time.process_time()
+            for f in fields:
+                encode(model(**f))
+            spent = time.process_time() - c0
+            best[model.__name__] = min(best.get(model.__name__, float("inf")), spent)
+    ordered = sorted(groups.items(), key=lambda kv: -len(kv[1]))
+    return {"messages": len(items), "cpu_s": round(sum(best.values()), 4),
+            "models": {m.__name__: {"count": len(f), "us_per_message": round(1e6 * best[m.__name__] / len(f), 2)}
+                       for m, f in ordered}}
+
+
 def bench_lockstep(duration_s: float = 20.0, repeats: int = 3, profile: bool = False) -> dict[str, Any]:
     """The rows of the module docstring; ``speed_cpu`` = simulated s per CPU s, ``vs_sim`` its ratio to sim's."""
     from harness.run.lockstep import run_lockstep
@@ -132,6 +159,7 @@ def bench_lockstep(duration_s: float = 20.0, repeats: int = 3, profile: bool = F
     if core == "c":
         cases += [("sim/python", lambda: run_sim(base)), ("lockstep/python", lambda: run_lockstep(base))]
     rows: list[dict[str, Any]] = []
+    lockstep_items: Sequence[Received] = ()
     for name, fn in cases:
         with _core(PYTHON_CORE if name.endswith("/python") else None):
             wall, cpu, out = _timed(fn, repeats)
@@ -140,14 +168,21 @@ def bench_lockstep(duration_s: float = 20.0, repeats: int = 3, profile: bool = F
         rows.append({"name": name, "simulated_s": duration_s, "wall_s": round(wall, 4), "cpu_s": round(cpu, 4),
                      "speed_wall": round(duration_s / wall, 2), "speed_cpu": round(duration_s / cpu, 2),
                      "verdict": verdict, "plant_core": PYTHON_CORE if name.endswith("/python") else core})
+        if name == "lockstep":
+            lockstep_items = out.source.items
     sim_speed = rows[0]["speed_cpu"]
     for r in rows:
         r["vs_sim"] = round(r["speed_cpu"] / sim_speed, 3) if sim_speed else None
+    msgs = message_floor(lockstep_items, repeats)
+    floor_cpu = rows[0]["cpu_s"] + msgs["cpu_s"]
+    floor = {"sim_cpu_s": rows[0]["cpu_s"], "messages": msgs, "cpu_s": round(floor_cpu, 4),
+             "speed_cpu": round(duration_s / floor_cpu, 2)}
     res: dict[str, Any] = {
         "benchmark": "lockstep", "scenario": "default (pioneer3dx figure-8, TARC, h = 10 ms, sensing 200 Hz)",
         "duration_s": duration_s, "repeats": repeats, "goal_speed_cpu": GOAL_SPEED, "plant_core": core,
         "goal_met": rows[1]["speed_cpu"] >= GOAL_SPEED,
         "python": platform.python_version(), "machine": platform.machine(), "rows": rows,
+        "floor": floor, "goal_reachable": floor["speed_cpu"] >= GOAL_SPEED,
     }
     if profile:
         res["profile_lockstep"] = time_parts(lambda: run_lockstep(base))
@@ -163,8 +198,16 @@ def format_lockstep_bench(res: dict[str, Any]) -> str:
     for r in res["rows"]:
         lines.append(f"{r['name']:<16} {r['wall_s']:>8.3f} {r['cpu_s']:>8.3f} {r['speed_wall']:>15.1f} "
                      f"{r['speed_cpu']:>14.1f} {r['vs_sim']:>7.3f}  {r['verdict']}")
+    fl = res["floor"]
+    msgs = fl["messages"]
+    lines.append(f"floor: sim {fl['sim_cpu_s']:.3f} s + building and encoding the lockstep run's {msgs['messages']} "
+                 f"messages again {msgs['cpu_s']:.3f} s = {fl['cpu_s']:.3f} s: at most {fl['speed_cpu']:.1f} "
+                 f"simulated s per CPU s for a lockstep run with these messages")
+    lines.append("  " + ", ".join(f"{name} {m['count']} x {m['us_per_message']:.1f} us"
+                                  for name, m in msgs["models"].items()))
     lines.append(f"goal: lockstep >= {res['goal_speed_cpu']:g} simulated s per CPU s: "
-                 f"{'met' if res['goal_met'] else 'not met'}")
+                 f"{'met' if res['goal_met'] else 'not met'}"
+                 f"{'' if res['goal_reachable'] else ' (above the floor: out of reach of these messages)'}")
     for key, title in (("profile_lockstep", "lockstep"), ("profile_sim", "sim")):
         if key in res:
             lines.append(f"where the time goes ({title}, self time by part):")

@@ -8,7 +8,7 @@ import pytest
 
 import plant_emulator.plant as plant_mod
 from controller.errors import ConfigError
-from harness.bench.lockstep import bench_lockstep, format_lockstep_bench
+from harness.bench.lockstep import bench_lockstep, format_lockstep_bench, message_floor
 
 
 def test_bench_lockstep_rows_and_the_python_core_beside_the_c_core() -> None:
@@ -27,8 +27,29 @@ def test_bench_lockstep_rows_and_the_python_core_beside_the_c_core() -> None:
     if built:  # the same physics bit for bit: the same outcome
         assert rows["sim/python"]["verdict"] == "bounded" and rows["lockstep/python"]["verdict"] == "pass"
     assert res["goal_met"] is (rows["lockstep"]["speed_cpu"] >= res["goal_speed_cpu"])
+    floor = res["floor"]  # sim's time plus the lockstep run's messages built and encoded again
+    assert floor["sim_cpu_s"] == rows["sim"]["cpu_s"]
+    assert floor["cpu_s"] == pytest.approx(rows["sim"]["cpu_s"] + floor["messages"]["cpu_s"], abs=1e-3)
+    models = floor["messages"]["models"]
+    assert sum(m["count"] for m in models.values()) == floor["messages"]["messages"] > 0
+    assert {"WheelSensors", "TorqueCommand", "PlantTruth", "ControllerTelemetry", "CommandApplied"} <= set(models)
+    assert res["goal_reachable"] is (floor["speed_cpu"] >= res["goal_speed_cpu"])
     text = format_lockstep_bench(res)
     assert f"plant core {res['plant_core']}" in text and "lockstep+hook" in text
+    assert f"run's {floor['messages']['messages']} messages" in text and "WheelSensors" in text
+
+
+def test_message_floor_builds_and_encodes_each_message_once_per_repeat() -> None:
+    """Every message of a lockstep run is built again from its fields and encoded: counted by model."""
+    from harness.run.lockstep import run_lockstep
+    from harness.scenario import Scenario
+
+    items = run_lockstep(Scenario(duration_s=0.2)).source.items
+    res = message_floor(items, repeats=2)
+    assert res["messages"] == len(items)
+    for name, m in res["models"].items():
+        assert m["count"] == sum(type(r.msg).__name__ == name for r in items) and m["us_per_message"] > 0
+    assert res["cpu_s"] >= 0
 
 
 def test_bench_lockstep_refuses_bad_arguments() -> None:
