@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import os
 import platform
 import socket
@@ -133,13 +134,18 @@ def busy_fraction(start: CpuTimes | None, end: CpuTimes | None) -> float | None:
 
 
 def package_versions(names: tuple[str, ...] = PACKAGES) -> dict[str, str]:
-    out = {}
-    for name in names:
-        try:
-            out[name] = version(name)
-        except PackageNotFoundError:
-            out[name] = "not installed"
-    return out
+    """Installed version of each package ("not installed" where none is)."""
+    return {name: _installed_version(name) for name in names}
+
+
+@functools.cache
+def _installed_version(name: str) -> str:
+    """Read once per process (the metadata scan took ~10 ms a run: a sweep's lockstep cells each paid
+    it); the code a process imported does not change with a later install either."""
+    try:
+        return version(name)
+    except PackageNotFoundError:
+        return "not installed"
 
 
 def host_info() -> HostInfo:

@@ -99,3 +99,25 @@ def test_a_spinning_thread_shows_in_the_machine_busy_share() -> None:
     assert b is not None and f is not None
     wall_cpu_s = (b.t_ns - a.t_ns) / 1e9 * b.cpus
     assert f * wall_cpu_s >= 0.8 * used_s, (f, used_s, wall_cpu_s)
+
+
+def test_package_versions_name_each_package_and_read_its_metadata_once(monkeypatch: pytest.MonkeyPatch) -> None:
+    from importlib.metadata import version
+
+    import harness.run.host as host
+
+    host._installed_version.cache_clear()
+    reads: list[str] = []
+
+    def counting(name: str) -> str:
+        reads.append(name)
+        return version(name)
+
+    monkeypatch.setattr(host, "version", counting)
+    try:
+        first = host.package_versions(("numpy", "no-such-package-tarc-hil"))
+        assert first == {"numpy": version("numpy"), "no-such-package-tarc-hil": "not installed"}
+        assert host.package_versions(("numpy", "no-such-package-tarc-hil")) == first
+        assert reads == ["numpy", "no-such-package-tarc-hil"]  # the second call read nothing
+    finally:
+        host._installed_version.cache_clear()
