@@ -232,5 +232,9 @@ def empirical_margin(
 
 
 def compare_sweep(scenario: Scenario, key: str, values: list[Any]) -> list[tuple[Any, list[SimResult]]]:
-    """``compare`` at each value of one dotted scenario key (e.g. pioneer3dx.payload_kg)."""
-    return [(v, compare(scenario.with_overrides({key: v}))) for v in values]
+    """``compare`` at each value of one dotted scenario key (e.g. pioneer3dx.payload_kg).
+
+    Every value's scenario is built (and so checked: ConfigError) before the first run, so a bad value
+    late in the list refuses the sweep at once rather than after the runs before it."""
+    scenarios = [(v, scenario.with_overrides({key: v})) for v in values]
+    return [(v, compare(sc)) for v, sc in scenarios]

@@ -82,6 +82,10 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
         scalar_gains(load_from_args(args))
     scenario = load_from_args(args)
+    sweeps = [parse_sweep(sw) for sw in args.sweep]
+    for k, values in sweeps:  # every swept value checked before a note is printed or anything runs
+        for v in values:
+            scenario.with_overrides({k: v})
     if scenario.duration_s <= scenario.sim.transient_s:
         print(f"tarc-hil sim: note: the tracking metrics use t >= sim.transient_s = {scenario.sim.transient_s:g} s: a "
               f"{scenario.duration_s:g} s run has none (they print '-', growth inf): run longer or lower sim.transient_s",
@@ -92,8 +96,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
               "`tarc-hil sweep` apply them)", file=sys.stderr)
     if seeded:
         return cmd_seeded(args, scenario)
-    if args.sweep:
-        k, values = parse_sweep(args.sweep[0])
+    if sweeps:
+        k, values = sweeps[0]
         sweep = compare_sweep(scenario, k, values)
         if args.json:
             print_json([{"value": v, "results": [r.to_json() for r in rs]} for v, rs in sweep])

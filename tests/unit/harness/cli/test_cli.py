@@ -58,6 +58,22 @@ def test_sim_sweep(capsys: pytest.CaptureFixture[str]) -> None:
     assert all(len(r["results"]) == 4 for r in rows)
 
 
+def test_sim_sweep_refuses_a_bad_value_before_any_run_or_note(capsys: pytest.CaptureFixture[str],
+                                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    import harness.sim
+
+    ran: list[object] = []
+    monkeypatch.setattr(harness.sim, "compare", lambda sc: ran.append(sc) or [])
+    # a bad value after good ones: refused before the good ones ran (it used to run them, then refuse)
+    assert main(["sim", "--sweep", "h_s=0.01,0.005,-1", "--duration", "2"]) == 2
+    err = capsys.readouterr().err
+    assert ran == [] and "h_s=-1.0: sampling interval must be a finite number > 0 s" in err
+    assert "note:" not in err  # a refused command prints only its refusal
+    assert main(["sim", "--sweep", "h_s=", "--duration", "2"]) == 2
+    err = capsys.readouterr().err
+    assert "--sweep='h_s=': must be KEY=V1,V2,…" in err and "note:" not in err
+
+
 def test_sim_markdown_prints_the_metrics_as_a_markdown_table(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["sim", "--duration", "1", "--set", "sim.transient_s=0.5", "--markdown"]) == 0
     lines = capsys.readouterr().out.splitlines()
