@@ -89,6 +89,7 @@ def axis_problem(delay_ms: str | None, jitter_ms: str | None) -> ConfigError | N
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     from harness.run.links import absolute_trace_paths
+    from harness.run.orchestrator import prepare_out_dir
     from harness.sweep import (
         SweepSpec,
         check_sweep,
@@ -133,6 +134,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                      fixed_delay_s=fixed_delay, fixed_jitter_s=fixed_jitter, seeds=args.seeds, direction=args.link,
                      jitter_dist=args.jitter_dist, mode=args.mode)
     check_sweep(spec, args.out)  # before any line is printed: a refused sweep prints only its refusal
+    prepare_out_dir(Path(args.out))  # and so is an --out that is a file or cannot be written
     jobs = args.jobs
     if args.mode == "realtime" and args.executor == "local":
         note = realtime_jobs_note(args.jobs)

@@ -280,6 +280,15 @@ def test_a_realtime_sweep_over_earlier_runs_prints_only_its_refusal(tmp_path: Pa
     assert err.startswith("tarc-hil: configuration error: --out="), err  # no header line or note before it
 
 
+@pytest.mark.parametrize("out", ["afile", "afile/sub"])
+def test_a_sweep_whose_out_is_a_file_prints_only_its_refusal(tmp_path: Path, capsys, out: str) -> None:
+    (tmp_path / "afile").write_text("mine")
+    assert main(["sweep", "--h", "0.01", "--delay-ms", "0:2:2", "--duration", "2.5", "--out", str(tmp_path / out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"tarc-hil: configuration error: --out='{tmp_path / out}': must be a directory"), err
+    assert (tmp_path / "afile").read_text() == "mine"
+
+
 @pytest.mark.parametrize("address", ["localhost:8786", "10.0.0.7:8786", "sched.example.com:1", "[::1]:8786",
                                      "[fe80::1%eth0]:65535"])
 def test_a_dask_scheduler_address_of_host_and_port_is_taken(address: str) -> None:
