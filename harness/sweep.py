@@ -90,7 +90,8 @@ typo such as N = 100000 would otherwise start a sweep of days (split a larger gr
 def parse_range(spec: str, flag: str, scale: float = 1.0, *, positive: bool = False) -> tuple[float, ...]:
     """'A:B:N' -> N evenly spaced values from A to B (N = 1: A alone), or 'X' -> (X,); times ``scale``.
 
-    Values must be finite and >= 0 (``positive``: > 0); N an integer from 1 to ``MAX_RUNS``."""
+    Values must be finite and >= 0 (``positive``: > 0); N an integer from 1 to ``MAX_RUNS`` (1 only with
+    A = B)."""
     parts = str(spec).split(":")
     shape = "must be A:B:N (from A to B in N steps) or a single number"
     if len(parts) not in (1, 3):
@@ -108,6 +109,8 @@ def parse_range(spec: str, flag: str, scale: float = 1.0, *, positive: bool = Fa
         raise ConfigError(flag, spec, "values must be finite and > 0" if positive else "values must be finite and >= 0")
     if b < a:
         raise ConfigError(flag, spec, "A:B:N needs A <= B")
+    if int(n) == 1 and b != a:  # one step from A never reaches B: B would be dropped without a word
+        raise ConfigError(flag, spec, "A:B:1 is A alone, so B must equal A (give one value, or N >= 2 to reach B)")
     values = [a] if int(n) == 1 else list(np.linspace(a, b, int(n)))
     return tuple(float(v) * scale for v in values)
 

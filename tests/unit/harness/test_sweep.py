@@ -28,6 +28,8 @@ def test_parse_range() -> None:
     for bad in ("a:b:c", "1:0:3", "0:1:0", "0:1:2.5", "1:2", "-1", "nan"):
         with pytest.raises(ConfigError):
             parse_range(bad, "--x")
+    with pytest.raises(ConfigError, match="A:B:1 is A alone, so B must equal A"):
+        parse_range("0.004:0.04:1", "--h")  # it gave (0.004,), the 0.04 dropped without a word
 
 
 def test_the_sweep_writes_its_files_and_the_same_grid_gives_byte_identical_rows(tmp_path: Path) -> None:
