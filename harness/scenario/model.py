@@ -485,6 +485,8 @@ def apply_overrides(data: dict[str, Any], overrides: dict[str, Any]) -> dict[str
         if value is None:
             continue
         keys = dotted.split(".")
+        if not all(keys):  # 'controller..k1' set controller[''] and was named 'controller.config' in the error
+            raise ConfigError(dotted, value, "a dotted key needs a name between every two dots and at its ends")
         node = out
         for i, key in enumerate(keys[:-1]):
             child = node.get(key)

@@ -271,3 +271,13 @@ def test_a_dotted_key_into_a_nested_list_the_data_leaves_out_names_the_key(key: 
     assert info.value.name == key and info.value.value == "x" and info.value.rule.startswith(rule), info.value.rule
     assert "cannot reach into it" in info.value.rule
     assert load_scenario(overrides={"pioneer3dx.friction.coulomb_nm": 0.2}).pioneer3dx.friction.coulomb_nm == 0.2
+
+
+@pytest.mark.parametrize("key", ["controller..k1", ".h_s", "h_s.", "sim..transient_s"])
+def test_a_dotted_key_with_an_empty_part_is_named_as_given(key: str) -> None:
+    """An empty part set a table under '' and the error named a key nobody wrote
+    ('controller.config={'k1': 1}: unknown key', 'h_s={'': 0.02}: Input should be a valid number')."""
+    with pytest.raises(ConfigError) as info:
+        load_scenario(overrides={key: 1})
+    assert info.value.name == key and info.value.value == 1, str(info.value)
+    assert "needs a name between every two dots" in info.value.rule
