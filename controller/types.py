@@ -54,8 +54,9 @@ class ValidatedModel(BaseModel):
     @classmethod
     def _no_booleans_for_numbers(cls, data: Any, handler: ModelWrapValidatorHandler[Any]) -> Any:
         """A boolean where a field takes numbers and no boolean (``h_s = true``) is refused: pydantic's lax
-        mode would read it as 1 or 0, a value nobody wrote. Named beside every other problem of the model
-        (its fields are validated all the same)."""
+        mode would read it as 1 or 0, a value nobody wrote; so is a string where a field takes numbers and
+        no string (``k1 = "25"``), which it would read as 25.0. Named beside every other problem of the
+        model (its fields are validated all the same)."""
         problems: list[ConfigError] = []
         if isinstance(data, dict):
             for name, value in data.items():
@@ -63,6 +64,11 @@ class ValidatedModel(BaseModel):
                     f = cls.model_fields.get(name) if isinstance(name, str) else None
                     if f is not None and _numbers_without_bool(f.annotation):
                         problems.append(ConfigError(name, value, "must be a number (or numbers), not a boolean"))
+                elif isinstance(value, str) or (isinstance(value, (list, tuple)) and _holds_str(value)):
+                    # k1 = "25" (quoted in TOML): lax mode read it as 25.0, a wrong type taken without a word
+                    f = cls.model_fields.get(name) if isinstance(name, str) else None
+                    if f is not None and _numbers_without_str(f.annotation):
+                        problems.append(ConfigError(name, value, "must be a number (or numbers), not a string"))
         if not problems:
             return handler(data)
         try:
@@ -87,6 +93,17 @@ def _types_in(annotation: object) -> set[object]:
 def _numbers_without_bool(annotation: object) -> bool:
     types = _types_in(annotation)
     return bool(types & {int, float}) and bool not in types and Any not in types
+
+
+def _numbers_without_str(annotation: object) -> bool:
+    """A field of numbers that takes no string (neither ``str`` nor a string literal such as "nominal")."""
+    types = _types_in(annotation)
+    return (bool(types & {int, float}) and str not in types and Any not in types
+            and not any(isinstance(t, str) for t in types))
+
+
+def _holds_str(values: list[Any] | tuple[Any, ...]) -> bool:
+    return any(isinstance(v, str) or (isinstance(v, (list, tuple)) and _holds_str(v)) for v in values)
 
 
 def _holds_bool(values: list[Any] | tuple[Any, ...]) -> bool:

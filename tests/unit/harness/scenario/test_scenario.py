@@ -178,7 +178,8 @@ def test_a_cpu_latency_limit_outside_its_range_or_not_an_integer_is_refused_nami
 
 @pytest.mark.parametrize("priority", [True, "5", 1.0])
 def test_a_realtime_priority_that_is_not_an_integer_is_refused_not_converted(priority: object) -> None:
-    rule = "not a boolean" if isinstance(priority, bool) else "Input should be a valid integer"
+    rule = ("not a boolean" if isinstance(priority, bool) else "not a string" if isinstance(priority, str)
+            else "Input should be a valid integer")
     with pytest.raises(ConfigError, match=rule) as info:
         load_scenario(overrides={"transport.realtime_priority": priority})
     assert f"transport.realtime_priority={priority!r}" in str(info.value)
@@ -190,6 +191,22 @@ def test_a_boolean_where_a_number_goes_is_refused_not_read_as_1_or_0(key: str, v
     with pytest.raises(ConfigError, match="must be a number \\(or numbers\\), not a boolean") as info:
         load_scenario(overrides={key: value})
     assert f"{key}={value!r}" in str(info.value)
+
+
+@pytest.mark.parametrize("key, value", [("h_s", "0.01"), ("seed", "3"), ("controller.k1", "25"),
+                                        ("controller.k1", ["25", 16.0]), ("pioneer3dx.payload_kg", "5"),
+                                        ("controller.tarc.alpha", "2")])
+def test_a_string_where_a_number_goes_is_refused_not_read_as_that_number(key: str, value: object) -> None:
+    """A quoted number (k1 = "25" in the TOML) was read as 25.0 without a word."""
+    with pytest.raises(ConfigError, match="must be a number \\(or numbers\\), not a string") as info:
+        load_scenario(overrides={key: value})
+    assert f"{key}={value!r}" in str(info.value)
+
+
+def test_strings_still_go_where_a_field_takes_them() -> None:
+    sc = load_scenario(overrides={"controller.m_hat": "nominal", "transport.clock_offset_ns": "auto",
+                                  "path.kind": "circle", "controller.kind": "tdc"})
+    assert sc.controller.m_hat == "nominal" and sc.transport.clock_offset_ns == "auto"
 
 
 def test_booleans_still_go_where_a_field_takes_them() -> None:
