@@ -28,6 +28,8 @@ def test_parse_range() -> None:
     for bad in ("a:b:c", "1:0:3", "0:1:0", "0:1:2.5", "1:2", "-1", "nan"):
         with pytest.raises(ConfigError):
             parse_range(bad, "--x")
+    with pytest.raises(ConfigError, match="A:B:1 is A alone, so B must equal A"):
+        parse_range("0.004:0.04:1", "--h")  # it gave (0.004,), the 0.04 dropped without a word
 
 
 def test_the_sweep_writes_its_files_and_the_same_grid_gives_byte_identical_rows(tmp_path: Path) -> None:
@@ -278,6 +280,15 @@ def test_a_realtime_sweep_over_earlier_runs_prints_only_its_refusal(tmp_path: Pa
     err = capsys.readouterr().err
     assert "holds the runs of an earlier realtime sweep (1 of this grid's cells" in err, err
     assert err.startswith("tarc-hil: configuration error: --out="), err  # no header line or note before it
+
+
+@pytest.mark.parametrize("out", ["afile", "afile/sub"])
+def test_a_sweep_whose_out_is_a_file_prints_only_its_refusal(tmp_path: Path, capsys, out: str) -> None:
+    (tmp_path / "afile").write_text("mine")
+    assert main(["sweep", "--h", "0.01", "--delay-ms", "0:2:2", "--duration", "2.5", "--out", str(tmp_path / out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"tarc-hil: configuration error: --out='{tmp_path / out}': must be a directory"), err
+    assert (tmp_path / "afile").read_text() == "mine"
 
 
 @pytest.mark.parametrize("address", ["localhost:8786", "10.0.0.7:8786", "sched.example.com:1", "[::1]:8786",
