@@ -289,6 +289,9 @@ def bundle(args: argparse.Namespace) -> int:
     plan = build_plan(scenario, args.can, record=not args.no_record)  # the plan the runs will have
     out = Path(args.out).resolve()
     listen, problems = parse_listen(args.listen)
+    if args.out == "":  # Path("") is the current directory: the bundle would land (and chmod 0700) there
+        problems.append(ConfigError("--out", args.out, "must name a directory (it is empty: the bundle would be "
+                                                       "written into the current directory)"))
     problems += check_listen(plan, mode, listen)
     hosts: list[str] = []
     for h in args.host:

@@ -146,6 +146,16 @@ def test_bad_values_are_config_errors_before_anything_is_written(
     assert not out.exists()
 
 
+def test_an_empty_out_is_refused_not_the_current_directory(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    mode_before = tmp_path.stat().st_mode
+    assert main(["--rig", "r9", "--out", "", "--mode", "tls"]) == 2
+    err = capsys.readouterr().err
+    assert "--out='': must name a directory" in err, err
+    assert list(tmp_path.iterdir()) == [] and tmp_path.stat().st_mode == mode_before  # nothing written, no chmod
+
+
 def test_every_problem_is_named_at_once(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["--out", str(tmp_path / "b"), "--mode", "tls", "--listen", "bogus=tls/h:1", "--host", "",
                  "--router", "udp/h:1"]) == 2
