@@ -26,6 +26,9 @@ def cmd_node(args: argparse.Namespace) -> int:
         raise ConfigError("role", args.role, f"node {args.role!r} is not available yet "
                                              f"(available: {', '.join(map(str, available_roles()))})")
     scenario = load_scenario(args.scenario, {"rig": args.rig})
+    if args.run_dir == "":  # Path("") is the current directory: the recorder would write there unasked
+        raise ConfigError("--run-dir", "", "must name a directory (it is empty; omit --run-dir for the current "
+                                           "directory)")
     if args.run_dir is not None:
         from harness.run.orchestrator import prepare_out_dir
 

@@ -159,6 +159,14 @@ def test_a_node_refuses_a_run_dir_it_cannot_make_before_anything(tmp_path: Path,
         assert f"--run-dir='{bad}': {rule}" in capsys.readouterr().err
 
 
+def test_a_node_refuses_an_empty_run_dir(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    assert main(["node", "recorder", "--run-dir", ""]) == 2
+    assert "--run-dir='': must name a directory (it is empty" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
+
+
 @pytest.mark.parametrize("flag", ["--listen", "--connect"])
 def test_run_names_the_flag_of_an_endpoint_that_is_none(flag: str, capsys: pytest.CaptureFixture[str]) -> None:
     """`run --listen foo` was refused as endpoint='foo', `--connect foo` inside the router's session error."""
