@@ -33,6 +33,15 @@ def cmd_node(args: argparse.Namespace) -> int:
         from harness.run.orchestrator import prepare_out_dir
 
         prepare_out_dir(Path(args.run_dir), flag="--run-dir")
+    if args.role == "recorder":  # known before the node starts: refuse it here, not once it is up (exit 1)
+        from harness.nodes.recorder import RECORDING_FILE
+
+        run_dir = Path(args.run_dir) if args.run_dir is not None else Path.cwd()
+        if (run_dir / RECORDING_FILE).exists():
+            raise ConfigError("--run-dir", str(run_dir),
+                              f"must not hold a {RECORDING_FILE} already (a recording is never overwritten"
+                              f"{'' if args.run_dir is not None else '; without --run-dir: the current directory'}); "
+                              "start the recorder in a fresh directory or give another --run-dir")
     plan = None
     if args.plan:
         try:

@@ -167,6 +167,18 @@ def test_a_node_refuses_an_empty_run_dir(tmp_path: Path, capsys: pytest.CaptureF
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.parametrize("given", [True, False])
+def test_a_recorder_refuses_a_run_dir_holding_a_recording_before_it_starts(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch, given: bool) -> None:
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "run.mcap").write_bytes(b"an earlier run's recording")
+    assert main(["node", "recorder", *(["--run-dir", str(tmp_path)] if given else [])]) == 2
+    out = capsys.readouterr()
+    assert f"--run-dir='{tmp_path}': must not hold a run.mcap already" in out.err, out.err
+    assert "recorder ready" not in out.out + out.err  # refused before the node came up
+    assert (tmp_path / "run.mcap").read_bytes() == b"an earlier run's recording"
+
+
 @pytest.mark.parametrize("flag", ["--listen", "--connect"])
 def test_run_names_the_flag_of_an_endpoint_that_is_none(flag: str, capsys: pytest.CaptureFixture[str]) -> None:
     """`run --listen foo` was refused as endpoint='foo', `--connect foo` inside the router's session error."""
