@@ -33,6 +33,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if args.rig is not None and re.fullmatch(RIG_PATTERN, args.rig) is None:
         raise ConfigError("--rig", args.rig, "must be a rig name: letters, digits, '_' and '-' only (one Zenoh key "
                                              "segment of hil/<rig>/…)")
+    if args.wait_for and re.fullmatch(RIG_PATTERN, args.wait_for) is None:  # '*' would match any node's token
+        raise ConfigError("--wait-for", args.wait_for, "must be a node name: letters, digits, '_' and '-' only (one "
+                                                       "Zenoh key segment of hil/<rig>/alive/<node>), or '' not to wait")
     if not (math.isfinite(args.wait_timeout) and args.wait_timeout > 0):
         raise ConfigError("--wait-timeout", args.wait_timeout, "must be a finite number of seconds > 0")
     try:

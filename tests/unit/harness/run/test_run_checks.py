@@ -144,6 +144,15 @@ def test_replay_refuses_a_wait_timeout_that_is_no_time(tmp_path: Path, bad: str,
     assert "--wait-timeout" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("bad", ["a/b", "*", "**", "plant ", "pl$ant"])
+def test_replay_refuses_a_wait_for_that_is_no_node_name(tmp_path: Path, bad: str,
+                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    # before the recording is even opened: not a 30 s wait for a token no node declares, nor a
+    # wildcard that any node's token matches
+    assert main(["replay", str(tmp_path / "none.mcap"), "--wait-for", bad]) == 2
+    assert f"--wait-for={bad!r}: must be a node name" in capsys.readouterr().err
+
+
 def test_a_node_named_external_twice_is_refused() -> None:
     with pytest.raises(ConfigError, match="--external='plant': must name each node once"):
         RunOptions(external=("plant", "controller", "plant")).check()
