@@ -135,17 +135,22 @@ def _scenario(args: argparse.Namespace) -> Any:
     return sc.with_overrides(overrides) if overrides else sc
 
 
+def _gains(args: argparse.Namespace, sc: Any) -> tuple[Any, Any]:
+    """--k1/--k2 or the --gains-file matrices for the analysed scenario (None: the scenario's own)."""
+    from harness.theory import load_gain_file
+
+    if args.gains_file:
+        k1m, k2m = load_gain_file(args.gains_file, n=sc.n)
+        return k1m.tolist(), k2m.tolist()
+    return args.k1, args.k2
+
+
 def cmd_sampled(args: argparse.Namespace, parsed: dict[str, Any]) -> int:
     from harness.report.text import format_sampled_report
-    from harness.theory import load_gain_file
     from harness.theory_sampled import sampled_map, sampled_theory, scenario_with_flags
 
     sc = _scenario(args)
-    k1: Any = args.k1
-    k2: Any = args.k2
-    if args.gains_file:
-        k1m, k2m = load_gain_file(args.gains_file, n=sc.n)
-        k1, k2 = k1m.tolist(), k2m.tolist()
+    k1, k2 = _gains(args, sc)
     # validate the whole configuration (gains, window against h) before the scan
     scenario_with_flags(sc, controller=args.controller, k1=k1, k2=k2, h_s=args.h_s).resolved()
     ratios = parsed["ratios"]
@@ -165,9 +170,13 @@ def cmd_sampled(args: argparse.Namespace, parsed: dict[str, Any]) -> int:
 
 def cmd_validate(args: argparse.Namespace, parsed: dict[str, Any]) -> int:
     from harness.report.text import format_bounds_table
+    from harness.theory_sampled import scenario_with_flags
     from harness.theory_tables import bounds_rows
 
     sc = _scenario(args)
+    k1, k2 = _gains(args, sc)
+    sc = scenario_with_flags(sc, k1=k1, k2=k2)  # every row, and Theorem 1, at these gains
+    sc.resolved()  # the gains checked with the scenario before the sims
     laws = (args.controller,) if args.controller else ("tdc", "ftdc")
     ratios = tuple(parsed["ratios"]) if parsed["ratios"] else (0.7, 1.0, 1.6)
     lats = tuple(d / 1e3 for d in parsed["latencies_ms"]) if parsed["latencies_ms"] else (0.0, 0.005)

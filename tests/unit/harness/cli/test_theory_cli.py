@@ -111,6 +111,28 @@ def test_validate_prints_the_bounds_beside_the_sim(capsys: pytest.CaptureFixture
     assert "| ftdc | 1 | 5 | — (Thm 2: none) |" in out and "Thm 1: h ≤ ms" in out
 
 
+@pytest.mark.parametrize("flags", [["--k1", "100", "--k2", "20"], ["--gains-file", "g.json"]])
+def test_validate_analyses_the_gains_given(flags: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    import harness.theory_sampled as ts
+
+    (tmp_path / "g.json").write_text(json.dumps({"k1": [[100, 0], [0, 100]], "k2": [[20, 0], [0, 20]]}))
+    monkeypatch.chdir(tmp_path)
+    seen = []
+
+    def rows(laws: object, ratios: object, lats: object, duration_s: float, base: object) -> list[dict[str, object]]:
+        seen.append(base)
+        return []  # the sims are not the point: which gains they would run
+
+    monkeypatch.setattr(ts, "validation_rows", rows)
+    assert main(["theory", "--validate", "--controller", "tdc", "--m-hat-ratio", "1", "--latency-ms", "0",
+                 *flags, "--json"]) == 0
+    from harness.scenario.build import law_config
+
+    cfg = law_config(seen[0])
+    assert cfg.k1_matrix.tolist() == [[100.0, 0.0], [0.0, 100.0]] and cfg.k2_matrix.tolist() == [[20.0, 0.0], [0.0, 20.0]]
+
+
 def test_the_theorem_1_2_report_explains_theorem_2_in_one_sentence(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["theory", "--k1", "25", "--k2", "10", "--n", "1"]) == 0
     out = capsys.readouterr().out
