@@ -83,6 +83,19 @@ def check_args(args: argparse.Namespace) -> dict[str, Any]:
         raise ConfigError("--markdown", True, f"applies to the --validate and --theorem2-readings tables, not to {where}{already}")
     if args.empirical and modes:
         raise ConfigError("--empirical", True, f"belongs to the Theorem 1/2 report: not with --{modes[0].replace('_', '-')}")
+    if not (args.sampled or args.validate):  # the sampled-data analysis' flags would be ignored: refuse them
+        where = ("--theorem2-readings" if args.theorem2_readings else
+                 "--omega-sweep" if args.omega_sweep else "the Theorem 1/2 report")
+        for flag, v in (("--controller", args.controller), ("--latency-ms", args.latency_ms),
+                        ("--m-hat-ratio", args.m_hat_ratio), ("--c-hat", args.c_hat)):
+            if v is not None:
+                raise ConfigError(flag, v, f"belongs to the sampled-data analysis: use it with --sampled or --validate "
+                                           f"(not used by {where})")
+    if args.sim_duration is not None and not args.validate:
+        raise ConfigError("--sim-duration", args.sim_duration, "is the length of --validate's sim runs: use it with "
+                                                               "--validate (not used otherwise)")
+    if args.c_hat is not None and args.validate:
+        raise ConfigError("--c-hat", args.c_hat, "applies to --sampled only (--validate analyses each law at its ĉ₀)")
     for name, v in (("k1", args.k1), ("k2", args.k2)):
         if v is not None and not math.isfinite(v):
             raise ConfigError(name, v, "gain must be a finite number (and K1, K2 positive definite)")

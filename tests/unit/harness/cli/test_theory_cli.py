@@ -70,6 +70,16 @@ def test_sampled_text_and_map(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     (["--sampled", "--markdown"], "not to --sampled"),
     (["--omega-sweep", "3,5", "--markdown"], "its table is Markdown already"),
     (["--validate", "--markdown", "--json"], "cannot be combined with --json"),
+    # flags the chosen mode would ignore
+    (["--latency-ms", "5"], "--latency-ms='5': belongs to the sampled-data analysis: use it with --sampled or --validate"),
+    (["--controller", "tdc"], "--controller='tdc': belongs to the sampled-data analysis"),
+    (["--m-hat-ratio", "1.6"], "--m-hat-ratio='1.6': belongs to the sampled-data analysis"),
+    (["--c-hat", "0.5"], "--c-hat=0.5: belongs to the sampled-data analysis"),
+    (["--theorem2-readings", "--latency-ms", "5"], "(not used by --theorem2-readings)"),
+    (["--omega-sweep", "5", "--controller", "ftdc"], "(not used by --omega-sweep)"),
+    (["--sim-duration", "5"], "--sim-duration=5.0: is the length of --validate's sim runs"),
+    (["--sampled", "--sim-duration", "5"], "--sim-duration=5.0: is the length of --validate's sim runs"),
+    (["--validate", "--c-hat", "0.5"], "--c-hat=0.5: applies to --sampled only"),
 ])
 def test_bad_values_exit_2_naming_the_value(args: list[str], needle: str, tmp_path: Path,
                                             capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
