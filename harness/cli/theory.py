@@ -91,6 +91,13 @@ def check_args(args: argparse.Namespace) -> dict[str, Any]:
             if v is not None:
                 raise ConfigError(flag, v, f"belongs to the sampled-data analysis: use it with --sampled or --validate "
                                            f"(not used by {where})")
+    if args.omega_sweep and not modes:  # the sweep's gains are K1 = ω², K2 = 2ζω: given ones would be ignored
+        for flag, v in (("--k1", args.k1), ("--k2", args.k2), ("--gains-file", args.gains_file)):
+            if v is not None:
+                raise ConfigError(flag, v, "is not used by --omega-sweep (its gains are K1 = ω², K2 = 2ζω per ω)")
+    if args.theorem2_readings and args.gains_file:
+        raise ConfigError("--gains-file", args.gains_file, "is not used by --theorem2-readings (it takes scalar gains: "
+                                                           "give --k1 and --k2)")
     if args.sim_duration is not None and not args.validate:
         raise ConfigError("--sim-duration", args.sim_duration, "is the length of --validate's sim runs: use it with "
                                                                "--validate (not used otherwise)")

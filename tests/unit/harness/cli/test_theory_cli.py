@@ -80,6 +80,9 @@ def test_sampled_text_and_map(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     (["--sim-duration", "5"], "--sim-duration=5.0: is the length of --validate's sim runs"),
     (["--sampled", "--sim-duration", "5"], "--sim-duration=5.0: is the length of --validate's sim runs"),
     (["--validate", "--c-hat", "0.5"], "--c-hat=0.5: applies to --sampled only"),
+    (["--omega-sweep", "5", "--k1", "100"], "--k1=100.0: is not used by --omega-sweep"),
+    (["--omega-sweep", "5", "--gains-file", "g.json"], "--gains-file='g.json': is not used by --omega-sweep"),
+    (["--theorem2-readings", "--gains-file", "g.json"], "--gains-file='g.json': is not used by --theorem2-readings"),
 ])
 def test_bad_values_exit_2_naming_the_value(args: list[str], needle: str, tmp_path: Path,
                                             capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
