@@ -83,6 +83,26 @@ def check_args(args: argparse.Namespace) -> dict[str, Any]:
         raise ConfigError("--markdown", True, f"applies to the --validate and --theorem2-readings tables, not to {where}{already}")
     if args.empirical and modes:
         raise ConfigError("--empirical", True, f"belongs to the Theorem 1/2 report: not with --{modes[0].replace('_', '-')}")
+    if not (args.sampled or args.validate):  # the sampled-data analysis' flags would be ignored: refuse them
+        where = ("--theorem2-readings" if args.theorem2_readings else
+                 "--omega-sweep" if args.omega_sweep else "the Theorem 1/2 report")
+        for flag, v in (("--controller", args.controller), ("--latency-ms", args.latency_ms),
+                        ("--m-hat-ratio", args.m_hat_ratio), ("--c-hat", args.c_hat)):
+            if v is not None:
+                raise ConfigError(flag, v, f"belongs to the sampled-data analysis: use it with --sampled or --validate "
+                                           f"(not used by {where})")
+    if args.omega_sweep and not modes:  # the sweep's gains are K1 = ω², K2 = 2ζω: given ones would be ignored
+        for flag, v in (("--k1", args.k1), ("--k2", args.k2), ("--gains-file", args.gains_file)):
+            if v is not None:
+                raise ConfigError(flag, v, "is not used by --omega-sweep (its gains are K1 = ω², K2 = 2ζω per ω)")
+    if args.theorem2_readings and args.gains_file:
+        raise ConfigError("--gains-file", args.gains_file, "is not used by --theorem2-readings (it takes scalar gains: "
+                                                           "give --k1 and --k2)")
+    if args.sim_duration is not None and not args.validate:
+        raise ConfigError("--sim-duration", args.sim_duration, "is the length of --validate's sim runs: use it with "
+                                                               "--validate (not used otherwise)")
+    if args.c_hat is not None and args.validate:
+        raise ConfigError("--c-hat", args.c_hat, "applies to --sampled only (--validate analyses each law at its ĉ₀)")
     for name, v in (("k1", args.k1), ("k2", args.k2)):
         if v is not None and not math.isfinite(v):
             raise ConfigError(name, v, "gain must be a finite number (and K1, K2 positive definite)")
@@ -135,17 +155,22 @@ def _scenario(args: argparse.Namespace) -> Any:
     return sc.with_overrides(overrides) if overrides else sc
 
 
+def _gains(args: argparse.Namespace, sc: Any) -> tuple[Any, Any]:
+    """--k1/--k2 or the --gains-file matrices for the analysed scenario (None: the scenario's own)."""
+    from harness.theory import load_gain_file
+
+    if args.gains_file:
+        k1m, k2m = load_gain_file(args.gains_file, n=sc.n)
+        return k1m.tolist(), k2m.tolist()
+    return args.k1, args.k2
+
+
 def cmd_sampled(args: argparse.Namespace, parsed: dict[str, Any]) -> int:
     from harness.report.text import format_sampled_report
-    from harness.theory import load_gain_file
     from harness.theory_sampled import sampled_map, sampled_theory, scenario_with_flags
 
     sc = _scenario(args)
-    k1: Any = args.k1
-    k2: Any = args.k2
-    if args.gains_file:
-        k1m, k2m = load_gain_file(args.gains_file, n=sc.n)
-        k1, k2 = k1m.tolist(), k2m.tolist()
+    k1, k2 = _gains(args, sc)
     # validate the whole configuration (gains, window against h) before the scan
     scenario_with_flags(sc, controller=args.controller, k1=k1, k2=k2, h_s=args.h_s).resolved()
     ratios = parsed["ratios"]
@@ -165,9 +190,13 @@ def cmd_sampled(args: argparse.Namespace, parsed: dict[str, Any]) -> int:
 
 def cmd_validate(args: argparse.Namespace, parsed: dict[str, Any]) -> int:
     from harness.report.text import format_bounds_table
+    from harness.theory_sampled import scenario_with_flags
     from harness.theory_tables import bounds_rows
 
     sc = _scenario(args)
+    k1, k2 = _gains(args, sc)
+    sc = scenario_with_flags(sc, k1=k1, k2=k2)  # every row, and Theorem 1, at these gains
+    sc.resolved()  # the gains checked with the scenario before the sims
     laws = (args.controller,) if args.controller else ("tdc", "ftdc")
     ratios = tuple(parsed["ratios"]) if parsed["ratios"] else (0.7, 1.0, 1.6)
     lats = tuple(d / 1e3 for d in parsed["latencies_ms"]) if parsed["latencies_ms"] else (0.0, 0.005)

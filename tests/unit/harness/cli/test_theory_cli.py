@@ -70,6 +70,19 @@ def test_sampled_text_and_map(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     (["--sampled", "--markdown"], "not to --sampled"),
     (["--omega-sweep", "3,5", "--markdown"], "its table is Markdown already"),
     (["--validate", "--markdown", "--json"], "cannot be combined with --json"),
+    # flags the chosen mode would ignore
+    (["--latency-ms", "5"], "--latency-ms='5': belongs to the sampled-data analysis: use it with --sampled or --validate"),
+    (["--controller", "tdc"], "--controller='tdc': belongs to the sampled-data analysis"),
+    (["--m-hat-ratio", "1.6"], "--m-hat-ratio='1.6': belongs to the sampled-data analysis"),
+    (["--c-hat", "0.5"], "--c-hat=0.5: belongs to the sampled-data analysis"),
+    (["--theorem2-readings", "--latency-ms", "5"], "(not used by --theorem2-readings)"),
+    (["--omega-sweep", "5", "--controller", "ftdc"], "(not used by --omega-sweep)"),
+    (["--sim-duration", "5"], "--sim-duration=5.0: is the length of --validate's sim runs"),
+    (["--sampled", "--sim-duration", "5"], "--sim-duration=5.0: is the length of --validate's sim runs"),
+    (["--validate", "--c-hat", "0.5"], "--c-hat=0.5: applies to --sampled only"),
+    (["--omega-sweep", "5", "--k1", "100"], "--k1=100.0: is not used by --omega-sweep"),
+    (["--omega-sweep", "5", "--gains-file", "g.json"], "--gains-file='g.json': is not used by --omega-sweep"),
+    (["--theorem2-readings", "--gains-file", "g.json"], "--gains-file='g.json': is not used by --theorem2-readings"),
 ])
 def test_bad_values_exit_2_naming_the_value(args: list[str], needle: str, tmp_path: Path,
                                             capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
@@ -109,6 +122,28 @@ def test_validate_prints_the_bounds_beside_the_sim(capsys: pytest.CaptureFixture
                  "--sim-duration", "4", "--markdown"]) == 0
     out = capsys.readouterr().out
     assert "| ftdc | 1 | 5 | — (Thm 2: none) |" in out and "Thm 1: h ≤ ms" in out
+
+
+@pytest.mark.parametrize("flags", [["--k1", "100", "--k2", "20"], ["--gains-file", "g.json"]])
+def test_validate_analyses_the_gains_given(flags: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    import harness.theory_sampled as ts
+
+    (tmp_path / "g.json").write_text(json.dumps({"k1": [[100, 0], [0, 100]], "k2": [[20, 0], [0, 20]]}))
+    monkeypatch.chdir(tmp_path)
+    seen = []
+
+    def rows(laws: object, ratios: object, lats: object, duration_s: float, base: object) -> list[dict[str, object]]:
+        seen.append(base)
+        return []  # the sims are not the point: which gains they would run
+
+    monkeypatch.setattr(ts, "validation_rows", rows)
+    assert main(["theory", "--validate", "--controller", "tdc", "--m-hat-ratio", "1", "--latency-ms", "0",
+                 *flags, "--json"]) == 0
+    from harness.scenario.build import law_config
+
+    cfg = law_config(seen[0])
+    assert cfg.k1_matrix.tolist() == [[100.0, 0.0], [0.0, 100.0]] and cfg.k2_matrix.tolist() == [[20.0, 0.0], [0.0, 20.0]]
 
 
 def test_the_theorem_1_2_report_explains_theorem_2_in_one_sentence(capsys: pytest.CaptureFixture[str]) -> None:

@@ -144,6 +144,15 @@ def test_replay_refuses_a_wait_timeout_that_is_no_time(tmp_path: Path, bad: str,
     assert "--wait-timeout" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("bad", ["a/b", "*", "**", "plant ", "pl$ant"])
+def test_replay_refuses_a_wait_for_that_is_no_node_name(tmp_path: Path, bad: str,
+                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    # before the recording is even opened: not a 30 s wait for a token no node declares, nor a
+    # wildcard that any node's token matches
+    assert main(["replay", str(tmp_path / "none.mcap"), "--wait-for", bad]) == 2
+    assert f"--wait-for={bad!r}: must be a node name" in capsys.readouterr().err
+
+
 def test_a_node_named_external_twice_is_refused() -> None:
     with pytest.raises(ConfigError, match="--external='plant': must name each node once"):
         RunOptions(external=("plant", "controller", "plant")).check()
@@ -157,6 +166,26 @@ def test_a_node_refuses_a_run_dir_it_cannot_make_before_anything(tmp_path: Path,
                       (afile / "x", "must be a directory this user can create")):
         assert main(["node", "recorder", "--run-dir", str(bad)]) == 2
         assert f"--run-dir='{bad}': {rule}" in capsys.readouterr().err
+
+
+def test_a_node_refuses_an_empty_run_dir(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    assert main(["node", "recorder", "--run-dir", ""]) == 2
+    assert "--run-dir='': must name a directory (it is empty" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("given", [True, False])
+def test_a_recorder_refuses_a_run_dir_holding_a_recording_before_it_starts(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch, given: bool) -> None:
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "run.mcap").write_bytes(b"an earlier run's recording")
+    assert main(["node", "recorder", *(["--run-dir", str(tmp_path)] if given else [])]) == 2
+    out = capsys.readouterr()
+    assert f"--run-dir='{tmp_path}': must not hold a run.mcap already" in out.err, out.err
+    assert "recorder ready" not in out.out + out.err  # refused before the node came up
+    assert (tmp_path / "run.mcap").read_bytes() == b"an earlier run's recording"
 
 
 @pytest.mark.parametrize("flag", ["--listen", "--connect"])
