@@ -23,6 +23,8 @@ DEFAULT_K1 = 25.0
 DEFAULT_K2 = 10.0
 DEFAULT_H_S = 0.01
 DEFAULT_LAM = 2
+MAX_SCALAR_N = 64
+"""The largest --n (the plant dimension of scalar gains): the bounds are the same for every n."""
 
 
 def _finite(name: str, v: float | None, rule: str, *, lo: float = 0.0, strict: bool = True) -> None:
@@ -119,8 +121,10 @@ def check_args(args: argparse.Namespace) -> dict[str, Any]:
         raise ConfigError("--latency-ms", args.latency_ms, f"must be below {most_ms:g} ms: the sampled-data analysis "
                                                            f"takes at most {MAX_DELAY_SAMPLES} samples of latency at the "
                                                            f"largest h it scans ({H_HI_S * 1e3:g} ms)")
-    if args.n < 1:
-        raise ConfigError("--n", args.n, "plant dimension must be an integer >= 1")
+    if not 1 <= args.n <= MAX_SCALAR_N:
+        raise ConfigError("--n", args.n, f"plant dimension must be an integer from 1 to {MAX_SCALAR_N}: scalar gains "
+                                         "give every joint the same bounds, so a larger n only adds work (n = 1000 "
+                                         "ran for minutes without a line)")
     if args.gains_file and (args.k1 is not None or args.k2 is not None):
         raise ConfigError("--gains-file", args.gains_file, "sets K1 and K2: give it or --k1/--k2, not both")
     ratios = _numbers("--m-hat-ratio", args.m_hat_ratio, "M̂/M must be finite and > 0", strict=True)
