@@ -33,6 +33,11 @@ exact boundary and Theorem 1 at that latency, "breakdown_latency": per h the mea
 of the last stable run below the first unstable one, beside the exact boundary's latency at that h,
 Theorem 1's h_max − h and the continuous-delay margin − h}``; ``DIR/stability_map.png``
 (``harness.report.sweep_map``).
+
+Interrupted (SIGINT/SIGTERM, ``KeyboardInterrupt``): the cells not started are cancelled and those
+running end (a pool worker ignores SIGINT); ``DIR/sweep.json`` then holds the finished cells' rows,
+in grid order, with ``"interrupted": {"cells": N, "finished": K}`` and no breakdown, and no map is
+drawn (an earlier one is removed); ``run_sweep`` raises ``SweepInterrupted`` naming the file.
 """
 
 from __future__ import annotations
@@ -53,7 +58,7 @@ from typing import Any, Literal, TextIO
 
 import numpy as np
 
-from controller.errors import ConfigError
+from controller.errors import ConfigError, TarcHilError
 from harness.impairment.config import DIRECTIONS, JITTER_DISTRIBUTIONS
 from harness.scenario import Scenario, build_reference, scenario_from_dict
 
@@ -412,15 +417,25 @@ def realtime_jobs_note(jobs: int, cpus: int | None = None) -> str | None:
             f"run at most max(1, cpus // 4) = {workers} at once")
 
 
+def _ignore_sigint() -> None:
+    """A pool worker's initializer: Ctrl-C (sent to the whole process group) stops the sweep in its
+    parent, which keeps the rows; a worker finishes its cell quietly instead of dying with a traceback."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def execute(spec: SweepSpec, cells: Sequence[Cell], out_dir: Path, jobs: int, executor: str,
-            on_row: Callable[[dict[str, Any]], None]) -> list[dict[str, Any]]:
-    """Run every cell on the chosen executor; ``on_row`` is called as each row arrives."""
+            on_row: Callable[[int, dict[str, Any]], None]) -> list[dict[str, Any]]:
+    """Run every cell on the chosen executor; ``on_row(cell index, row)`` is called as each row arrives.
+    An exception here (KeyboardInterrupt included) cancels the cells not started and returns at once:
+    the rows already handed to ``on_row`` are the caller's to keep."""
     rows: dict[int, dict[str, Any]] = {}
     payloads = [_payload(spec, c, str(out_dir)) for c in cells]
 
     def take(index: int, row: dict[str, Any]) -> None:
         rows[index] = row
-        on_row(row)
+        on_row(index, row)
 
     problems = run_problems(jobs, executor, spec.mode)
     if problems:
@@ -442,12 +457,18 @@ def execute(spec: SweepSpec, cells: Sequence[Cell], out_dir: Path, jobs: int, ex
             for c, p in zip(cells, payloads):
                 take(c.index, _run_cell_payload(p))
         else:
-            pool_cls = ProcessPoolExecutor if spec.mode == "lockstep" else ThreadPoolExecutor
-            with pool_cls(max_workers=workers) as pool:
+            pool: ProcessPoolExecutor | ThreadPoolExecutor = (
+                ProcessPoolExecutor(max_workers=workers, initializer=_ignore_sigint) if spec.mode == "lockstep"
+                else ThreadPoolExecutor(max_workers=workers))
+            try:
                 futs: dict[Future[dict[str, Any]], int] = {pool.submit(_run_cell_payload, p): c.index
                                                             for c, p in zip(cells, payloads)}
                 for fut in as_completed(futs):
                     take(futs[fut], fut.result())
+            except BaseException:
+                pool.shutdown(wait=False, cancel_futures=True)  # not the whole queue: the cells running end theirs
+                raise
+            pool.shutdown()
     return [rows[c.index] for c in cells]
 
 
@@ -581,14 +602,41 @@ def check_sweep(spec: SweepSpec, out_dir: str | Path) -> None:
                                                                      f"choose another --out or remove {runs}")
 
 
+class SweepInterrupted(TarcHilError):
+    """A sweep stopped by SIGINT/SIGTERM: the rows of the cells that finished are in ``path``."""
+
+    def __init__(self, path: Path, finished: int, cells: int, removed_map: Path | None = None) -> None:
+        self.path, self.finished, self.cells = path, finished, cells
+        super().__init__(f"interrupted after {finished} of {cells} cells: their rows are in {path} (\"interrupted\": "
+                         "the grid is incomplete, so it has no breakdown and no map"
+                         + (f"; the earlier sweep's {removed_map.name} was removed" if removed_map else "") + ")")
+
+
+def _write_json(path: Path, doc: dict[str, Any]) -> None:
+    """``path`` replaced whole (a temporary file renamed over it): a signal while writing leaves the old
+    file or the new one, never half of one."""
+    import json
+
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(doc, indent=1), encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def _with_paper_bound(rows: list[dict[str, Any]], h_max: float | None) -> list[dict[str, Any]]:
+    """TDC rows: within_paper_bound = max interval + max loop latency <= Theorem 1's h_max."""
+    for r in rows:
+        if r["controller"] == "tdc" and h_max is not None and r["interval_max_s"] is not None \
+                and r["latency_max_s"] is not None:
+            r["within_paper_bound"] = bool(r["interval_max_s"] + r["latency_max_s"] <= h_max)
+    return rows
+
+
 def run_sweep(spec: SweepSpec, out_dir: str | Path, *, jobs: int = 1, executor: str = "local",
               progress: TextIO | None = None, draw_map: bool = True) -> SweepResult:
     """Run the grid, write DIR/sweep.json and DIR/stability_map.png (module docstring).
 
     ``draw_map=False`` removes a stability_map.png already in DIR once sweep.json is written (it
     belonged to an earlier sweep): ``SweepResult.removed_map`` names it."""
-    import json
-
     from harness.run.orchestrator import prepare_out_dir
 
     problems = spec.problems() + run_problems(jobs, executor, spec.mode)
@@ -600,19 +648,32 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, jobs: int = 1, executor: 
     cells = spec.cells()
     theory = theory_lines(spec.base)
     bar = ProgressBar(len(cells), progress)
-    rows = execute(spec, cells, out, jobs, executor, lambda row: bar.advance())
+    finished: dict[int, dict[str, Any]] = {}
+
+    def on_row(index: int, row: dict[str, Any]) -> None:
+        finished[index] = row
+        bar.advance()
+
+    path = out / "sweep.json"
+    map_path = out / "stability_map.png"
     h_max = theory["theorem1_h_max_s"]
-    for r in rows:
-        if r["controller"] == "tdc" and h_max is not None and r["interval_max_s"] is not None \
-                and r["latency_max_s"] is not None:
-            r["within_paper_bound"] = bool(r["interval_max_s"] + r["latency_max_s"] <= h_max)
+    try:
+        rows = execute(spec, cells, out, jobs, executor, on_row)
+    except KeyboardInterrupt:
+        done = _with_paper_bound([finished[c.index] for c in cells if c.index in finished], h_max)
+        doc = {"rows": done, "sweep": spec.describe(), "theory": theory,
+               "interrupted": {"cells": len(cells), "finished": len(done)}}
+        _write_json(path, doc)
+        stale = map_path.exists()
+        if stale:
+            map_path.unlink()
+        raise SweepInterrupted(path, len(done), len(cells), map_path if stale else None) from None
+    rows = _with_paper_bound(rows, h_max)
     br = breakdown(rows, spec.axis, h_max)
     doc = {"rows": rows, "sweep": spec.describe(), "theory": theory, "breakdown": br,
            "breakdown_latency": latency_breakdown(rows, spec.base, theory)}
-    path = out / "sweep.json"
-    path.write_text(json.dumps(doc, indent=1), encoding="utf-8")
+    _write_json(path, doc)
     png = removed = None
-    map_path = out / "stability_map.png"
     if draw_map:
         from harness.report.sweep_map import draw_sweep_map
 

@@ -55,6 +55,7 @@ def loopback_endpoint() -> str:
 SERIAL = ("tests/process/", "tests/multihost/")
 """Node ids of the tests that spawn real runs: one after another, never beside each other."""
 BESIDE_THE_GUEST = ("tests/process/test_cli_defects.py", "tests/process/test_transport.py",
+                    "tests/process/test_sweep_interrupt.py",
                     "tests/process/test_links.py::test_a_realtime_sweep_runs_the_real_processes_and_writes_its_files")
 """Serial tests that judge no run's timing (configuration errors, node behaviour by event order, a
 sweep's files, never their figures or verdicts): they run last of the serial ones, beside the

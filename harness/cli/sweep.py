@@ -15,10 +15,11 @@ Exit codes: 0 the sweep ran (whatever the runs' verdicts), 2 configuration error
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import re
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -87,6 +88,23 @@ def axis_problem(delay_ms: str | None, jitter_ms: str | None) -> ConfigError | N
     return ConfigError("--delay-ms/--jitter-ms", [delay_ms, jitter_ms], f"both are one value, not a range: {rule}")
 
 
+@contextlib.contextmanager
+def interrupt_on_signals() -> Iterator[None]:
+    """SIGINT and SIGTERM raise KeyboardInterrupt in the main thread while inside — the first one only:
+    a second signal does not break the writing of the rows that the first one started."""
+    from harness.transport.lifecycle import on_signals
+
+    raised: list[str] = []
+
+    def interrupt(name: str) -> None:
+        if not raised:
+            raised.append(name)
+            raise KeyboardInterrupt(name)
+
+    with on_signals(interrupt):
+        yield
+
+
 def cmd_sweep(args: argparse.Namespace) -> int:
     from harness.run.links import absolute_trace_paths
     from harness.run.orchestrator import prepare_out_dir
@@ -145,8 +163,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if progress is not None:
         print(f"tarc-hil sweep: {len(spec.cells())} runs ({len(h_values)} h × {len(axis_values)} {axis} × {args.seeds} "
               f"seed(s)), {args.mode}, executor {args.executor}, jobs {jobs}; out {args.out}", file=progress)
-    result = run_sweep(spec, args.out, jobs=args.jobs, executor=args.executor, progress=progress,
-                       draw_map=not args.no_map)
+    with interrupt_on_signals():  # SIGTERM as Ctrl-C: the finished cells' rows are written either way
+        result = run_sweep(spec, args.out, jobs=args.jobs, executor=args.executor, progress=progress,
+                           draw_map=not args.no_map)
     if result.removed_map is not None:
         print(f"tarc-hil sweep: removed {result.removed_map}: an earlier sweep's map, it would not match the new "
               "sweep.json (--no-map)", file=sys.stderr)

@@ -298,3 +298,33 @@ def test_a_dask_scheduler_address_of_host_and_port_is_taken(address: str) -> Non
     from harness.sweep import run_problems
 
     assert run_problems(1, f"dask://{address}", "lockstep") == []
+
+
+def test_an_interrupted_sweep_keeps_the_rows_of_the_cells_that_finished(tmp_path: Path, capsys,
+                                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    """Ctrl-C (KeyboardInterrupt) at the third of four cells: sweep.json holds the first two rows, says
+    the grid is incomplete, and an earlier map (of another grid) is removed; exit 1, naming the file."""
+    import harness.sweep as sweep_mod
+
+    real = sweep_mod._run_cell_payload
+    started: list[int] = []
+
+    def third_interrupted(payload):  # type: ignore[no-untyped-def]
+        started.append(1)
+        if len(started) == 3:
+            raise KeyboardInterrupt
+        return real(payload)
+
+    monkeypatch.setattr(sweep_mod, "_run_cell_payload", third_interrupted)
+    old_map = tmp_path / "stability_map.png"
+    old_map.write_bytes(b"\x89PNG an earlier sweep's")
+    code = main(["sweep", *GRID, "--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert code == 1 and len(started) == 3  # the fourth cell never started
+    assert f"interrupted after 2 of 4 cells: their rows are in {tmp_path / 'sweep.json'}" in err
+    assert "stability_map.png was removed" in err and "Traceback" not in err
+    doc = json.loads((tmp_path / "sweep.json").read_text())
+    assert doc["interrupted"] == {"cells": 4, "finished": 2} and "breakdown" not in doc
+    assert [(r["h_s"], r["delay_s"]) for r in doc["rows"]] == [(0.01, 0.0), (0.01, 0.008)]  # grid order
+    assert all(isinstance(r["within_paper_bound"], bool) for r in doc["rows"])  # TDC rows judged as in a full sweep
+    assert not old_map.exists()
