@@ -38,6 +38,9 @@ Interrupted (SIGINT/SIGTERM, ``KeyboardInterrupt``): the cells not started are c
 running end (a pool worker ignores SIGINT); ``DIR/sweep.json`` then holds the finished cells' rows,
 in grid order, with ``"interrupted": {"cells": N, "finished": K}`` and no breakdown, and no map is
 drawn (an earlier one is removed); ``run_sweep`` raises ``SweepInterrupted`` naming the file.
+``interrupted`` also lists the finished cells' indices and the base scenario's sha256: ``resume``
+(``--resume``, lockstep only) runs the other cells of the same grid and scenario and writes the
+whole sweep, its rows the same as an uninterrupted sweep's (lockstep rows are deterministic).
 """
 
 from __future__ import annotations
@@ -609,7 +612,47 @@ class SweepInterrupted(TarcHilError):
         self.path, self.finished, self.cells = path, finished, cells
         super().__init__(f"interrupted after {finished} of {cells} cells: their rows are in {path} (\"interrupted\": "
                          "the grid is incomplete, so it has no breakdown and no map"
-                         + (f"; the earlier sweep's {removed_map.name} was removed" if removed_map else "") + ")")
+                         + (f"; the earlier sweep's {removed_map.name} was removed" if removed_map else "")
+                         + "); the same command with --resume runs the rest (lockstep)")
+
+
+def scenario_digest(base: Scenario) -> str:
+    """sha256 of the sweep's base scenario (its JSON, keys sorted): a resumed sweep must have the same."""
+    import hashlib
+    import json
+
+    return hashlib.sha256(json.dumps(base.model_dump(mode="json"), sort_keys=True).encode("utf-8")).hexdigest()
+
+
+def resumed_rows(spec: SweepSpec, path: Path) -> dict[int, dict[str, Any]]:
+    """Cell index -> row of the cells an interrupted sweep of this very grid finished (``path``: its
+    sweep.json); ConfigError when there is none to resume, or it was another grid or scenario."""
+    import json
+
+    flag = "--resume"
+    if spec.mode != "lockstep":
+        raise ConfigError(flag, spec.mode, "resumes lockstep sweeps only (a realtime cell cut short left a run "
+                                           "directory of its own: start the realtime sweep again in a fresh --out)")
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(flag, str(path), "no sweep.json there to resume") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ConfigError(flag, str(path), f"cannot read it as a sweep: {exc}") from None
+    partial = doc.get("interrupted") if isinstance(doc, dict) else None
+    if not isinstance(partial, dict):
+        raise ConfigError(flag, str(path), "holds no interrupted sweep (a complete one, or none): nothing to resume")
+    differs = sorted(k for k, v in spec.describe().items() if doc.get("sweep", {}).get(k) != v)
+    if partial.get("scenario_sha256") != scenario_digest(spec.base):
+        differs.append("scenario")
+    if differs:
+        raise ConfigError(flag, str(path), f"was made by another sweep (differs in: {', '.join(differs)}): resume "
+                                           "with the flags and scenario it was started with")
+    indices, rows = partial.get("finished_cells"), doc.get("rows")
+    if not (isinstance(indices, list) and isinstance(rows, list) and len(indices) == len(rows)
+            and all(isinstance(i, int) and 0 <= i < len(spec.cells()) for i in indices)):
+        raise ConfigError(flag, str(path), "its interrupted.finished_cells do not match its rows: not resumable")
+    return dict(zip(indices, rows))
 
 
 def _write_json(path: Path, doc: dict[str, Any]) -> None:
@@ -632,43 +675,49 @@ def _with_paper_bound(rows: list[dict[str, Any]], h_max: float | None) -> list[d
 
 
 def run_sweep(spec: SweepSpec, out_dir: str | Path, *, jobs: int = 1, executor: str = "local",
-              progress: TextIO | None = None, draw_map: bool = True) -> SweepResult:
+              progress: TextIO | None = None, draw_map: bool = True, resume: bool = False) -> SweepResult:
     """Run the grid, write DIR/sweep.json and DIR/stability_map.png (module docstring).
 
     ``draw_map=False`` removes a stability_map.png already in DIR once sweep.json is written (it
-    belonged to an earlier sweep): ``SweepResult.removed_map`` names it."""
+    belonged to an earlier sweep): ``SweepResult.removed_map`` names it. ``resume``: DIR/sweep.json
+    holds an interrupted sweep of this grid (``resumed_rows``); only the cells it did not finish run."""
     from harness.run.orchestrator import prepare_out_dir
 
     problems = spec.problems() + run_problems(jobs, executor, spec.mode)
     if problems:
         raise ConfigError.collect(problems)
+    if resume:
+        resumed_rows(spec, Path(out_dir) / "sweep.json")  # before DIR is touched: refused as a whole
     check_sweep(spec, out_dir)
     out = prepare_out_dir(Path(out_dir))
     wall0 = time.monotonic()
     cells = spec.cells()
+    path = out / "sweep.json"
+    map_path = out / "stability_map.png"
+    finished = resumed_rows(spec, path) if resume else {}
     theory = theory_lines(spec.base)
     bar = ProgressBar(len(cells), progress)
-    finished: dict[int, dict[str, Any]] = {}
+    bar.done = len(finished)
 
     def on_row(index: int, row: dict[str, Any]) -> None:
         finished[index] = row
         bar.advance()
 
-    path = out / "sweep.json"
-    map_path = out / "stability_map.png"
     h_max = theory["theorem1_h_max_s"]
     try:
-        rows = execute(spec, cells, out, jobs, executor, on_row)
+        execute(spec, [c for c in cells if c.index not in finished], out, jobs, executor, on_row)
     except KeyboardInterrupt:
-        done = _with_paper_bound([finished[c.index] for c in cells if c.index in finished], h_max)
+        kept = [c.index for c in cells if c.index in finished]
+        done = _with_paper_bound([finished[i] for i in kept], h_max)
         doc = {"rows": done, "sweep": spec.describe(), "theory": theory,
-               "interrupted": {"cells": len(cells), "finished": len(done)}}
+               "interrupted": {"cells": len(cells), "finished": len(done), "finished_cells": kept,
+                               "scenario_sha256": scenario_digest(spec.base)}}
         _write_json(path, doc)
         stale = map_path.exists()
         if stale:
             map_path.unlink()
         raise SweepInterrupted(path, len(done), len(cells), map_path if stale else None) from None
-    rows = _with_paper_bound(rows, h_max)
+    rows = _with_paper_bound([finished[c.index] for c in cells], h_max)
     br = breakdown(rows, spec.axis, h_max)
     doc = {"rows": rows, "sweep": spec.describe(), "theory": theory, "breakdown": br,
            "breakdown_latency": latency_breakdown(rows, spec.base, theory)}

@@ -115,6 +115,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         is_range,
         realtime_jobs_note,
         realtime_parallelism,
+        resumed_rows,
         run_problems,
         run_sweep,
         sweep_table,
@@ -151,6 +152,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     spec = SweepSpec(base=scenario, h_values_s=h_values, axis=axis, axis_values_s=axis_values,
                      fixed_delay_s=fixed_delay, fixed_jitter_s=fixed_jitter, seeds=args.seeds, direction=args.link,
                      jitter_dist=args.jitter_dist, mode=args.mode)
+    resumed = len(resumed_rows(spec, Path(args.out) / "sweep.json")) if args.resume else 0
     check_sweep(spec, args.out)  # before any line is printed: a refused sweep prints only its refusal
     prepare_out_dir(Path(args.out))  # and so is an --out that is a file or cannot be written
     jobs = args.jobs
@@ -162,10 +164,12 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     progress = None if args.quiet else sys.stderr
     if progress is not None:
         print(f"tarc-hil sweep: {len(spec.cells())} runs ({len(h_values)} h × {len(axis_values)} {axis} × {args.seeds} "
-              f"seed(s)), {args.mode}, executor {args.executor}, jobs {jobs}; out {args.out}", file=progress)
+              f"seed(s)), {args.mode}, executor {args.executor}, jobs {jobs}; out {args.out}"
+              + (f"; resumed: {resumed} finished, {len(spec.cells()) - resumed} to run" if args.resume else ""),
+              file=progress)
     with interrupt_on_signals():  # SIGTERM as Ctrl-C: the finished cells' rows are written either way
         result = run_sweep(spec, args.out, jobs=args.jobs, executor=args.executor, progress=progress,
-                           draw_map=not args.no_map)
+                           draw_map=not args.no_map, resume=args.resume)
     if result.removed_map is not None:
         print(f"tarc-hil sweep: removed {result.removed_map}: an earlier sweep's map, it would not match the new "
               "sweep.json (--no-map)", file=sys.stderr)
@@ -206,6 +210,8 @@ def register(sub: Any) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (sweep.json, stability_map.png)")
     p.add_argument("--no-map", action="store_true",
                    help="do not draw stability_map.png (one of an earlier sweep in DIR is removed)")
+    p.add_argument("--resume", action="store_true",
+                   help="DIR/sweep.json holds this sweep, interrupted: run only the cells it did not finish (lockstep)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_json_flag(p)
     p.set_defaults(func=cmd_sweep)

@@ -242,7 +242,7 @@ def test_clamped_realtime_jobs_are_said(tmp_path: Path, capsys, monkeypatch: pyt
     seen: dict[str, object] = {}
 
     def fake_run_sweep(spec: object, out_dir: str, *, jobs: int, executor: str, progress: object,
-                       draw_map: bool) -> sweep_mod.SweepResult:
+                       draw_map: bool, resume: bool) -> sweep_mod.SweepResult:
         seen["jobs"] = jobs
         path = Path(out_dir) / "sweep.json"
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -324,7 +324,73 @@ def test_an_interrupted_sweep_keeps_the_rows_of_the_cells_that_finished(tmp_path
     assert f"interrupted after 2 of 4 cells: their rows are in {tmp_path / 'sweep.json'}" in err
     assert "stability_map.png was removed" in err and "Traceback" not in err
     doc = json.loads((tmp_path / "sweep.json").read_text())
-    assert doc["interrupted"] == {"cells": 4, "finished": 2} and "breakdown" not in doc
+    partial = doc["interrupted"]
+    assert (partial["cells"], partial["finished"], partial["finished_cells"]) == (4, 2, [0, 1])
+    assert len(partial["scenario_sha256"]) == 64 and "breakdown" not in doc
     assert [(r["h_s"], r["delay_s"]) for r in doc["rows"]] == [(0.01, 0.0), (0.01, 0.008)]  # grid order
     assert all(isinstance(r["within_paper_bound"], bool) for r in doc["rows"])  # TDC rows judged as in a full sweep
     assert not old_map.exists()
+
+
+def test_resume_runs_only_the_cells_an_interrupted_sweep_did_not_finish(tmp_path: Path, capsys,
+                                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Interrupted at the third of four cells, then --resume: two cells run, and sweep.json is the
+    uninterrupted sweep's, rows byte for byte (lockstep rows are deterministic)."""
+    import harness.sweep as sweep_mod
+
+    real = sweep_mod._run_cell_payload
+    ran: list[str] = []
+
+    def counted(payload, interrupt_at: int | None = 3):  # type: ignore[no-untyped-def]
+        ran.append(payload[1]["index"])
+        if interrupt_at is not None and len(ran) == interrupt_at:
+            raise KeyboardInterrupt
+        return real(payload)
+
+    monkeypatch.setattr(sweep_mod, "_run_cell_payload", counted)
+    assert main(["sweep", *GRID, "--out", str(tmp_path / "cut")]) == 1
+    assert "the same command with --resume runs the rest" in capsys.readouterr().err
+    ran.clear()
+    monkeypatch.setattr(sweep_mod, "_run_cell_payload", lambda p: counted(p, None))
+    assert main(["sweep", *GRID, "--out", str(tmp_path / "cut"), "--resume"]) == 0
+    assert ran == [2, 3]  # the cell cut short and the one never started
+    resumed = json.loads((tmp_path / "cut" / "sweep.json").read_text())
+    assert "interrupted" not in resumed and resumed["breakdown"]
+    assert (tmp_path / "cut" / "stability_map.png").exists()
+    code, whole = run_cli(tmp_path / "whole")
+    assert code == 0
+    assert json.dumps(resumed["rows"]) == json.dumps(whole["rows"])
+    assert resumed["breakdown"] == whole["breakdown"] and resumed["breakdown_latency"] == whole["breakdown_latency"]
+
+
+def test_resume_refuses_what_it_cannot_resume(tmp_path: Path, capsys, monkeypatch: pytest.MonkeyPatch) -> None:
+    import harness.sweep as sweep_mod
+
+    def refuse(args: list[str], needle: str) -> None:
+        assert main(["sweep", *args, "--out", str(tmp_path), "--resume"]) == 2
+        err = capsys.readouterr().err
+        assert needle in err and "Traceback" not in err, err
+
+    refuse(GRID, "no sweep.json there to resume")
+    (tmp_path / "sweep.json").write_text("{not json")
+    refuse(GRID, "cannot read it as a sweep")
+    real = sweep_mod._run_cell_payload
+    n = [0]
+
+    def cut(payload):  # type: ignore[no-untyped-def]
+        n[0] += 1
+        if n[0] == 2:
+            raise KeyboardInterrupt
+        return real(payload)
+
+    monkeypatch.setattr(sweep_mod, "_run_cell_payload", cut)
+    assert main(["sweep", *GRID, "--out", str(tmp_path)]) == 1
+    monkeypatch.setattr(sweep_mod, "_run_cell_payload", real)
+    before = (tmp_path / "sweep.json").read_bytes()
+    refuse([*GRID, "--seeds", "2"], "was made by another sweep (differs in: seeds)")
+    refuse([*GRID, "--set", "controller.k1=30"], "was made by another sweep (differs in: scenario)")
+    refuse([*GRID, "--mode", "realtime"], "--resume='realtime': resumes lockstep sweeps only")
+    assert (tmp_path / "sweep.json").read_bytes() == before  # a refused resume leaves it as it was
+    assert main(["sweep", *GRID, "--out", str(tmp_path), "--resume"]) == 0
+    capsys.readouterr()
+    refuse(GRID, "holds no interrupted sweep (a complete one, or none): nothing to resume")
