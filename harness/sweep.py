@@ -365,6 +365,7 @@ class ProgressBar:
     def __init__(self, total: int, stream: TextIO | None, label: str = "cells") -> None:
         self.total, self.stream, self.label = total, stream, label
         self.done = 0
+        self.resumed = 0  # done before this bar started (a resumed sweep): not in the time per cell
         self.t0 = time.monotonic()
         self.tty = bool(stream is not None and hasattr(stream, "isatty") and stream.isatty())
         self._last_decile = -1
@@ -374,7 +375,8 @@ class ProgressBar:
         if self.stream is None:
             return
         elapsed = time.monotonic() - self.t0
-        per = elapsed / self.done if self.done else 0.0
+        ran = self.done - self.resumed
+        per = elapsed / ran if ran > 0 else 0.0
         eta = per * (self.total - self.done)
         width = 30
         fill = int(width * self.done / max(self.total, 1))
@@ -697,7 +699,7 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, jobs: int = 1, executor: 
     finished = resumed_rows(spec, path) if resume else {}
     theory = theory_lines(spec.base)
     bar = ProgressBar(len(cells), progress)
-    bar.done = len(finished)
+    bar.done = bar.resumed = len(finished)
 
     def on_row(index: int, row: dict[str, Any]) -> None:
         finished[index] = row
@@ -724,9 +726,14 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, jobs: int = 1, executor: 
     _write_json(path, doc)
     png = removed = None
     if draw_map:
-        from harness.report.sweep_map import draw_sweep_map
+        try:
+            from harness.report.sweep_map import draw_sweep_map
 
-        png = draw_sweep_map(spec, rows, theory, map_path)
+            png = draw_sweep_map(spec, rows, theory, map_path)
+        except KeyboardInterrupt:
+            map_path.unlink(missing_ok=True)  # half drawn, or an earlier sweep's: it would not match sweep.json
+            raise TarcHilError(f"interrupted while drawing {map_path}: {path} is complete ({len(rows)} rows); no map "
+                               "was drawn") from None
     elif map_path.exists():  # an earlier sweep's map beside this sweep.json would not match it
         map_path.unlink()
         removed = map_path

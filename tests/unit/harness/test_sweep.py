@@ -394,3 +394,35 @@ def test_resume_refuses_what_it_cannot_resume(tmp_path: Path, capsys, monkeypatc
     assert main(["sweep", *GRID, "--out", str(tmp_path), "--resume"]) == 0
     capsys.readouterr()
     refuse(GRID, "holds no interrupted sweep (a complete one, or none): nothing to resume")
+
+
+def test_an_interrupt_while_the_map_is_drawn_keeps_the_complete_sweep_json(tmp_path: Path, capsys,
+                                                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    import harness.report.sweep_map as sweep_map
+
+    def interrupted(*args: object, **kwargs: object) -> None:
+        (tmp_path / "stability_map.png").write_bytes(b"\x89PNG half")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(sweep_map, "draw_sweep_map", interrupted)
+    assert main(["sweep", *GRID, "--out", str(tmp_path)]) == 1
+    err = capsys.readouterr().err
+    assert f"interrupted while drawing {tmp_path / 'stability_map.png'}" in err and "is complete (4 rows)" in err
+    doc = json.loads((tmp_path / "sweep.json").read_text())
+    assert len(doc["rows"]) == 4 and "interrupted" not in doc and not (tmp_path / "stability_map.png").exists()
+
+
+def test_the_progress_of_a_resumed_sweep_times_only_the_cells_it_runs() -> None:
+    import io
+
+    from harness.sweep import ProgressBar
+
+    out = io.StringIO()
+    bar = ProgressBar(10, out)
+    bar.done = bar.resumed = 8
+    bar.t0 -= 4.0  # 4 s for the one cell run below
+    bar.advance()
+    line = out.getvalue().strip()
+    assert line.startswith("[") and "9/10 cells" in line
+    per = float(line.split("cells, ")[1].split(" s/cell")[0])
+    assert per >= 4.0  # not 4 s / 9 cells
