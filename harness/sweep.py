@@ -460,13 +460,19 @@ def execute(spec: SweepSpec, cells: Sequence[Cell], out_dir: Path, jobs: int, ex
             pool: ProcessPoolExecutor | ThreadPoolExecutor = (
                 ProcessPoolExecutor(max_workers=workers, initializer=_ignore_sigint) if spec.mode == "lockstep"
                 else ThreadPoolExecutor(max_workers=workers))
+            futs: dict[Future[dict[str, Any]], int] = {}  # filled in the try: an interrupt may come mid-submit
             try:
-                futs: dict[Future[dict[str, Any]], int] = {pool.submit(_run_cell_payload, p): c.index
-                                                            for c, p in zip(cells, payloads)}
+                for c, p in zip(cells, payloads):
+                    futs[pool.submit(_run_cell_payload, p)] = c.index
                 for fut in as_completed(futs):
                     take(futs[fut], fut.result())
             except BaseException:
-                pool.shutdown(wait=False, cancel_futures=True)  # not the whole queue: the cells running end theirs
+                # cancelled here, not only by shutdown(cancel_futures=True): that leaves it to the pool's
+                # manager thread, which skips it when the executor is collected first (as it is once this
+                # exception unwinds), and then ran every remaining cell in the background
+                for f in futs:
+                    f.cancel()  # False for the cells running or already in the call queue: they end theirs
+                pool.shutdown(wait=False, cancel_futures=True)
                 raise
             pool.shutdown()
     return [rows[c.index] for c in cells]

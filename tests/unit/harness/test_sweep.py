@@ -328,3 +328,55 @@ def test_an_interrupted_sweep_keeps_the_rows_of_the_cells_that_finished(tmp_path
     assert [(r["h_s"], r["delay_s"]) for r in doc["rows"]] == [(0.01, 0.0), (0.01, 0.008)]  # grid order
     assert all(isinstance(r["within_paper_bound"], bool) for r in doc["rows"])  # TDC rows judged as in a full sweep
     assert not old_map.exists()
+
+
+_REAL_CELL = None
+
+
+def _counted_cell(payload):  # type: ignore[no-untyped-def]
+    """A pool worker's cell that first appends a line to $SWEEP_STARTS (module level: picklable)."""
+    import os
+
+    with open(os.environ["SWEEP_STARTS"], "a", encoding="utf-8") as f:
+        f.write(f"{payload[1]['index']}\n")
+    assert _REAL_CELL is not None
+    return _REAL_CELL(payload)
+
+
+def test_an_interrupted_process_pool_starts_no_cell_after_the_ones_it_had_handed_out(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """KeyboardInterrupt at the first row of 40 cells on two workers: the cells still queued are
+    cancelled. shutdown(cancel_futures=True) alone left that to the pool's manager thread, which
+    skips it when the executor has been collected first (as it is once the exception unwinds
+    execute): then every remaining cell ran in the background, rows discarded, before the process
+    could exit."""
+    import concurrent.futures.process as cfp
+
+    import harness.sweep as sweep_mod
+    from harness.sweep import SweepSpec, execute
+
+    global _REAL_CELL
+    _REAL_CELL = sweep_mod._run_cell_payload
+    starts = tmp_path / "starts"
+    starts.write_text("")
+    monkeypatch.setenv("SWEEP_STARTS", str(starts))
+    monkeypatch.setattr(sweep_mod, "_run_cell_payload", _counted_cell)
+    spec = SweepSpec(base=Scenario(duration_s=2.5, controller={"kind": "tdc"}), h_values_s=(0.01, 0.02),
+                     axis="delay", axis_values_s=tuple(i * 1e-3 for i in range(20)))
+    cells = spec.cells()
+    assert len(cells) == 40
+
+    def interrupt(index: int, row: dict) -> None:
+        raise KeyboardInterrupt
+
+    for _ in range(3):  # the race lost most times: three tries make a pass by luck unlikely
+        starts.write_text("")
+        try:
+            execute(spec, cells, tmp_path, 2, "local", interrupt)
+        except KeyboardInterrupt:
+            pass  # the exception, and with it the pool, dropped at once as run_sweep does
+        for thread in list(cfp._threads_wakeups):  # the pool's manager thread ends once its work is done
+            thread.join(timeout=120)
+        started = len(starts.read_text().split())
+        # at most the 2 running, the pool's call queue (workers + 1) and the one that finished
+        assert started <= 6, f"{started} of 40 cells started after an interrupt at the first row"
