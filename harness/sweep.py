@@ -34,10 +34,12 @@ of the last stable run below the first unstable one, beside the exact boundary's
 Theorem 1's h_max − h and the continuous-delay margin − h}``; ``DIR/stability_map.png``
 (``harness.report.sweep_map``).
 
-Interrupted (SIGINT/SIGTERM, ``KeyboardInterrupt``): the cells not started are cancelled and those
-running end (a pool worker ignores SIGINT); ``DIR/sweep.json`` then holds the finished cells' rows,
-in grid order, with ``"interrupted": {"cells": N, "finished": K}`` and no breakdown, and no map is
-drawn (an earlier one is removed); ``run_sweep`` raises ``SweepInterrupted`` naming the file.
+Interrupted (SIGINT/SIGTERM, ``KeyboardInterrupt``): the cells not started are cancelled, those
+running are left to end (a pool worker ignores SIGINT) but their rows are not kept;
+``DIR/sweep.json`` then holds the finished cells' rows, in grid order, with ``"interrupted":
+{"cells": N, "finished": K, …}`` and no breakdown, and no map is drawn (an earlier one is removed);
+``run_sweep`` raises ``SweepInterrupted`` naming the file. Interrupted while the map is drawn:
+sweep.json is complete, no map is left (a TarcHilError says so).
 ``interrupted`` also lists the finished cells' indices and the base scenario's sha256: ``resume``
 (``--resume``, lockstep only) runs the other cells of the same grid and scenario and writes the
 whole sweep, its rows the same as an uninterrupted sweep's (lockstep rows are deterministic).
@@ -465,13 +467,19 @@ def execute(spec: SweepSpec, cells: Sequence[Cell], out_dir: Path, jobs: int, ex
             pool: ProcessPoolExecutor | ThreadPoolExecutor = (
                 ProcessPoolExecutor(max_workers=workers, initializer=_ignore_sigint) if spec.mode == "lockstep"
                 else ThreadPoolExecutor(max_workers=workers))
+            futs: dict[Future[dict[str, Any]], int] = {}  # filled in the try: an interrupt may come mid-submit
             try:
-                futs: dict[Future[dict[str, Any]], int] = {pool.submit(_run_cell_payload, p): c.index
-                                                            for c, p in zip(cells, payloads)}
+                for c, p in zip(cells, payloads):
+                    futs[pool.submit(_run_cell_payload, p)] = c.index
                 for fut in as_completed(futs):
                     take(futs[fut], fut.result())
             except BaseException:
-                pool.shutdown(wait=False, cancel_futures=True)  # not the whole queue: the cells running end theirs
+                # cancelled here, not only by shutdown(cancel_futures=True): that leaves it to the pool's
+                # manager thread, which skips it when the executor is collected first (as it is once this
+                # exception unwinds), and then ran every remaining cell in the background
+                for f in futs:
+                    f.cancel()  # False for the cells running or already in the call queue: they end theirs
+                pool.shutdown(wait=False, cancel_futures=True)
                 raise
             pool.shutdown()
     return [rows[c.index] for c in cells]
@@ -663,8 +671,11 @@ def _write_json(path: Path, doc: dict[str, Any]) -> None:
     import json
 
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(doc, indent=1), encoding="utf-8")
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(json.dumps(doc, indent=1), encoding="utf-8")
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)  # gone once renamed; a write cut short leaves none behind
 
 
 def _with_paper_bound(rows: list[dict[str, Any]], h_max: float | None) -> list[dict[str, Any]]:
@@ -706,37 +717,39 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, jobs: int = 1, executor: 
         bar.advance()
 
     h_max = theory["theorem1_h_max_s"]
+    written = earlier_map_gone = False
+    png = removed = None
     try:
         execute(spec, [c for c in cells if c.index not in finished], out, jobs, executor, on_row)
-    except KeyboardInterrupt:
-        kept = [c.index for c in cells if c.index in finished]
-        done = _with_paper_bound([finished[i] for i in kept], h_max)
-        doc = {"rows": done, "sweep": spec.describe(), "theory": theory,
-               "interrupted": {"cells": len(cells), "finished": len(done), "finished_cells": kept,
-                               "scenario_sha256": scenario_digest(spec.base)}}
-        _write_json(path, doc)
-        stale = map_path.exists()
-        if stale:
+        rows = _with_paper_bound([finished[c.index] for c in cells], h_max)
+        br = breakdown(rows, spec.axis, h_max)
+        doc = {"rows": rows, "sweep": spec.describe(), "theory": theory, "breakdown": br,
+               "breakdown_latency": latency_breakdown(rows, spec.base, theory)}
+        if map_path.exists():  # an earlier sweep's map would not match the new sweep.json: gone first
             map_path.unlink()
-        raise SweepInterrupted(path, len(done), len(cells), map_path if stale else None) from None
-    rows = _with_paper_bound([finished[c.index] for c in cells], h_max)
-    br = breakdown(rows, spec.axis, h_max)
-    doc = {"rows": rows, "sweep": spec.describe(), "theory": theory, "breakdown": br,
-           "breakdown_latency": latency_breakdown(rows, spec.base, theory)}
-    _write_json(path, doc)
-    png = removed = None
-    if draw_map:
-        try:
+            earlier_map_gone = True
+            removed = None if draw_map else map_path
+        _write_json(path, doc)
+        written = True
+        if draw_map:
             from harness.report.sweep_map import draw_sweep_map
 
             png = draw_sweep_map(spec, rows, theory, map_path)
-        except KeyboardInterrupt:
-            map_path.unlink(missing_ok=True)  # half drawn, or an earlier sweep's: it would not match sweep.json
-            raise TarcHilError(f"interrupted while drawing {map_path}: {path} is complete ({len(rows)} rows); no map "
+    except KeyboardInterrupt:
+        if written:
+            map_path.unlink(missing_ok=True)  # half drawn: it would not match sweep.json
+            raise TarcHilError(f"interrupted while drawing {map_path}: {path} is complete ({len(cells)} rows); no map "
                                "was drawn") from None
-    elif map_path.exists():  # an earlier sweep's map beside this sweep.json would not match it
-        map_path.unlink()
-        removed = map_path
+        kept = [c.index for c in cells if c.index in finished]  # every cell, when only the writing was cut short
+        done = _with_paper_bound([finished[i] for i in kept], h_max)
+        partial = {"rows": done, "sweep": spec.describe(), "theory": theory,
+                   "interrupted": {"cells": len(cells), "finished": len(done), "finished_cells": kept,
+                                   "scenario_sha256": scenario_digest(spec.base)}}
+        _write_json(path, partial)
+        stale = map_path.exists()
+        if stale:
+            map_path.unlink()
+        raise SweepInterrupted(path, len(done), len(cells), map_path if stale or earlier_map_gone else None) from None
     return SweepResult(rows, theory, br, path, png, time.monotonic() - wall0, removed_map=removed)
 
 

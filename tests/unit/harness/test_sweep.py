@@ -426,3 +426,101 @@ def test_the_progress_of_a_resumed_sweep_times_only_the_cells_it_runs() -> None:
     assert line.startswith("[") and "9/10 cells" in line
     per = float(line.split("cells, ")[1].split(" s/cell")[0])
     assert per >= 4.0  # not 4 s / 9 cells
+
+
+_REAL_CELL = None
+
+
+def _counted_cell(payload):  # type: ignore[no-untyped-def]
+    """A pool worker's cell that first appends a line to $SWEEP_STARTS (module level: picklable)."""
+    import os
+
+    with open(os.environ["SWEEP_STARTS"], "a", encoding="utf-8") as f:
+        f.write(f"{payload[1]['index']}\n")
+    assert _REAL_CELL is not None
+    return _REAL_CELL(payload)
+
+
+def test_an_interrupted_process_pool_starts_no_cell_after_the_ones_it_had_handed_out(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """KeyboardInterrupt at the first row of 40 cells on two workers: the cells still queued are
+    cancelled. shutdown(cancel_futures=True) alone left that to the pool's manager thread, which
+    skips it when the executor has been collected first (as it is once the exception unwinds
+    execute): then every remaining cell ran in the background, rows discarded, before the process
+    could exit."""
+    import concurrent.futures.process as cfp
+
+    import harness.sweep as sweep_mod
+    from harness.sweep import SweepSpec, execute
+
+    global _REAL_CELL
+    _REAL_CELL = sweep_mod._run_cell_payload
+    starts = tmp_path / "starts"
+    starts.write_text("")
+    monkeypatch.setenv("SWEEP_STARTS", str(starts))
+    monkeypatch.setattr(sweep_mod, "_run_cell_payload", _counted_cell)
+    spec = SweepSpec(base=Scenario(duration_s=2.5, controller={"kind": "tdc"}), h_values_s=(0.01, 0.02),
+                     axis="delay", axis_values_s=tuple(i * 1e-3 for i in range(20)))
+    cells = spec.cells()
+    assert len(cells) == 40
+
+    def interrupt(index: int, row: dict) -> None:
+        raise KeyboardInterrupt
+
+    for _ in range(3):  # the race lost most times: three tries make a pass by luck unlikely
+        starts.write_text("")
+        try:
+            execute(spec, cells, tmp_path, 2, "local", interrupt)
+        except KeyboardInterrupt:
+            pass  # the exception, and with it the pool, dropped at once as run_sweep does
+        for thread in list(cfp._threads_wakeups):  # the pool's manager thread ends once its work is done
+            thread.join(timeout=120)
+        started = len(starts.read_text().split())
+        # at most the 2 running, the pool's call queue (workers + 1) and the one that finished
+        assert started <= 6, f"{started} of 40 cells started after an interrupt at the first row"
+
+
+def test_an_interrupt_while_the_complete_sweep_json_is_written_leaves_a_resumable_one(
+        tmp_path: Path, capsys, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every cell done, the final write cut short: sweep.json is the interrupted form with every row (no
+    temporary file left), the earlier map is gone, and --resume runs nothing and writes the whole."""
+    import harness.sweep as sweep_mod
+
+    real_write = sweep_mod._write_json
+    calls: list[int] = []
+
+    def cut_once(path: Path, doc: dict) -> None:  # type: ignore[type-arg]
+        calls.append(1)
+        if len(calls) == 1:
+            raise KeyboardInterrupt  # the signal as the complete sweep.json is being written
+        real_write(path, doc)
+
+    monkeypatch.setattr(sweep_mod, "_write_json", cut_once)
+    old_map = tmp_path / "stability_map.png"
+    old_map.write_bytes(b"\x89PNG an earlier sweep's")
+    assert main(["sweep", *GRID, "--out", str(tmp_path)]) == 1
+    err = capsys.readouterr().err
+    assert "interrupted after 4 of 4 cells" in err and "stability_map.png was removed" in err
+    doc = json.loads((tmp_path / "sweep.json").read_text())
+    assert doc["interrupted"]["finished_cells"] == [0, 1, 2, 3] and not old_map.exists()
+    monkeypatch.setattr(sweep_mod, "_write_json", real_write)
+    ran: list[int] = []
+    real_cell = sweep_mod._run_cell_payload
+    monkeypatch.setattr(sweep_mod, "_run_cell_payload", lambda p: ran.append(1) or real_cell(p))
+    assert main(["sweep", *GRID, "--out", str(tmp_path), "--resume"]) == 0
+    assert ran == [] and "interrupted" not in json.loads((tmp_path / "sweep.json").read_text())
+
+
+def test_the_json_write_leaves_no_temporary_file_when_cut_short(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import harness.sweep as sweep_mod
+
+    target = tmp_path / "sweep.json"
+    target.write_text('{"old": 1}')
+
+    def interrupted_replace(src: object, dst: object) -> None:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(sweep_mod.os, "replace", interrupted_replace)
+    with pytest.raises(KeyboardInterrupt):
+        sweep_mod._write_json(target, {"new": 2})
+    assert json.loads(target.read_text()) == {"old": 1} and not (tmp_path / "sweep.json.tmp").exists()
