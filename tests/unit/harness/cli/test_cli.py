@@ -107,3 +107,17 @@ def test_bench_refuses_the_lockstep_flags_for_the_other_benchmarks(capsys: pytes
         assert main(["bench", what, "--repeats", "2", "--profile"]) == 2
         err = capsys.readouterr().err
         assert f"--repeats=2: belongs to `bench lockstep`, not `bench {what}`" in err and "--profile" in err
+
+
+def test_set_reads_numbers_toml_spells_otherwise_as_those_numbers() -> None:
+    """--set h_s=.01 (no TOML float: it has no leading digit) was read as the string '.01', which the
+    numeric field refuses since quoted numbers are refused; a word stays a string."""
+    import argparse
+
+    from harness.cli.common import scenario_overrides
+
+    ov = scenario_overrides(argparse.Namespace(set=["h_s=.01", "duration_s=3.", "seed=07", "sim.transient_s=+.5e1",
+                                                    "controller.m_hat=nominal", "controller.k1=25"]))
+    assert ov["h_s"] == 0.01 and ov["duration_s"] == 3.0 and ov["seed"] == 7 and isinstance(ov["seed"], int)
+    assert ov["sim.transient_s"] == 5.0 and ov["controller.m_hat"] == "nominal" and ov["controller.k1"] == 25
+    assert main(["sim", "--duration", "1", "--set", "h_s=.01", "--set", "sim.transient_s=.5"]) == 0
