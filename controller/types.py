@@ -60,15 +60,13 @@ class ValidatedModel(BaseModel):
         problems: list[ConfigError] = []
         if isinstance(data, dict):
             for name, value in data.items():
-                if isinstance(value, bool) or (isinstance(value, (list, tuple)) and _holds_bool(value)):
-                    f = cls.model_fields.get(name) if isinstance(name, str) else None
-                    if f is not None and _numbers_without_bool(f.annotation):
-                        problems.append(ConfigError(name, value, "must be a number (or numbers), not a boolean"))
-                elif isinstance(value, str) or (isinstance(value, (list, tuple)) and _holds_str(value)):
-                    # k1 = "25" (quoted in TOML): lax mode read it as 25.0, a wrong type taken without a word
-                    f = cls.model_fields.get(name) if isinstance(name, str) else None
-                    if f is not None and _numbers_without_str(f.annotation):
-                        problems.append(ConfigError(name, value, "must be a number (or numbers), not a string"))
+                f = cls.model_fields.get(name) if isinstance(name, str) else None
+                if f is None:
+                    continue
+                for wrong, word in ((bool, "a boolean"), (str, "a string")):  # bool first: a bool is no str anyway
+                    if _holds(value, wrong) and _numbers_without(f.annotation, wrong):
+                        problems.append(ConfigError(name, value, f"must be a number (or numbers), not {word}"))
+                        break
         if not problems:
             return handler(data)
         try:
@@ -90,24 +88,19 @@ def _types_in(annotation: object) -> set[object]:
     return out
 
 
-def _numbers_without_bool(annotation: object) -> bool:
+def _numbers_without(annotation: object, wrong: type) -> bool:
+    """A field of numbers that takes no ``wrong`` (bool, or str: neither ``str`` nor a string literal
+    such as "nominal")."""
     types = _types_in(annotation)
-    return bool(types & {int, float}) and bool not in types and Any not in types
+    takes_it = wrong in types or (wrong is str and any(isinstance(t, str) for t in types))
+    return bool(types & {int, float}) and not takes_it and Any not in types
 
 
-def _numbers_without_str(annotation: object) -> bool:
-    """A field of numbers that takes no string (neither ``str`` nor a string literal such as "nominal")."""
-    types = _types_in(annotation)
-    return (bool(types & {int, float}) and str not in types and Any not in types
-            and not any(isinstance(t, str) for t in types))
-
-
-def _holds_str(values: list[Any] | tuple[Any, ...]) -> bool:
-    return any(isinstance(v, str) or (isinstance(v, (list, tuple)) and _holds_str(v)) for v in values)
-
-
-def _holds_bool(values: list[Any] | tuple[Any, ...]) -> bool:
-    return any(isinstance(v, bool) or (isinstance(v, (list, tuple)) and _holds_bool(v)) for v in values)
+def _holds(value: Any, wrong: type) -> bool:
+    """``value`` is a ``wrong``, or a list or tuple holding one (nested too)."""
+    if isinstance(value, (list, tuple)):
+        return any(_holds(v, wrong) for v in value)
+    return isinstance(value, wrong)
 
 
 @dataclass(frozen=True)
