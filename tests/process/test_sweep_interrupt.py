@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import queue
 import signal
 import subprocess
@@ -19,12 +20,17 @@ pytestmark = pytest.mark.process
 CELLS = 40
 
 
-@pytest.mark.parametrize("sig, jobs", [(signal.SIGINT, "2"), (signal.SIGTERM, "1")])
-def test_a_signalled_sweep_writes_the_rows_it_has_and_exits_1(tmp_path: Path, sig: signal.Signals, jobs: str) -> None:
+@pytest.mark.parametrize("sig, jobs, group", [(signal.SIGINT, "2", False), (signal.SIGTERM, "1", False),
+                                              (signal.SIGINT, "2", True)])
+def test_a_signalled_sweep_writes_the_rows_it_has_and_exits_1(tmp_path: Path, sig: signal.Signals, jobs: str,
+                                                              group: bool) -> None:
+    """``group``: the signal goes to the whole process group, as a terminal's Ctrl-C does: the pool's
+    workers (which ignore SIGINT) end their cells quietly and the sweep keeps its rows."""
     out = tmp_path / "sweep"
     proc = subprocess.Popen([sys.executable, "-m", "harness.cli", "sweep", "--controller", "tdc", "--duration", "3",
                              "--h", "0.01:0.02:4", "--delay-ms", f"0:8:{CELLS // 4}", "--jobs", jobs, "--out", str(out)],
-                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=group)
     lines: queue.Queue[str] = queue.Queue()
     err: list[str] = []
 
@@ -41,7 +47,10 @@ def test_a_signalled_sweep_writes_the_rows_it_has_and_exits_1(tmp_path: Path, si
             line = lines.get(timeout=120)
             if f"/{CELLS} cells" in line:
                 break
-        proc.send_signal(sig)
+        if group:
+            os.killpg(proc.pid, sig)
+        else:
+            proc.send_signal(sig)
         proc.wait(timeout=120)
     finally:
         if proc.poll() is None:
