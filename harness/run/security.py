@@ -92,15 +92,14 @@ def _write_secret(path: Path, data: bytes) -> None:
         os.close(fd)
 
 
-def _private_dir(directory: Path) -> Path:
+def _private_dir(directory: Path, flag: str) -> Path:
     if directory.exists() and not directory.is_dir():
-        raise ConfigError("security directory", str(directory), "must be a directory (it names a file)")
+        raise ConfigError(flag, str(directory), "must be a directory (it names a file)")
     try:
         directory.mkdir(parents=True, exist_ok=True, mode=0o700)
         os.chmod(directory, 0o700)
     except OSError as exc:
-        raise ConfigError("security directory", str(directory), f"must be creatable by this user ({exc.strerror})") \
-            from None
+        raise ConfigError(flag, str(directory), f"must be creatable by this user ({exc.strerror})") from None
     return directory
 
 
@@ -117,8 +116,10 @@ def _tls_material(plan: RunPlan, hosts: Sequence[str]) -> dict[str, TlsMaterial]
 
 def prepare_security(plan: RunPlan, mode: str, directory: str | os.PathLike[str], *, zenoh_mode: str = "peer",
                      listen: Mapping[str, str] | None = None,
-                     hosts: Sequence[str] = ("127.0.0.1", "::1", "localhost")) -> SecurityFiles:
+                     hosts: Sequence[str] = ("127.0.0.1", "::1", "localhost"),
+                     flag: str = "security directory") -> SecurityFiles:
     """Generate and write the credentials of a run (module docstring); ``mode`` "off" writes nothing.
+    ``flag``: what a refusal of ``directory`` names (the bundle command's ``--out``).
 
     listen: node -> the endpoint it listens on (``check_listen``): acl, an accepting node's endpoint
     for its direct links (default: a free loopback port); tls, any node's (default
@@ -131,7 +132,7 @@ def prepare_security(plan: RunPlan, mode: str, directory: str | os.PathLike[str]
     problems = check_listen(plan, m, chosen)
     if problems:
         raise ConfigError.collect(problems)
-    _private_dir(d)
+    _private_dir(d, flag)
     links = direct_links(plan) if m == "acl" else []
     acceptors = listening_nodes(plan, m) if m == "acl" else []
     listen_of: dict[str, list[str]] = {}
@@ -317,7 +318,7 @@ def bundle(args: argparse.Namespace) -> int:
         raise ConfigError.collect(problems)
     removed = remove_bundle(out) if args.force else []
     files = prepare_security(plan, mode, out, zenoh_mode=scenario.transport.mode, listen=listen,
-                             hosts=("127.0.0.1", "::1", "localhost", *hosts))
+                             hosts=("127.0.0.1", "::1", "localhost", *hosts), flag="--out")
     _write_secret(out / PLAN, plan.model_dump_json(indent=2).encode())
     for line in command_lines(plan, files, router, scenario_file=args.scenario, record=not args.no_record,
                               given_listen=listen):

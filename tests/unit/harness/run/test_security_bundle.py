@@ -156,6 +156,14 @@ def test_an_empty_out_is_refused_not_the_current_directory(tmp_path: Path, capsy
     assert list(tmp_path.iterdir()) == [] and tmp_path.stat().st_mode == mode_before  # nothing written, no chmod
 
 
+def test_an_out_that_is_a_file_is_named_by_its_flag(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    f = tmp_path / "a-file"
+    f.write_text("x")
+    assert main(["--rig", "r9", "--out", str(f), "--mode", "tls"]) == 2
+    assert f"--out='{f}': must be a directory (it names a file)" in capsys.readouterr().err
+    assert f.read_text() == "x"
+
+
 def test_every_problem_is_named_at_once(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["--out", str(tmp_path / "b"), "--mode", "tls", "--listen", "bogus=tls/h:1", "--host", "",
                  "--router", "udp/h:1"]) == 2
