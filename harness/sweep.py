@@ -658,9 +658,9 @@ def resumed_rows(spec: SweepSpec, path: Path) -> dict[int, dict[str, Any]]:
     if differs:
         raise ConfigError(flag, str(path), f"was made by another sweep (differs in: {', '.join(differs)}): resume "
                                            "with the flags and scenario it was started with")
-    indices, rows = partial.get("finished_cells"), doc.get("rows")
+    indices, rows, n_cells = partial.get("finished_cells"), doc.get("rows"), len(spec.cells())
     if not (isinstance(indices, list) and isinstance(rows, list) and len(indices) == len(rows)
-            and all(isinstance(i, int) and 0 <= i < len(spec.cells()) for i in indices)):
+            and all(isinstance(i, int) and 0 <= i < n_cells for i in indices)):
         raise ConfigError(flag, str(path), "its interrupted.finished_cells do not match its rows: not resumable")
     return dict(zip(indices, rows))
 
@@ -699,15 +699,13 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, jobs: int = 1, executor: 
     problems = spec.problems() + run_problems(jobs, executor, spec.mode)
     if problems:
         raise ConfigError.collect(problems)
-    if resume:
-        resumed_rows(spec, Path(out_dir) / "sweep.json")  # before DIR is touched: refused as a whole
+    finished = resumed_rows(spec, Path(out_dir) / "sweep.json") if resume else {}  # refused before DIR is touched
     check_sweep(spec, out_dir)
     out = prepare_out_dir(Path(out_dir))
     wall0 = time.monotonic()
     cells = spec.cells()
     path = out / "sweep.json"
     map_path = out / "stability_map.png"
-    finished = resumed_rows(spec, path) if resume else {}
     theory = theory_lines(spec.base)
     bar = ProgressBar(len(cells), progress)
     bar.done = bar.resumed = len(finished)
