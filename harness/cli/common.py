@@ -17,9 +17,10 @@ EXIT_CONFIG = 2
 
 EPILOG = "exit codes: 0 success/pass, 1 failure (verdict fail, diverged, interrupted), 2 configuration error"
 
-PLAIN_NUMBER = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?")
-"""A decimal number as people write it: a --set value of this shape is that number even where TOML
-spells it otherwise (``.01``, ``1.``, ``07``), not a string the numeric field would refuse."""
+PLAIN_FLOAT = re.compile(r"[+-]?(\d+\.\d*|\.\d+)([eE][+-]?\d+)?")
+"""A decimal fraction as people write it: a --set value of this shape is that float even where TOML
+spells it otherwise (``.01``, ``1.``), not a string the numeric field would refuse. Digits alone
+that TOML refuses (``007``) stay a string: a rig may be named so."""
 
 
 class Formatter(argparse.RawDescriptionHelpFormatter):
@@ -96,10 +97,8 @@ def scenario_overrides(args: argparse.Namespace) -> dict[str, Any]:
             raise ConfigError("--set", item, "must be KEY=VALUE with a dotted scenario key")
         try:
             value = tomllib.loads(f"v = {raw}")["v"]
-        except tomllib.TOMLDecodeError:  # a number TOML spells otherwise (.01, 1., 07): that number
-            text = raw.strip()
-            value = (raw if PLAIN_NUMBER.fullmatch(text) is None
-                     else float(text) if any(c in text for c in ".eE") else int(text))  # else a bare word: a string
+        except tomllib.TOMLDecodeError:  # a float TOML spells otherwise (.01, 1.): that float; else a string
+            value = float(raw) if PLAIN_FLOAT.fullmatch(raw.strip()) else raw
         ov[k.strip()] = value
     return ov
 

@@ -116,8 +116,9 @@ def test_set_reads_numbers_toml_spells_otherwise_as_those_numbers() -> None:
 
     from harness.cli.common import scenario_overrides
 
-    ov = scenario_overrides(argparse.Namespace(set=["h_s=.01", "duration_s=3.", "seed=07", "sim.transient_s=+.5e1",
-                                                    "controller.m_hat=nominal", "controller.k1=25"]))
-    assert ov["h_s"] == 0.01 and ov["duration_s"] == 3.0 and ov["seed"] == 7 and isinstance(ov["seed"], int)
-    assert ov["sim.transient_s"] == 5.0 and ov["controller.m_hat"] == "nominal" and ov["controller.k1"] == 25
+    ov = scenario_overrides(argparse.Namespace(set=["h_s=.01", "duration_s=3.", "sim.transient_s=+.5e1",
+                                                    "controller.m_hat=nominal", "controller.k1=25", "rig=007"]))
+    assert ov["h_s"] == 0.01 and ov["duration_s"] == 3.0 and ov["sim.transient_s"] == 5.0
+    assert ov["controller.m_hat"] == "nominal" and ov["controller.k1"] == 25
+    assert ov["rig"] == "007"  # digits TOML refuses stay a string: a rig may be named so
     assert main(["sim", "--duration", "1", "--set", "h_s=.01", "--set", "sim.transient_s=.5"]) == 0
