@@ -9,14 +9,24 @@ from controller.errors import ConfigError
 from harness.cli.common import EXIT_OK, Formatter, add_json_flag, print_json
 
 
+def _benches(names: tuple[str, ...]) -> str:
+    return " and ".join(f"`bench {n}`" for n in names)
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from harness.report.text import format_bench
 
+    owners: dict[str, tuple[str, ...]] = {
+        "--duration": ("lockstep",), "--repeats": ("lockstep",), "--profile": ("lockstep",),
+        "--steps": ("controller", "transport"), "--idle-steps": ("controller",)}
     given = [(flag, v) for flag, v in (("--duration", args.duration), ("--repeats", args.repeats),
-                                       ("--profile", args.profile or None)) if v is not None]
-    if args.what != "lockstep" and given:
-        raise ConfigError.collect([ConfigError(flag, v, f"belongs to `bench lockstep`, not `bench {args.what}`")
-                                   for flag, v in given])
+                                       ("--profile", args.profile or None), ("--steps", args.steps),
+                                       ("--idle-steps", args.idle_steps)) if v is not None]
+    misplaced = [(flag, v) for flag, v in given if args.what not in owners[flag]]
+    if misplaced:  # a flag another benchmark reads would be ignored here: refused, not silently dropped
+        raise ConfigError.collect([ConfigError(flag, v, f"belongs to {_benches(owners[flag])}, not `bench {args.what}`")
+                                   for flag, v in misplaced])
+    steps = 10_000 if args.steps is None else args.steps
     if args.what == "lockstep":
         from harness.bench.lockstep import bench_lockstep, format_lockstep_bench
 
@@ -27,11 +37,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.what == "controller":
         from harness.bench.controller import bench_controller
 
-        res = bench_controller(steps=args.steps, idle_steps=args.idle_steps)
+        res = bench_controller(steps=steps, idle_steps=200 if args.idle_steps is None else args.idle_steps)
     else:
         from harness.bench.transport import bench_transport
 
-        res = bench_transport(samples=args.steps)
+        res = bench_transport(samples=steps)
     if args.json:
         print_json(res)
     else:
@@ -53,11 +63,12 @@ def register(sub: Any) -> None:
                                    "in-process sim.",
                        formatter_class=Formatter)
     p.add_argument("what", choices=["controller", "transport", "lockstep"], help="what to measure")
-    p.add_argument("--steps", type=int, default=10_000,
+    p.add_argument("--steps", type=int, default=None,
                    help="controller: steps per law (at least 10000, for a meaningful p99); transport: round trips "
-                        "(at least 1000)")
-    p.add_argument("--idle-steps", type=int, default=200,
-                   help="controller: steps of PD and TARC each after 10 ms asleep (the 100 Hz loop's case; 0: none)")
+                        "(at least 1000); default 10000")
+    p.add_argument("--idle-steps", type=int, default=None,
+                   help="controller: steps of PD and TARC each after 10 ms asleep (the 100 Hz loop's case; 0: none; "
+                        "default 200)")
     p.add_argument("--duration", type=float, default=None, help="lockstep: simulated seconds per run (default 20)")
     p.add_argument("--repeats", type=int, default=None, help="lockstep: runs per case, the best reported (default 3)")
     p.add_argument("--profile", action="store_true", help="lockstep: also show where the time goes, by part of the code")

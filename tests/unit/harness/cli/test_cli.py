@@ -109,6 +109,17 @@ def test_bench_refuses_the_lockstep_flags_for_the_other_benchmarks(capsys: pytes
         assert f"--repeats=2: belongs to `bench lockstep`, not `bench {what}`" in err and "--profile" in err
 
 
+def test_bench_refuses_the_step_flags_where_they_would_be_ignored(capsys: pytest.CaptureFixture[str]) -> None:
+    """`bench lockstep --steps 20000` ran the lockstep bench and dropped --steps unsaid (it had a default, so
+    it could not tell it was given); --idle-steps likewise for lockstep and transport."""
+    assert main(["bench", "lockstep", "--steps", "20000", "--idle-steps", "5"]) == 2
+    err = capsys.readouterr().err
+    assert "--steps=20000: belongs to `bench controller` and `bench transport`, not `bench lockstep`" in err
+    assert "--idle-steps=5: belongs to `bench controller`, not `bench lockstep`" in err
+    assert main(["bench", "transport", "--idle-steps", "5"]) == 2
+    assert "--idle-steps=5: belongs to `bench controller`, not `bench transport`" in capsys.readouterr().err
+
+
 def test_set_reads_numbers_toml_spells_otherwise_as_those_numbers() -> None:
     """--set h_s=.01 (no TOML float: it has no leading digit) was read as the string '.01', which the
     numeric field refuses since quoted numbers are refused; a word stays a string."""
