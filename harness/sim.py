@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from controller.errors import ConfigError
 from harness.evaluate.tracking import tracking_metrics
 from harness.scenario import LawKind, Scenario
 from harness.scenario.build import build_loop
@@ -82,12 +83,27 @@ def _finite_or_none(v: Any) -> Any:
     return v
 
 
+MAX_SIM_STEPS = 10_000_000  # ~0.8 GB of per-step logs (WMR), ~1 h of CPU per law here
+
+
+def sim_steps(scenario: Scenario) -> int:
+    """The sampling instants of ``scenario``'s run (duration_s / h_s, rounded); ConfigError past
+    MAX_SIM_STEPS: the loop logs every step in arrays allocated up front."""
+    steps = round(scenario.duration_s / scenario.h_s)
+    if steps > MAX_SIM_STEPS:
+        raise ConfigError("duration_s", scenario.duration_s,
+                          f"is {steps} steps of h_s = {scenario.h_s:g} s: the in-process sim keeps every step's log in "
+                          f"memory and runs at most {MAX_SIM_STEPS} steps (duration_s <= "
+                          f"{MAX_SIM_STEPS * scenario.h_s:g} s at this h)")
+    return steps
+
+
 def run_sim(scenario: Scenario, keep_trace: bool = False) -> SimResult:
     """Run the closed loop of ``scenario`` for duration_s; see SimResult for every metric."""
     wall0 = time.perf_counter()
+    steps = sim_steps(scenario)
     plant, reference, law = build_loop(scenario)
     h_s = scenario.h_s
-    steps = int(round(scenario.duration_s / h_s))
     n = scenario.n
     t_log = np.full(steps, np.nan)
     e_log = np.full((steps, n), np.nan)

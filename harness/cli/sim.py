@@ -61,7 +61,7 @@ def cmd_seeded(args: argparse.Namespace, scenario: Any) -> int:
 
 def cmd_sim(args: argparse.Namespace) -> int:
     from harness.report.text import compare_table, sim_table, sweep_header, sweep_table
-    from harness.sim import compare, compare_sweep, run_sim
+    from harness.sim import compare, compare_sweep, run_sim, sim_steps
 
     if args.seeds is not None and args.seeds < 1:
         raise ConfigError("--seeds", args.seeds, "need at least 1 seed")
@@ -82,10 +82,11 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
         scalar_gains(load_from_args(args))
     scenario = load_from_args(args)
+    sim_steps(scenario)
     sweeps = [parse_sweep(sw) for sw in args.sweep]
     for k, values in sweeps:  # every swept value checked before a note is printed or anything runs
         for v in values:
-            scenario.with_overrides({k: v})
+            sim_steps(scenario.with_overrides({k: v}))
     if scenario.duration_s <= scenario.sim.transient_s:
         print(f"tarc-hil sim: note: the tracking metrics use t >= sim.transient_s = {scenario.sim.transient_s:g} s: a "
               f"{scenario.duration_s:g} s run has none (they print '-', growth inf): run longer or lower sim.transient_s",

@@ -112,6 +112,22 @@ def test_cli_config_error_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
     assert "positive definite" in capsys.readouterr().err
 
 
+def test_too_many_steps_refused_before_any_array_is_allocated(capsys: pytest.CaptureFixture[str]) -> None:
+    """`sim --duration 1e9` died in a numpy MemoryError traceback (exit 1) allocating 1e11 steps of logs;
+    a swept value past the bound is refused before the first run."""
+    from controller.errors import ConfigError
+    from harness.sim import MAX_SIM_STEPS
+
+    with pytest.raises(ConfigError, match=r"duration_s=1000000000.0: is 100000000000 steps of h_s = 0.01 s"):
+        run_sim(Scenario(duration_s=1e9))
+    assert main(["sim", "--duration", "1e9"]) == 2
+    err = capsys.readouterr().err
+    assert f"runs at most {MAX_SIM_STEPS} steps (duration_s <= 100000 s at this h)" in err and "Traceback" not in err
+    assert main(["sim", "--sweep", "duration_s=2,1e6"]) == 2
+    captured = capsys.readouterr()
+    assert "duration_s=1000000.0: is 100000000 steps" in captured.err and captured.out == ""
+
+
 def test_cli_version(capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as info:
         main(["--version"])
