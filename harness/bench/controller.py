@@ -63,6 +63,7 @@ def _time_steps(step: Callable[[float, np.ndarray, RefSample], np.ndarray], ts: 
 
 
 IDLE_S = 0.010
+MAX_STEPS = 1_000_000  # the stream (samples, reference samples) is built up front, before any step is timed
 """The sleep before each step of the ``_idle10ms`` rows: one period of the default 100 Hz loop."""
 
 
@@ -87,10 +88,15 @@ def _after_idle(pd: NumpyPd, tarc: Any, ts: np.ndarray, qs: np.ndarray, refs: li
 def bench_controller(steps: int = 10_000, h_s: float = 0.001, idle_steps: int = 200) -> dict[str, Any]:
     """Median/p99 step time per law and the numpy PD baseline over ``steps`` samples at h; then
     ``idle_steps`` of PD and TARC each after 10 ms asleep (module docstring; 0: none)."""
-    if steps < 10_000:
-        raise ConfigError("steps", steps, "at least 10000 samples are needed for a meaningful p99")
-    if idle_steps < 0:
-        raise ConfigError("idle_steps", idle_steps, "must be >= 0")
+    problems: list[ConfigError] = []
+    if not 10_000 <= steps <= MAX_STEPS:
+        problems.append(ConfigError("--steps", steps, "at least 10000 samples are needed for a meaningful p99, and "
+                                    f"at most {MAX_STEPS} (the measurement stream is built in memory up front)"))
+    if not 0 <= idle_steps <= steps:
+        problems.append(ConfigError("--idle-steps", idle_steps, f"must be >= 0 and at most --steps = {steps}: the idle "
+                                    "steps replay the first samples of the same stream"))
+    if problems:
+        raise ConfigError.collect(problems)
     base = Scenario(h_s=h_s, duration_s=max(steps * h_s, 1.0))
     m_hat = nominal_mass_matrix(base.plant, base.plant_config)
     reference = build_reference(base)

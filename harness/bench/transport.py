@@ -159,6 +159,7 @@ def _echo_udp(port: int) -> int:
 ECHO_IDLE_S = 30.0  # an echo process that hears nothing for this long exits
 READY_TIMEOUT_S = 30.0  # the echo must be up (token, then a probe answered) within this
 TRIP_TIMEOUT_S = 1.0  # a round trip not answered within this is counted lost
+MAX_ROUND_TRIPS = 1_000_000  # --steps: at ~0.2 ms a trip, minutes per round-trip row
 MAX_LOST_FRACTION = 0.01  # more lost round trips than this fraction: TransportError (the p99 means nothing)
 
 
@@ -530,8 +531,9 @@ def format_targets(targets: list[dict[str, Any]]) -> str:
 
 def bench_transport(samples: int = 10_000, loop_duration_s: float = 3.0) -> dict[str, Any]:
     """Zenoh vs UDP round trip (``samples`` each) and the HIL loop latency at 100 Hz and 1 kHz."""
-    if samples < 1000:
-        raise ConfigError("steps", samples, "at least 1000 round trips are needed for a meaningful p99")
+    if not 1000 <= samples <= MAX_ROUND_TRIPS:
+        raise ConfigError("--steps", samples, "at least 1000 round trips are needed for a meaningful p99, and at most "
+                          f"{MAX_ROUND_TRIPS} (their times are kept in arrays allocated up front)")
     load_before = os.getloadavg()
     with CpuLatencyRequest(0) as probe:  # can this process hold the limit (root, a PM QoS device)?
         held = probe.held

@@ -64,11 +64,11 @@ def register(sub: Any) -> None:
                        formatter_class=Formatter)
     p.add_argument("what", choices=["controller", "transport", "lockstep"], help="what to measure")
     p.add_argument("--steps", type=int, default=None,
-                   help="controller: steps per law (at least 10000, for a meaningful p99); transport: round trips "
-                        "(at least 1000); default 10000")
+                   help="controller: steps per law (10000 to 1000000: at least 10000 for a meaningful p99); transport: "
+                        "round trips (1000 to 1000000); default 10000")
     p.add_argument("--idle-steps", type=int, default=None,
                    help="controller: steps of PD and TARC each after 10 ms asleep (the 100 Hz loop's case; 0: none; "
-                        "default 200)")
+                        "at most --steps; default 200)")
     p.add_argument("--duration", type=float, default=None, help="lockstep: simulated seconds per run (default 20)")
     p.add_argument("--repeats", type=int, default=None, help="lockstep: runs per case, the best reported (default 3)")
     p.add_argument("--profile", action="store_true", help="lockstep: also show where the time goes, by part of the code")

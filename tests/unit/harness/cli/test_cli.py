@@ -97,6 +97,28 @@ def test_theory_gains_file_sets_dimension(tmp_path: Path, capsys: pytest.Capture
     assert len(out["gains"]["k1"]) == 3 and len(out["theorem1"]["certificate"]["P"]) == 6
 
 
+def test_bench_step_counts_bounded_before_anything_runs(capsys: pytest.CaptureFixture[str],
+                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    """`bench controller --idle-steps 20000` timed the whole bench, slept 200 s and then died in an
+    IndexError (the idle steps replay the stream of --steps samples); `--steps 1e11` (controller or
+    transport) in a numpy MemoryError traceback. Each is a configuration error naming the flag, first."""
+    import harness.bench.controller as bench_controller
+    import harness.bench.transport as bench_transport
+
+    monkeypatch.setattr(bench_controller, "IDLE_S", 0.0)  # were the idle steps run, they would run fast
+
+    def no_transport(*_: object) -> None:
+        raise AssertionError("bench transport started")
+
+    monkeypatch.setattr(bench_transport, "CpuLatencyRequest", no_transport)
+    assert main(["bench", "controller", "--idle-steps", "10001"]) == 2
+    assert "--idle-steps=10001: must be >= 0 and at most --steps = 10000" in capsys.readouterr().err
+    for what, least in (("controller", 10000), ("transport", 1000)):
+        assert main(["bench", what, "--steps", "100000000000"]) == 2
+        err = capsys.readouterr().err
+        assert f"--steps=100000000000: at least {least} " in err and "at most 1000000" in err, err
+
+
 def test_theory_bad_omega_sweep_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["theory", "--omega-sweep", "1,x"]) == 2
     assert "--omega-sweep='1,x'" in capsys.readouterr().err
