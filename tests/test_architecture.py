@@ -219,3 +219,26 @@ def test_pytest_collects_every_test_directory() -> None:
     tests = REPO / "tests"
     wanted = {d for d in tests.iterdir() if d.is_dir() and any(d.rglob("test_*.py"))} | set(tests.glob("test_*.py"))
     assert wanted <= listed, sorted(str(p.relative_to(REPO)) for p in wanted - listed)
+
+
+README_WHERE = {"scipy": "scipy", "eclipse-zenoh": "zenoh", "python-can": "can", "cantools": "cantools",
+                "mcap": "mcap", "zstandard": "zstandard", "tomli-w": "tomli_w", "matplotlib": "matplotlib",
+                "foxglove-sdk": "foxglove", "cryptography": "cryptography"}
+"""Rows of README *Dependencies and why* whose "where" column names every place the project's packages
+import the package (backticked paths), by the module they import."""
+
+
+@pytest.mark.parametrize("package", sorted(README_WHERE))
+def test_readme_dependency_table_names_every_importer(package: str) -> None:
+    """The table said scipy was imported in controller/theory/ and plant_emulator/reference.py while
+    controller/matrices.py imported it too: every importing module lies under a path the row names."""
+    rows = [line for line in (REPO / "README.md").read_text(encoding="utf-8").splitlines()
+            if line.startswith((f"| {package} |", f"| {package} ("))]
+    assert len(rows) == 1, f"README has no single dependency row for {package}"
+    where = [w.rstrip("/") for w in rows[0].split("|")[2].split("`")[1::2]]
+    top = README_WHERE[package]
+    importers = {str(MODULES[mod].relative_to(REPO)) for mod, imports in IMPORTS.items()
+                 if any(name == top or name.startswith(top + ".") for name, _ in imports)}
+    assert importers, f"nothing of the project imports {top}"
+    unnamed = sorted(p for p in importers if not any(p == w or p.startswith(w + "/") for w in where))
+    assert unnamed == [], f"README's row for {package} names {where}, not these importers"
