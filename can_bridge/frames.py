@@ -381,6 +381,11 @@ def load_database(path: Path = DBC_PATH) -> cantools.database.can.Database:
     return db
 
 
+_CMD_BY_ID: dict[int, CmdId] = {int(c): c for c in CmdId}
+_ESTOP_ACTIONS = frozenset(int(a) for a in EstopAction)
+_ROBOT_STATES = frozenset(int(s) for s in RobotState)
+
+
 class FrameCodec:
     """Encode and decode the frame set for one node_id (pure; cantools does the bit layout)."""
 
@@ -403,10 +408,7 @@ class FrameCodec:
         node, cmd = split_id(arbitration_id)
         if node != self.node_id or arbitration_id > MAX_STANDARD_ID:
             return None
-        try:
-            return CmdId(cmd)
-        except ValueError:
-            return None
+        return _CMD_BY_ID.get(cmd)  # a dict lookup: CmdId(cmd) costs ~1 µs a frame, twice per frame received
 
     def encode(self, frame: AnyFrame) -> CanFrame:
         """The CAN frame carrying ``frame`` (CRC filled in for E2E frames); FrameValueError on bad values."""
@@ -452,9 +454,9 @@ class FrameCodec:
         for sig in ("TorqueR", "TorqueL", "VelocityR", "VelocityL"):
             if sig in raw and abs(raw[sig]) > RAW16_MAX:
                 raise bad(f"{sig} raw {raw[sig]} outside ±{RAW16_MAX}")
-        if cmd is CmdId.ESTOP and raw["Action"] not in set(EstopAction):
+        if cmd is CmdId.ESTOP and raw["Action"] not in _ESTOP_ACTIONS:
             raise bad(f"Action {raw['Action']} is not Stop (1) or Clear (2)")
-        if cmd is CmdId.HEARTBEAT and raw["State"] not in set(RobotState):
+        if cmd is CmdId.HEARTBEAT and raw["State"] not in _ROBOT_STATES:
             raise bad(f"State {raw['State']} is not a RobotState (0..{max(RobotState)})")
 
 

@@ -49,6 +49,7 @@ e-stop (Heartbeat state ESTOP) before the run is sent a CLEAR naming its latest 
 from __future__ import annotations
 
 import dataclasses
+import functools
 from enum import Enum
 
 from can_bridge.frames import AnyFrame, CanFrame, CmdId, FrameDecodeError, RobotState
@@ -76,10 +77,16 @@ TOKEN_GRACE_NS = 100_000_000
 
 def _signals(decoded: object) -> dict[str, CanSignal]:
     out: dict[str, CanSignal] = {}
-    for f in dataclasses.fields(decoded):  # type: ignore[arg-type]
-        v = getattr(decoded, f.name)
-        out[f.name] = v.name if isinstance(v, Enum) else v
+    for name in _field_names(type(decoded)):
+        v = getattr(decoded, name)
+        out[name] = v.name if isinstance(v, Enum) else v
     return out
+
+
+@functools.cache
+def _field_names(frame_type: type) -> tuple[str, ...]:
+    """A frame dataclass's field names, read once (``dataclasses.fields`` on every record cost ~0.5 µs)."""
+    return tuple(f.name for f in dataclasses.fields(frame_type))
 
 
 class BridgeNode(NodeBase):
