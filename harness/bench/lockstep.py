@@ -140,13 +140,17 @@ def message_floor(items: Sequence[Received], repeats: int = 3) -> dict[str, Any]
 def bench_lockstep(duration_s: float = 20.0, repeats: int = 3, profile: bool = False) -> dict[str, Any]:
     """The rows of the module docstring; ``speed_cpu`` = simulated s per CPU s, ``vs_sim`` its ratio to sim's."""
     from harness.run.lockstep import run_lockstep
-    from harness.sim import run_sim
+    from harness.sim import run_sim, sim_steps
 
     if not (duration_s >= 1.0):
         raise ConfigError("--duration", duration_s, "must be >= 1 simulated second")
     if repeats < 1:
         raise ConfigError("--repeats", repeats, "must be >= 1")
     base = Scenario(duration_s=duration_s)
+    try:
+        sim_steps(base)  # the sim row's bound, checked before the warm-up run
+    except ConfigError as exc:
+        raise ConfigError("--duration", duration_s, exc.rule) from None
     run_lockstep(Scenario(duration_s=0.5, links=[LINK_IMPAIRED]))  # imports, caches (schemas, netem tables) untimed
     cases: list[tuple[str, Callable[[], Any]]] = [
         ("sim", lambda: run_sim(base)),
