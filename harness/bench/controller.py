@@ -63,8 +63,8 @@ def _time_steps(step: Callable[[float, np.ndarray, RefSample], np.ndarray], ts: 
 
 
 IDLE_S = 0.010
-MAX_STEPS = 1_000_000  # the stream (samples, reference samples) is built up front, before any step is timed
 """The sleep before each step of the ``_idle10ms`` rows: one period of the default 100 Hz loop."""
+MAX_STEPS = 1_000_000  # the stream (samples, reference samples) is built up front, before any step is timed
 
 
 def _after_idle(pd: NumpyPd, tarc: Any, ts: np.ndarray, qs: np.ndarray, refs: list[RefSample],
