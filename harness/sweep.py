@@ -433,17 +433,11 @@ def _ignore_sigint() -> None:
 
 
 def execute(spec: SweepSpec, cells: Sequence[Cell], out_dir: Path, jobs: int, executor: str,
-            on_row: Callable[[int, dict[str, Any]], None]) -> list[dict[str, Any]]:
-    """Run every cell on the chosen executor; ``on_row(cell index, row)`` is called as each row arrives.
-    An exception here (KeyboardInterrupt included) cancels the cells not started and returns at once:
-    the rows already handed to ``on_row`` are the caller's to keep."""
-    rows: dict[int, dict[str, Any]] = {}
+            on_row: Callable[[int, dict[str, Any]], None]) -> None:
+    """Run every cell on the chosen executor; ``on_row(cell index, row)`` is called as each row arrives
+    (the rows are the caller's: it keeps them). An exception here (KeyboardInterrupt included) cancels
+    the cells not started and returns at once."""
     payloads = [_payload(spec, c, str(out_dir)) for c in cells]
-
-    def take(index: int, row: dict[str, Any]) -> None:
-        rows[index] = row
-        on_row(index, row)
-
     problems = run_problems(jobs, executor, spec.mode)
     if problems:
         raise ConfigError.collect(problems)
@@ -455,14 +449,14 @@ def execute(spec: SweepSpec, cells: Sequence[Cell], out_dir: Path, jobs: int, ex
             from distributed import as_completed as dask_completed
 
             for fut in dask_completed(futures):
-                take(index[fut.key], fut.result())
+                on_row(index[fut.key], fut.result())
         finally:
             client.close()
     else:
         workers = jobs if spec.mode == "lockstep" else realtime_parallelism(jobs)
         if workers <= 1:
             for c, p in zip(cells, payloads):
-                take(c.index, _run_cell_payload(p))
+                on_row(c.index, _run_cell_payload(p))
         else:
             pool: ProcessPoolExecutor | ThreadPoolExecutor = (
                 ProcessPoolExecutor(max_workers=workers, initializer=_ignore_sigint) if spec.mode == "lockstep"
@@ -472,7 +466,7 @@ def execute(spec: SweepSpec, cells: Sequence[Cell], out_dir: Path, jobs: int, ex
                 for c, p in zip(cells, payloads):
                     futs[pool.submit(_run_cell_payload, p)] = c.index
                 for fut in as_completed(futs):
-                    take(futs[fut], fut.result())
+                    on_row(futs[fut], fut.result())
             except BaseException:
                 # cancelled here, not only by shutdown(cancel_futures=True): that leaves it to the pool's
                 # manager thread, which skips it when the executor is collected first (as it is once this
@@ -482,7 +476,6 @@ def execute(spec: SweepSpec, cells: Sequence[Cell], out_dir: Path, jobs: int, ex
                 pool.shutdown(wait=False, cancel_futures=True)
                 raise
             pool.shutdown()
-    return [rows[c.index] for c in cells]
 
 
 # ----------------------------------------------------------------------------- the sweep
