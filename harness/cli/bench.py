@@ -13,6 +13,11 @@ def _benches(names: tuple[str, ...]) -> str:
     return " and ".join(f"`bench {n}`" for n in names)
 
 
+def _given(**values: Any) -> dict[str, Any]:
+    """The options given (not None): the benchmark's own defaults hold for the rest."""
+    return {k: v for k, v in values.items() if v is not None}
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from harness.report.text import format_bench
 
@@ -26,22 +31,20 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if misplaced:  # a flag another benchmark reads would be ignored here: refused, not silently dropped
         raise ConfigError.collect([ConfigError(flag, v, f"belongs to {_benches(owners[flag])}, not `bench {args.what}`")
                                    for flag, v in misplaced])
-    steps = 10_000 if args.steps is None else args.steps
     if args.what == "lockstep":
         from harness.bench.lockstep import bench_lockstep, format_lockstep_bench
 
-        res = bench_lockstep(duration_s=20.0 if args.duration is None else args.duration,
-                             repeats=3 if args.repeats is None else args.repeats, profile=args.profile)
+        res = bench_lockstep(**_given(duration_s=args.duration, repeats=args.repeats), profile=args.profile)
         print_json(res) if args.json else print(format_lockstep_bench(res))
         return EXIT_OK
     if args.what == "controller":
         from harness.bench.controller import bench_controller
 
-        res = bench_controller(steps=steps, idle_steps=200 if args.idle_steps is None else args.idle_steps)
+        res = bench_controller(**_given(steps=args.steps, idle_steps=args.idle_steps))
     else:
         from harness.bench.transport import bench_transport
 
-        res = bench_transport(samples=steps)
+        res = bench_transport(**_given(samples=args.steps))
     if args.json:
         print_json(res)
     else:
