@@ -37,7 +37,8 @@ def cmd_node(args: argparse.Namespace) -> int:
         from harness.nodes.recorder import RECORDING_FILE
 
         run_dir = Path(args.run_dir) if args.run_dir is not None else Path.cwd()
-        if (run_dir / RECORDING_FILE).exists() and not (run_dir / RECORDING_FILE).is_dir():  # a directory: the writer names it
+        recording = run_dir / RECORDING_FILE
+        if recording.exists() and not recording.is_dir():  # a directory there: the writer's unwritable-path error
             raise ConfigError("--run-dir", str(run_dir),
                               f"must not hold a {RECORDING_FILE} already (a recording is never overwritten"
                               f"{'' if args.run_dir is not None else '; without --run-dir: the current directory'}); "
