@@ -32,17 +32,17 @@ def parse_sweep(spec: str) -> tuple[str, list[Any]]:
     return k.strip(), values
 
 
-def cmd_seeded(args: argparse.Namespace, scenario: Any) -> int:
-    """--compare / --sweep with --seeds, --match or --law-gains (``harness.compare``)."""
+def cmd_seeded(args: argparse.Namespace, scenario: Any, sweeps: list[tuple[str, list[Any]]]) -> int:
+    """--compare / --sweep with --seeds, --match or --law-gains (``harness.compare``); ``sweeps``: the
+    parsed --sweep options."""
     from harness.compare import compare_seeds, parse_law_gains, sweep_seeds, to_json
     from harness.report.text import seeded_compare_table, seeded_sweep_table
 
     seeds = 1 if args.seeds is None else args.seeds
     extra = [parse_law_gains(g) for g in args.law_gains]
-    if args.sweep:
+    if sweeps:
         if args.match:
             raise ConfigError("--match", args.match, "is a --compare option (not with --sweep)")
-        sweeps = [parse_sweep(sw) for sw in args.sweep]
         from harness.compare import default_entries
 
         res = sweep_seeds(scenario, sweeps, seeds, [*default_entries(), *extra])
@@ -96,7 +96,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
               "applied: sim runs the law and the plant in one loop, with no transport to impair (`tarc-hil run` and "
               "`tarc-hil sweep` apply them)", file=sys.stderr)
     if seeded:
-        return cmd_seeded(args, scenario)
+        return cmd_seeded(args, scenario, sweeps)
     if sweeps:
         k, values = sweeps[0]
         sweep = compare_sweep(scenario, k, values)
