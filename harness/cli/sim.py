@@ -21,14 +21,23 @@ from harness.cli.common import (
 
 
 def parse_sweep(spec: str) -> tuple[str, list[Any]]:
-    """'KEY=V1,V2,…' → (KEY, [values parsed as TOML scalars])."""
+    """'KEY=V1,V2,…' → (KEY, [values parsed as TOML scalars]), each value once (a row per value: a
+    repeated one would print its row twice)."""
     k, sep, raw = spec.partition("=")
     if not sep or not k.strip() or not raw.strip():
         raise ConfigError("--sweep", spec, "must be KEY=V1,V2,… with a dotted scenario key")
+    if raw.rstrip().endswith(","):
+        raise ConfigError("--sweep", spec, "ends with a comma: a value is missing after it")
     try:
         values = tomllib.loads(f"v = [{raw}]")["v"]
     except tomllib.TOMLDecodeError:
         raise ConfigError("--sweep", spec, "values must be comma-separated TOML scalars") from None
+    def same(a: Any, b: Any) -> bool:  # equal numbers however written (1e-2, 0.01); true is not 1
+        return isinstance(a, bool) == isinstance(b, bool) and a == b
+
+    repeated = [v for i, v in enumerate(values) if any(same(v, u) for u in values[:i])]
+    if repeated:
+        raise ConfigError("--sweep", spec, f"each value once: {', '.join(map(repr, repeated))} given again")
     return k.strip(), values
 
 

@@ -87,6 +87,11 @@ def test_parse_sweep_errors() -> None:
     for bad in ("h_s", "=1,2", "h_s=", "h_s=1,,2"):
         with pytest.raises(ConfigError):
             parse_sweep(bad)
+    with pytest.raises(ConfigError, match="ends with a comma: a value is missing after it"):
+        parse_sweep("h_s=0.01,0.02,")
+    with pytest.raises(ConfigError, match=r"each value once: 0\.01 given again"):
+        parse_sweep("h_s=0.01,0.02,1e-2")  # the same number however written: its row would print twice
+    assert parse_sweep("seed=1,true") == ("seed", [1, True])  # not the same value (the scenario judges it)
 
 
 def test_theory_gains_file_sets_dimension(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
