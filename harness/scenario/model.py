@@ -296,6 +296,15 @@ class VerdictSection(ValidatedModel):
     fail_on_dropped_time: bool = Field(True, description="fail the run if the plant skipped physics time "
                                        "(dropped_ns > 0); false makes it a warning")
 
+    @field_validator("*", mode="before")
+    @classmethod
+    def _not_nan(cls, v: Any) -> Any:
+        """nan is no threshold (its comparisons are all false: the range rules would name a bound it
+        does not break); inf stays allowed where a field says so (no limit)."""
+        if isinstance(v, float) and math.isnan(v):
+            raise ValueError("must be a number, not nan")
+        return v
+
 
 class Scenario(ValidatedModel):
     """A whole run. Load with ``load_scenario(path, overrides)``; run with ``resolved()``."""

@@ -156,6 +156,16 @@ def test_physical_parameters_gains_and_times_must_be_finite(key: str, value: flo
     assert load_scenario(overrides={"verdict.max_cross_track_m": float("inf")}).verdict.max_cross_track_m == float("inf")
 
 
+@pytest.mark.parametrize("key", ["verdict.max_cross_track_m", "verdict.heartbeat_timeout_s",
+                                 "verdict.max_saturated_fraction", "verdict.max_effective_delay_s"])
+def test_a_nan_verdict_threshold_is_refused_as_nan(key: str) -> None:
+    """nan is no threshold: refused as such, not as breaking a bound ("greater than 0", "less than or
+    equal to 1": nan compares false with every bound)."""
+    with pytest.raises(ConfigError) as info:
+        load_scenario(overrides={key: float("nan")})
+    assert str(info.value).endswith(f"{key}=nan: must be a number, not nan"), str(info.value)
+
+
 def test_messages_show_zero_not_minus_zero() -> None:
     with pytest.raises(ConfigError) as info:
         load_scenario(overrides={"controller.k1": [[-3.0, -0.0], [-0.0, -3.0]]})
