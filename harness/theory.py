@@ -32,6 +32,13 @@ EmpiricalFn = Callable[[FloatArray, FloatArray, str], float]
 
 DEFAULT_LAWS: tuple[str, ...] = ("tdc", "ftdc", "tarc")
 
+MAX_N = 64
+"""The largest plant dimension ``theory_report`` takes: Theorem 1's search grows with it (about a
+minute at n = 64 with a diagonal gains file, 2026-12-25: ``tarc-hil theory --gains-file`` of 64
+joints), and scalar gains give every joint the same bounds whatever n."""
+LONG_N = 16
+"""From this plant dimension on the CLI says the report takes a while before computing it."""
+
 
 def _gain(spec: Any, n: int, name: str) -> FloatArray:
     return as_matrix(spec if not isinstance(spec, np.ndarray) else spec.tolist(), n, name)
@@ -132,6 +139,9 @@ def theory_report(
     from controller.theory.theorem2 import theorem2_h_max
 
     k1a, k2a = _as_gains(k1, k2, n)
+    if k1a.shape[0] > MAX_N:
+        raise ConfigError("n", int(k1a.shape[0]), f"plant dimension (of K1, K2) must be at most {MAX_N}: Theorem 1's "
+                                                   "search grows with it (about a minute at 64)")
     validate_estimator(lam, varsigma)
     t1 = theorem1_h_max(k1a, k2a, starts=starts)
     t2 = theorem2_h_max(k1a, k2a, lam, varsigma, starts=max(1, min(starts, 4)))

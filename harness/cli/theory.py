@@ -23,8 +23,6 @@ DEFAULT_K1 = 25.0
 DEFAULT_K2 = 10.0
 DEFAULT_H_S = 0.01
 DEFAULT_LAM = 2
-MAX_SCALAR_N = 64
-"""The largest --n (the plant dimension of scalar gains): the bounds are the same for every n."""
 
 
 def _finite(name: str, v: float | None, rule: str, *, lo: float = 0.0, strict: bool = True) -> None:
@@ -121,8 +119,10 @@ def check_args(args: argparse.Namespace) -> dict[str, Any]:
         raise ConfigError("--latency-ms", args.latency_ms, f"must be below {most_ms:g} ms: the sampled-data analysis "
                                                            f"takes at most {MAX_DELAY_SAMPLES} samples of latency at the "
                                                            f"largest h it scans ({H_HI_S * 1e3:g} ms)")
-    if not 1 <= args.n <= MAX_SCALAR_N:
-        raise ConfigError("--n", args.n, f"plant dimension must be an integer from 1 to {MAX_SCALAR_N}: scalar gains "
+    from harness.theory import MAX_N
+
+    if not 1 <= args.n <= MAX_N:
+        raise ConfigError("--n", args.n, f"plant dimension must be an integer from 1 to {MAX_N}: scalar gains "
                                          "give every joint the same bounds, so a larger n only adds work (n = 1000 "
                                          "ran for minutes without a line)")
     if args.gains_file and (args.k1 is not None or args.k2 is not None):
@@ -263,7 +263,7 @@ def cmd_theory(args: argparse.Namespace) -> int:
         return cmd_readings(args)
     from controller.config import default_window_s
     from harness.report.text import format_sweep_markdown, format_theory_report
-    from harness.theory import load_gain_file, theory_report, theory_sweep, validate_estimator
+    from harness.theory import LONG_N, MAX_N, load_gain_file, theory_report, theory_sweep, validate_estimator
 
     h_s = DEFAULT_H_S if args.h_s is None else args.h_s
     lam = DEFAULT_LAM if args.lam is None else args.lam
@@ -292,6 +292,9 @@ def cmd_theory(args: argparse.Namespace) -> int:
     else:
         k1 = DEFAULT_K1 if args.k1 is None else args.k1
         k2 = DEFAULT_K2 if args.k2 is None else args.k2
+    if LONG_N <= n <= MAX_N:
+        print(f"note: n = {n}: Theorem 1's search grows with the plant dimension; this takes a while (about a minute "
+              f"at n = {MAX_N})", file=sys.stderr)
     report = theory_report(k1, k2, n=n, lam=lam, varsigma=varsigma, empirical=args.empirical,
                            empirical_fn=empirical_fn)
     if args.json:

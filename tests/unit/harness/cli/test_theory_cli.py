@@ -101,6 +101,27 @@ def test_bad_values_exit_2_naming_the_value(args: list[str], needle: str, tmp_pa
     assert not list(tmp_path.iterdir())  # nothing written
 
 
+def test_a_gains_file_of_more_joints_than_the_bound_is_refused_before_computing(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    """--n is bounded, and so is the dimension a gains file sets (theory_report's rule: 65 diagonal
+    joints ran for over a minute without a line); from 16 joints the CLI says it takes a while."""
+    import controller.theory.theorem1 as t1
+
+    def never(*a: object, **k: object) -> None:
+        raise AssertionError("Theorem 1 started")
+
+    monkeypatch.setattr(t1, "theorem1_h_max", never)
+    f = tmp_path / "g.json"
+    f.write_text(json.dumps({"k1": [25.0] * 65, "k2": [10.0] * 65}), encoding="utf-8")
+    assert main(["theory", "--gains-file", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert "n=65: plant dimension (of K1, K2) must be at most 64" in err, err
+    f.write_text(json.dumps({"k1": [25.0] * 16, "k2": [10.0] * 16}), encoding="utf-8")
+    with pytest.raises(AssertionError, match="Theorem 1 started"):
+        main(["theory", "--gains-file", str(f)])
+    assert "note: n = 16: Theorem 1's search grows with the plant dimension" in capsys.readouterr().err
+
+
 def test_map_in_an_unwritable_place_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     f = tmp_path / "a-file"
     f.write_text("x")
