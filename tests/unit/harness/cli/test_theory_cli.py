@@ -103,8 +103,8 @@ def test_bad_values_exit_2_naming_the_value(args: list[str], needle: str, tmp_pa
 
 def test_a_gains_file_of_more_joints_than_the_bound_is_refused_before_computing(
         tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
-    """--n is bounded, and so is the dimension a gains file sets (theory_report's rule: 65 diagonal
-    joints ran for over a minute without a line); from 16 joints the CLI says it takes a while."""
+    """--n is bounded, and so is the dimension a gains file sets (theory_report's rule: 64 diagonal
+    joints took 58 s without a line); from 16 joints the CLI says it takes a while."""
     import controller.theory.theorem1 as t1
 
     def never(*a: object, **k: object) -> None:
