@@ -205,6 +205,16 @@ class SweepSpec:
                                  self.jitter_dist, self.mode, self.axis)
         if any(link.name == SWEEP_LINK for link in self.base.links):
             problems.append(ConfigError("links", SWEEP_LINK, "the sweep adds a link of that name: rename the scenario's"))
+        if self.mode == "lockstep":  # the delay hook (run_cell) cannot chain the sweep's link after a scenario link
+            swept = {"sensors", "commands"} if self.direction == "both" else {self.direction}
+            for link in self.base.links:
+                shared = [d for d in link.directions() if d in swept]
+                if shared:
+                    problems.append(ConfigError(
+                        f"links[{link.name!r}].direction", link.direction,
+                        f"--mode lockstep applies the links with the delay hook, which cannot chain the sweep's link "
+                        f"(--link {self.direction}) after this one on {' and '.join(shared)}: sweep another --link, "
+                        "use --mode realtime (the link node chains them) or remove the scenario's link"))
         return problems
 
     def check(self) -> None:

@@ -524,3 +524,17 @@ def test_the_json_write_leaves_no_temporary_file_when_cut_short(tmp_path: Path, 
     with pytest.raises(KeyboardInterrupt):
         sweep_mod._write_json(target, {"new": 2})
     assert json.loads(target.read_text()) == {"old": 1} and not (tmp_path / "sweep.json.tmp").exists()
+
+
+def test_a_lockstep_sweep_refuses_a_scenario_link_on_its_direction_before_it_starts(tmp_path: Path, capsys) -> None:
+    """The delay hook cannot chain the sweep's link after a scenario link on one direction: refused up front
+    (naming the link and what to do from the command line), not by the first cell once --out is made."""
+    scenario = tmp_path / "s.toml"
+    scenario.write_text('[[links]]\nname = "up"\ndirection = "commands"\ndelay_s = 0.001\n')
+    out = tmp_path / "out"
+    assert main(["sweep", *GRID, "--scenario", str(scenario), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("tarc-hil: configuration error: links['up'].direction='commands': --mode lockstep"), err
+    assert "--mode realtime" in err and "run_lockstep" not in err, err
+    assert not out.exists()
+    assert main(["sweep", *GRID, "--scenario", str(scenario), "--link", "sensors", "--out", str(out)]) == 0
