@@ -603,11 +603,13 @@ def latency_breakdown(rows: Sequence[dict[str, Any]], base: Scenario, theory: di
 
 def check_sweep(spec: SweepSpec, out_dir: str | Path) -> None:
     """Everything ``run_sweep`` refuses of the grid and of DIR before it starts (ConfigError): the
-    spec (``SweepSpec.check``) and, in realtime, runs of this grid's cells already in DIR/runs (a run
-    never overwrites one). Reads DIR only."""
+    spec (``SweepSpec.check``), the links' trace files and, in realtime, runs of this grid's cells
+    already in DIR/runs (a run never overwrites one). Reads DIR only."""
+    from harness.run.links import check_trace_files
     from harness.run.orchestrator import earlier_run_files
 
     spec.check()
+    check_trace_files(spec.base)  # as `run` and its --plan read them: each problem under its link's name
     if spec.mode == "realtime":
         runs = Path(out_dir).resolve() / "runs"
         earlier = [c.name for c in spec.cells() if earlier_run_files(runs / c.name)]

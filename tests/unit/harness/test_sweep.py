@@ -538,3 +538,16 @@ def test_a_lockstep_sweep_refuses_a_scenario_link_on_its_direction_before_it_sta
     assert "--mode realtime" in err and "run_lockstep" not in err, err
     assert not out.exists()
     assert main(["sweep", *GRID, "--scenario", str(scenario), "--link", "sensors", "--out", str(out)]) == 0
+
+
+def test_a_sweep_reads_the_links_trace_files_before_it_starts(tmp_path: Path, capsys) -> None:
+    """A trace file with bad rows is refused as `run` and `run --plan` refuse it (under the link's name),
+    before --out is made, not by the first cell."""
+    (tmp_path / "delays.csv").write_text("delay_s\n0.001\nabc\n", encoding="utf-8")
+    scenario = tmp_path / "s.toml"
+    scenario.write_text('[[links]]\nname = "up"\ndirection = "commands"\n[links.trace]\ncsv_path = "delays.csv"\n')
+    out = tmp_path / "out"
+    assert main(["sweep", *GRID, "--link", "sensors", "--scenario", str(scenario), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("tarc-hil: configuration error: links['up'].trace delays.csv:3.delay_s='abc'"), err
+    assert not out.exists()
