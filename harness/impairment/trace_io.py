@@ -23,7 +23,8 @@ def read_delay_trace_csv(path: str | Path, column: str = "delay_s") -> tuple[flo
 
     Raises ``ConfigError`` naming the file, the row and the value that breaks a rule: the file
     must exist, be UTF-8 text (a leading byte-order mark is skipped) and have a header holding
-    ``column``; each value must be a finite number >= 0 s, empty or ``nan``; at least one row.
+    ``column``; each row must reach ``column`` and its value be a finite number >= 0 s, empty or
+    ``nan``; at least one row.
     """
     p = Path(path)
     if not p.is_file():
@@ -50,7 +51,14 @@ def _read_delays(p: Path, column: str) -> tuple[float, ...]:
                               f"(found {list(reader.fieldnames or [])})")
         for row in reader:
             line = reader.line_num
-            raw = (row.get(column) or "").strip()
+            cell = row.get(column)
+            if cell is None:  # a short row (DictReader's restval): no cell, not an empty one
+                if len(problems) < 5:
+                    problems.append(ConfigError(f"{p.name}:{line}.{column}", None,
+                                                "the row ends before this column (a lost message is an empty "
+                                                "cell or nan, not a missing one)"))
+                continue
+            raw = cell.strip()
             if raw in _LOST_MARKS:
                 out.append(math.nan)
                 continue

@@ -230,6 +230,17 @@ def test_trace_csv_errors_name_file_row_and_rule(tmp_path: Path) -> None:
         read_delay_trace_csv(tmp_path / "empty.csv")
 
 
+def test_a_trace_row_that_ends_before_the_delay_column_is_named_not_taken_for_a_loss(tmp_path: Path) -> None:
+    """Only an empty cell or nan is a lost message: a short row (a truncated or hand-edited file) has no
+    delay at all, and used to become a loss in silence."""
+    f = tmp_path / "short.csv"
+    f.write_text("seq,delay_s\n1,0.001\n2\n3,\n", encoding="utf-8")
+    with pytest.raises(ConfigError) as e:
+        read_delay_trace_csv(f)
+    assert [(n, v) for n, v, _ in e.value.problems] == [("short.csv:3.delay_s", None)], e.value.problems
+    assert "ends before this column" in str(e.value)
+
+
 def test_a_trace_file_that_is_no_utf8_csv_is_a_config_error_naming_the_file(tmp_path: Path) -> None:
     latin = tmp_path / "latin.csv"
     latin.write_bytes(b"delay_s,note\n0.001,caf\xe9\n")  # Latin-1, not UTF-8
