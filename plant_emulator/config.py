@@ -6,7 +6,7 @@ its unit. Everything here can be overridden from a scenario TOML file.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import ConfigDict, Field
 
@@ -14,6 +14,9 @@ from controller.types import ValidatedModel
 
 _FROZEN = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 """allow_inf_nan=False: every physical parameter is a finite number (an inf payload or friction passed before)."""
+
+_Positive = Annotated[float, Field(gt=0.0)]
+_NonNegative = Annotated[float, Field(ge=0.0)]
 
 
 class FrictionConfig(ValidatedModel):
@@ -70,9 +73,10 @@ class Arm2Config(ValidatedModel):
 
     model_config = _FROZEN
 
-    link_lengths_m: tuple[float, float] = (0.5, 0.4)
-    link_masses_kg: tuple[float, float] = (2.0, 1.5)
-    link_inertias_kgm2: tuple[float, float] = (0.04, 0.02)
+    link_lengths_m: tuple[_Positive, _Positive] = Field((0.5, 0.4), description="l_1, l_2, m (> 0)")
+    link_masses_kg: tuple[_Positive, _Positive] = Field((2.0, 1.5), description="m_1, m_2 at the link ends, kg (> 0)")
+    link_inertias_kgm2: tuple[_NonNegative, _NonNegative] = Field(
+        (0.04, 0.02), description="I_1, I_2 about the link ends, kg·m² (>= 0: point masses)")
     gravity_mps2: float = Field(9.81, ge=0.0)
     payload_kg: float = Field(0.0, ge=0.0, description="point mass at the end effector, kg")
     friction: FrictionConfig = FrictionConfig()

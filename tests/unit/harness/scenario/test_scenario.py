@@ -298,3 +298,18 @@ def test_a_dotted_key_with_an_empty_part_is_named_as_given(key: str) -> None:
         load_scenario(overrides={key: 1})
     assert info.value.name == key and info.value.value == 1, str(info.value)
     assert "needs a name between every two dots" in info.value.rule
+
+
+def test_the_arms_geometry_and_masses_are_physical_at_load() -> None:
+    """Negative or zero link lengths and masses were accepted: the scenario loaded (and `run --plan` showed
+    it), a zero-length arm even ran, and a negative one was refused only when the law was built, as
+    controller.m_hat — a key the user never wrote."""
+    with pytest.raises(ConfigError) as e:
+        load_scenario(None, {"plant": "arm2", "arm2.link_lengths_m": [-0.5, 0.0], "arm2.link_masses_kg": [0.0, 1.5],
+                             "arm2.link_inertias_kgm2": [0.04, -0.01]})
+    names = {n for n, _, _ in e.value.problems}
+    assert names == {"arm2.link_lengths_m.0", "arm2.link_lengths_m.1", "arm2.link_masses_kg.0",
+                     "arm2.link_inertias_kgm2.1"}, e.value.problems
+    assert "greater than 0" in str(e.value) and "greater than or equal to 0" in str(e.value)
+    s = load_scenario(None, {"plant": "arm2", "arm2.link_inertias_kgm2": [0.0, 0.0]})  # point masses: physical
+    assert s.arm2.link_inertias_kgm2 == (0.0, 0.0)
