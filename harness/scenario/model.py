@@ -334,6 +334,12 @@ class Scenario(ValidatedModel):
             raise ConfigError.collect(problems)
         if self.h_s > self.duration_s:
             problems.append(ConfigError("h_s", self.h_s, f"sampling interval must not exceed duration_s = {self.duration_s} s"))
+        for i, link in enumerate(self.links):  # outage windows count from the run's start
+            for j, window in enumerate(link.outages):
+                if window.start_s >= self.duration_s:
+                    problems.append(ConfigError(f"links[{i}].outages[{j}].start_s", window.start_s,
+                                                f"an outage must start before the run ends (duration_s = "
+                                                f"{self.duration_s} s): this one would never happen"))
         values = _resolved_values(self)
         if self.transport.clock_offset_ns == "auto" and self.transport.clock_sync_rounds < 1:
             problems.append(ConfigError("transport.clock_sync_rounds", self.transport.clock_sync_rounds,

@@ -313,3 +313,17 @@ def test_the_arms_geometry_and_masses_are_physical_at_load() -> None:
     assert "greater than 0" in str(e.value) and "greater than or equal to 0" in str(e.value)
     s = load_scenario(None, {"plant": "arm2", "arm2.link_inertias_kgm2": [0.0, 0.0]})  # point masses: physical
     assert s.arm2.link_inertias_kgm2 == (0.0, 0.0)
+
+
+def test_an_outage_that_starts_after_the_run_ends_is_refused(tmp_path: Path) -> None:
+    """Outage windows count from the run's start: one starting at or after duration_s never happens, and was
+    accepted in silence (e.g. a TOML's outage at 5 s under --duration 3)."""
+    f = tmp_path / "s.toml"
+    f.write_text('[[links]]\nname = "cut"\ndirection = "commands"\n'
+                 '[[links.outages]]\nstart_s = 1.0\nduration_s = 5.0\n'  # runs past the end: cut short, fine
+                 '[[links.outages]]\nstart_s = 5.0\nduration_s = 0.5\n', encoding="utf-8")
+    assert len(load_scenario(f).links[0].outages) == 2
+    with pytest.raises(ConfigError) as e:
+        load_scenario(f, {"duration_s": 3.0})
+    assert [(n, v) for n, v, _ in e.value.problems] == [("links[0].outages[1].start_s", 5.0)], e.value.problems
+    assert "before the run ends (duration_s = 3.0 s)" in str(e.value)
