@@ -192,6 +192,8 @@ class DelayTrace(ValidatedModel):
             bad = [(i, d) for i, d in enumerate(self.delays_s) if not (math.isnan(d) or (math.isfinite(d) and d >= 0.0))]
             for i, d in bad[:5]:
                 problems.append(ConfigError(f"delays_s[{i}]", d, "a delay must be a finite number of seconds >= 0, or NaN for a lost message"))
+        if self.csv_path is not None and not self.csv_path.strip():  # Path("") is ".": read as the folder
+            problems.append(ConfigError("csv_path", self.csv_path, "must name a CSV file (or leave csv_path out)"))
         if self.csv_path is not None and not self.column:
             problems.append(ConfigError("column", self.column, "must name a CSV column"))
         _raise_all(problems)

@@ -56,6 +56,7 @@ def _error(**kwargs: object) -> ConfigError:
     ({"trace": {"delays_s": [0.001, -0.5]}}, "trace.delays_s[1]", ">= 0"),
     ({"trace": {"delays_s": []}}, "trace.delays_s", "at least one entry"),
     ({"trace": {"at_end": "wrap"}}, "trace.delays_s", "delays_s or csv_path"),
+    ({"trace": {"csv_path": ""}}, "trace.csv_path", "must name a CSV file"),
 ])
 def test_bad_config_names_value_and_rule(kwargs: dict, name: str, rule: str) -> None:
     e = _error(**kwargs)
