@@ -205,6 +205,16 @@ class SweepSpec:
                                  self.jitter_dist, self.mode, self.axis)
         if any(link.name == SWEEP_LINK for link in self.base.links):
             problems.append(ConfigError("links", SWEEP_LINK, "the sweep adds a link of that name: rename the scenario's"))
+        if self.mode == "lockstep":  # the delay hook (run_cell) cannot chain the sweep's link after a scenario link
+            swept = {"sensors", "commands"} if self.direction == "both" else {self.direction}
+            for link in self.base.links:
+                shared = [d for d in link.directions() if d in swept]
+                if shared:
+                    problems.append(ConfigError(
+                        f"links[{link.name!r}].direction", link.direction,
+                        f"--mode lockstep applies the links with the delay hook, which cannot chain the sweep's link "
+                        f"(--link {self.direction}) after this one on {' and '.join(shared)}: sweep another --link, "
+                        "use --mode realtime (the link node chains them) or remove the scenario's link"))
         return problems
 
     def check(self) -> None:
@@ -593,11 +603,13 @@ def latency_breakdown(rows: Sequence[dict[str, Any]], base: Scenario, theory: di
 
 def check_sweep(spec: SweepSpec, out_dir: str | Path) -> None:
     """Everything ``run_sweep`` refuses of the grid and of DIR before it starts (ConfigError): the
-    spec (``SweepSpec.check``) and, in realtime, runs of this grid's cells already in DIR/runs (a run
-    never overwrites one). Reads DIR only."""
+    spec (``SweepSpec.check``), the links' trace files and, in realtime, runs of this grid's cells
+    already in DIR/runs (a run never overwrites one). Reads DIR only."""
+    from harness.run.links import check_trace_files
     from harness.run.orchestrator import earlier_run_files
 
     spec.check()
+    check_trace_files(spec.base)  # as `run` and its --plan read them: each problem under its link's name
     if spec.mode == "realtime":
         runs = Path(out_dir).resolve() / "runs"
         earlier = [c.name for c in spec.cells() if earlier_run_files(runs / c.name)]

@@ -308,3 +308,32 @@ def test_a_dotted_key_with_an_empty_part_is_named_as_given(key: str) -> None:
         load_scenario(overrides={key: 1})
     assert info.value.name == key and info.value.value == 1, str(info.value)
     assert "needs a name between every two dots" in info.value.rule
+
+
+def test_the_arms_geometry_and_masses_are_physical_at_load() -> None:
+    """Negative or zero link lengths and masses were accepted: the scenario loaded (and `run --plan` showed
+    it), a zero-length arm even ran, and a negative one was refused only when the law was built, as
+    controller.m_hat — a key the user never wrote."""
+    with pytest.raises(ConfigError) as e:
+        load_scenario(None, {"plant": "arm2", "arm2.link_lengths_m": [-0.5, 0.0], "arm2.link_masses_kg": [0.0, 1.5],
+                             "arm2.link_inertias_kgm2": [0.04, -0.01]})
+    names = {n for n, _, _ in e.value.problems}
+    assert names == {"arm2.link_lengths_m.0", "arm2.link_lengths_m.1", "arm2.link_masses_kg.0",
+                     "arm2.link_inertias_kgm2.1"}, e.value.problems
+    assert "greater than 0" in str(e.value) and "greater than or equal to 0" in str(e.value)
+    s = load_scenario(None, {"plant": "arm2", "arm2.link_inertias_kgm2": [0.0, 0.0]})  # point masses: physical
+    assert s.arm2.link_inertias_kgm2 == (0.0, 0.0)
+
+
+def test_an_outage_that_starts_after_the_run_ends_is_refused(tmp_path: Path) -> None:
+    """Outage windows count from the run's start: one starting at or after duration_s never happens, and was
+    accepted in silence (e.g. a TOML's outage at 5 s under --duration 3)."""
+    f = tmp_path / "s.toml"
+    f.write_text('[[links]]\nname = "cut"\ndirection = "commands"\n'
+                 '[[links.outages]]\nstart_s = 1.0\nduration_s = 5.0\n'  # runs past the end: cut short, fine
+                 '[[links.outages]]\nstart_s = 5.0\nduration_s = 0.5\n', encoding="utf-8")
+    assert len(load_scenario(f).links[0].outages) == 2
+    with pytest.raises(ConfigError) as e:
+        load_scenario(f, {"duration_s": 3.0})
+    assert [(n, v) for n, v, _ in e.value.problems] == [("links[0].outages[1].start_s", 5.0)], e.value.problems
+    assert "before the run ends (duration_s = 3.0 s)" in str(e.value)
