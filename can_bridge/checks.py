@@ -3,7 +3,8 @@
 A :class:`FrameChecker` belongs to one side (host or robot). For every received frame it decides,
 in this order (the first rule that fails names the outcome):
 
-1. ``unsupported_frame`` — extended ID, remote, error or CAN FD frame;
+1. ``unsupported_frame`` — extended ID, remote, error or CAN FD frame, or no frame at all
+   (:class:`UndecodableFrame`: a datagram the bus could not unpack);
 2. ``other_node``       — an ID of another node_id (normal traffic on a shared bus, not malformed);
 3. ``unknown_id``       — our node_id, but a cmd_id the frame set does not define;
 4. ``own_echo`` / ``foreign_tx`` — one of the IDs *this side transmits*: a copy of a frame we sent
@@ -34,6 +35,7 @@ from can_bridge.frames import (
     CmdId,
     FrameCodec,
     FrameDecodeError,
+    UndecodableFrame,
     split_id,
 )
 from can_bridge.outcomes import MALFORMED, REJECTED, FrameCounts, FrameOutcome
@@ -95,6 +97,8 @@ class FrameChecker:
         return result
 
     def _check(self, frame: CanFrame) -> CheckResult:
+        if isinstance(frame, UndecodableFrame):
+            return CheckResult(FrameOutcome.UNSUPPORTED_FRAME, None, detail=f"not a CAN frame: {frame.reason}")
         try:
             fid = int(frame.arbitration_id)
             data = bytes(frame.data)

@@ -125,6 +125,21 @@ class CanFrame:
         return f"0x{self.arbitration_id:03X} [{len(self.data)}] {self.data.hex(' ')}"
 
 
+@dataclass(frozen=True)
+class UndecodableFrame(CanFrame):
+    """What a bus received that is no CAN frame: a datagram on a udp_multicast port that python-can cannot
+    unpack into a Message (not msgpack, or a message its own check refuses: an 11-bit ID above 0x7FF, a DLC
+    above 8, a remote frame with data, …). It carries no ID and no data (0, none); ``reason`` says what was
+    wrong. The frame checks name it ``unsupported_frame``; it is never sent, nor written to a candump log."""
+
+    arbitration_id: int = 0
+    data: bytes = b""
+    reason: str = ""
+
+    def __str__(self) -> str:
+        return f"not a CAN frame ({self.reason})"
+
+
 # ------------------------------------------------------------------------------------------ helpers
 
 def frame_id(node_id: int, cmd: CmdId) -> int:

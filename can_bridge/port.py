@@ -7,7 +7,9 @@ Two ways to receive, one way to send (:meth:`send`, raising :class:`BusError`):
   after ``recv`` returned; python-can's ``Message.timestamp`` is wall-clock time and is never
   used) to ``on_frame(frame, t_rx_ns)``. The callback runs on the reader thread: keep it tiny
   (the nodes pass ``executor.deliver``). A bus error while receiving is reported once through
-  ``on_error`` and ends the thread. ``close()`` stops the thread (it wakes at least every
+  ``on_error`` and ends the thread. A datagram python-can read but could not unpack into a frame
+  (udp_multicast: anything on the port that is not a valid msgpack'd Message) is no bus error: it
+  is handed over as an :class:`UndecodableFrame` (its reason) and the reading goes on. ``close()`` stops the thread (it wakes at least every
   ``poll_s``), then shuts the bus down; idempotent.
 - :class:`PolledPort` (lockstep runs on simulated time, where no thread may run): ``poll()``
   returns the frames waiting now, without blocking (or waits for the first, ``poll(wait_s)``).
@@ -31,12 +33,25 @@ from typing import Callable
 import can
 
 from can_bridge.bus import from_message, open_bus, parse_bus_name, to_message
-from can_bridge.frames import CanFrame
+from can_bridge.frames import CanFrame, UndecodableFrame
 from controller.errors import BusError
 
 FrameCallback = Callable[[CanFrame, int], None]
 """(frame, receive time in ns of the caller's clock)."""
 ErrorCallback = Callable[[BusError], None]
+
+
+def undecodable(exc: BaseException) -> UndecodableFrame | None:
+    """The datagram behind a receive error that was no frame, or None for an error of the bus itself.
+
+    python-can's udp_multicast bus raises CanOperationError *from* the unpacking's exception when a
+    datagram on its port is not a Message it accepts (not msgpack; an 11-bit ID above 0x7FF, a DLC
+    above 8, …): that datagram is consumed and the socket is fine. A socket failure is raised from an
+    OSError (or without a cause) and stays a bus error."""
+    cause = exc.__cause__
+    if isinstance(exc, can.CanOperationError) and cause is not None and not isinstance(cause, OSError):
+        return UndecodableFrame(reason=f"{exc}: {type(cause).__name__}: {cause}"[:200])
+    return None
 
 
 class _Port:
@@ -109,9 +124,15 @@ class ThreadedPort(_Port):
             try:
                 msg = bus.recv(timeout=poll)
             except (can.CanError, OSError, ValueError) as exc:
-                if not self._stop.is_set() and self._on_error is not None:
-                    self._on_error(BusError(f"bus {self.name!r}: cannot receive: {exc}"))
-                return
+                bad = undecodable(exc)
+                if bad is None:
+                    if not self._stop.is_set() and self._on_error is not None:
+                        self._on_error(BusError(f"bus {self.name!r}: cannot receive: {exc}"))
+                    return
+                t_rx = now_ns()
+                self.frames_rx += 1
+                on_frame(bad, t_rx)
+                continue
             if msg is None:
                 continue
             t_rx = now_ns()
@@ -146,7 +167,12 @@ class PolledPort(_Port):
                 msg = self.bus.recv(timeout=timeout)
                 timeout = 0.0
             except (can.CanError, OSError, ValueError) as exc:
-                raise BusError(f"bus {self.name!r}: cannot receive: {exc}") from exc
+                bad = undecodable(exc)
+                if bad is None:
+                    raise BusError(f"bus {self.name!r}: cannot receive: {exc}") from exc
+                self.frames_rx += 1
+                out.append(bad)
+                continue
             if msg is None:
                 return out
             self.frames_rx += 1
@@ -205,4 +231,4 @@ def log_channel(name: str) -> str:
     return spec.channel if spec.interface == "socketcan" else spec.interface
 
 
-__all__ = ["ErrorCallback", "FrameCallback", "FrameLog", "PolledPort", "ThreadedPort", "log_channel"]
+__all__ = ["ErrorCallback", "FrameCallback", "FrameLog", "PolledPort", "ThreadedPort", "log_channel", "undecodable"]

@@ -22,7 +22,8 @@ The candump log (``log_path``) holds every frame sent (``T``, stamped when sent)
 received (``R``, stamped when received, written by the reader thread), in time order (a line is
 never stamped earlier than the one before it: two lines racing for the log by microseconds get
 the later stamp). On udp_multicast the bus hands a node its own frames back: a received copy of
-a frame this node sent recently is not logged (it is the ``T`` line already).
+a frame this node sent recently is not logged (it is the ``T`` line already); nor is a datagram
+that is no frame (``UndecodableFrame``: handed to the node, which counts it ``unsupported_frame``).
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Any, Callable
 
-from can_bridge.frames import CanFrame
+from can_bridge.frames import CanFrame, UndecodableFrame
 from can_bridge.port import FrameLog, PolledPort, ThreadedPort, log_channel
 from controller.errors import BusError, TarcHilError
 from harness.transport.executor import Executor
@@ -98,6 +99,8 @@ class NodeCanBus:
 
     def _log(self, frame: CanFrame, t_ns: int, rx: bool) -> None:
         assert self.log is not None
+        if isinstance(frame, UndecodableFrame):  # no frame: nothing a candump line could hold (counted, recorded)
+            return
         with self._log_lock:
             if rx and self._echoes:
                 key = (frame.arbitration_id, bytes(frame.data))

@@ -11,7 +11,8 @@ import can
 import pytest
 
 from can_bridge.bus import open_bus, parse_bus_name, udp_port_in_use
-from can_bridge.frames import CanFrame, FrameCodec, TorqueCmd
+from can_bridge.checks import FrameChecker, FrameOutcome
+from can_bridge.frames import HOST_TX, ROBOT_TX, CanFrame, FrameCodec, TorqueCmd, UndecodableFrame
 from can_bridge.port import FrameLog, PolledPort, ThreadedPort, log_channel
 from controller.errors import BusError
 from tests.conftest import unique_rig, wait_for
@@ -76,6 +77,39 @@ def test_a_receive_error_is_reported_once_and_ends_the_thread() -> None:
     wait_for(lambda: not port.running, 5.0, "the reader thread to end")
     assert len(errors) == 1 and "device went away" in str(errors[0]) and port.name in str(errors[0])
     port.close()
+
+
+def test_a_datagram_that_is_no_frame_is_handed_over_as_undecodable_and_the_reading_goes_on() -> None:
+    """udp_multicast: anything on the port that python-can cannot unpack (not msgpack; a message its own check
+    refuses) used to end the reader thread as a bus error, and with it the node (one datagram stopped a run)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("", 0))
+        port_no = s.getsockname()[1]
+    name = f"udp_multicast:{port_no}"
+    got: list[CanFrame] = []
+    errors: list[BusError] = []
+    port = ThreadedPort(name, lambda f, t: got.append(f), time.monotonic_ns, errors.append, poll_s=0.02).start()
+    sender = open_bus(name)
+    spec = parse_bus_name(name)
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as raw:
+            raw.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0)
+            raw.sendto(b"hello, not msgpack", (spec.channel, port_no))
+        sender.send(can.Message(arbitration_id=0x900, is_extended_id=False, data=bytes(8), check=False))
+        good = _frames(1)[0]
+        sender.send(can.Message(arbitration_id=good.arbitration_id, data=good.data, is_extended_id=False))
+        wait_for(lambda: len(got) == 3, 10.0, "two undecodable datagrams and a frame through the reader thread")
+        assert port.running and errors == []
+        assert all(isinstance(f, UndecodableFrame) for f in got[:2]) and got[2] == good
+        assert "could not unpack" in got[0].reason and "2^11" in got[1].reason
+        assert port.frames_rx == 3
+    finally:
+        sender.shutdown()
+        port.close()
+    checker = FrameChecker(FrameCodec(), rx=ROBOT_TX, tx=HOST_TX)
+    result = checker.check(got[0])
+    assert result.outcome is FrameOutcome.UNSUPPORTED_FRAME and "not a CAN frame" in result.detail
+    assert checker.counts.malformed == 1
 
 
 def test_the_candump_log_reads_back_with_python_cans_reader(tmp_path: Path) -> None:
