@@ -14,8 +14,12 @@
   a Status or a Heartbeat.
 - Sample counter rule: a step of 0 is ``counter_repeat`` (a duplicated frame, dropped), a step
   of 1..max_sample_gap is accepted (step − 1 samples counted lost), a larger step (or a
-  backwards one: the robot restarted, or frames were reordered) is ``counter_jump``: dropped,
-  and the counter and tick unwrapping re-synchronise on that frame.
+  backwards one: the robot restarted, or frames were reordered) is ``counter_jump``: dropped;
+  when the next frame is the sample right after it (its counter + 1, and a jump from the last
+  accepted one: a restarted robot) the counter and tick unwrapping re-synchronise on it, so a
+  stray, foreign or overtaken frame moves neither the counter nor ``sample_index`` (feedback
+  frames carry no CRC: a foreign frame within ``max_sample_gap`` of the counter passes as a
+  sample).
 
 ``EncoderSample.sample_index`` is the sample counter unwrapped (increasing, and ≡ the counter
 mod 2^16), so a bridge can publish it as the sensor message's ``seq`` and answer a command's
@@ -94,6 +98,8 @@ class EncoderSample:
     """When the EncoderCount frame was received (the caller's clock)."""
     samples_lost: int = 0
     """Samples missing between the previous accepted one and this one."""
+    resynced: bool = False
+    """The counter re-synchronised on the jumped frame before this one (a restarted robot: its clock too)."""
 
 
 @dataclass(frozen=True)
@@ -139,6 +145,7 @@ class HostCanFront:
         self.checker.reset()
         self._tx_counter = {cmd: 0 for cmd in HOST_TX}
         self._last_counter: int | None = None
+        self._jumped: tuple[EncoderCount, int] | None = None  # the last frame dropped as a jump, its step
         self._index = -1
         self._last_raw_ticks = (0, 0)
         self._ticks = (0, 0)
@@ -260,18 +267,24 @@ class HostCanFront:
         counts = self.counts
         c = enc.sample_counter
         lost = 0
+        resynced = False
         if self._last_counter is not None:
+            gap = self.config.max_sample_gap
             step = (c - self._last_counter) % SAMPLE_COUNTER_MODULUS
+            jumped, self._jumped = self._jumped, None
+            if step > gap and jumped is not None and (c - jumped[0].sample_counter) % SAMPLE_COUNTER_MODULUS == 1:
+                self._resync(*jumped)  # the sample right after the jumped one: the robot's counter did move
+                resynced = True
+                step = (c - self._last_counter) % SAMPLE_COUNTER_MODULUS
             if step == 0:
                 counts.reclassify(FrameOutcome.OK, FrameOutcome.COUNTER_REPEAT)
                 return HostRx(FrameOutcome.COUNTER_REPEAT, CmdId.ENCODER_COUNT, f"sample counter {c} repeated")
-            if step > self.config.max_sample_gap:
+            if step > gap:
                 counts.reclassify(FrameOutcome.OK, FrameOutcome.COUNTER_JUMP)
-                before = self._last_counter
-                self._resync(enc, step)
+                self._jumped = (enc, step)
                 return HostRx(FrameOutcome.COUNTER_JUMP, CmdId.ENCODER_COUNT,
-                              f"sample counter {before} -> {c} (step {step} > max "
-                              f"{self.config.max_sample_gap}); re-synchronised")
+                              f"sample counter {self._last_counter} -> {c} (step {step} > max {gap}); dropped, "
+                              f"re-synchronised on it if the next frame is the sample right after it")
             lost = step - 1
             self._index += step
             self._ticks = (self._ticks[0] + wrap_ticks(enc.ticks_r - self._last_raw_ticks[0]),
@@ -290,15 +303,15 @@ class HostCanFront:
         k = _TWO_PI / self.config.ticks_per_rev
         sample = EncoderSample(sample_counter=c, sample_index=self._index, ticks=self._ticks,
                                q_rad=(self._ticks[0] * k, self._ticks[1] * k), robot_time_ns=robot_time_ns,
-                               t_rx_ns=t_rx_ns, samples_lost=lost)
+                               t_rx_ns=t_rx_ns, samples_lost=lost, resynced=resynced)
         return HostRx(FrameOutcome.OK, CmdId.ENCODER_COUNT, sample=sample, decoded=enc)
 
     def _resync(self, enc: EncoderCount, step: int) -> None:
+        """Counter and tick unwrapping from the jumped frame ``enc`` on (``step`` from the last accepted one)."""
         self._last_counter = enc.sample_counter
         self._index += step
         self._last_raw_ticks = (enc.ticks_r, enc.ticks_l)
         self._ticks = (enc.ticks_r, enc.ticks_l)
-        self._sample_time = None
 
 
 class RobotClock:

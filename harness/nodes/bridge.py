@@ -303,8 +303,8 @@ class BridgeNode(NodeBase):
             counters.count(Counter.CAN_FRAMES_RX)
             if r.outcome in MALFORMED:
                 counters.count(Counter.CAN_MALFORMED)
-            if r.outcome is FrameOutcome.COUNTER_JUMP and r.cmd is CmdId.ENCODER_COUNT and self.robot_clock:
-                self.robot_clock.reset()  # the robot restarted (or frames were reordered): its clock too
+            if r.sample is not None and r.sample.resynced and self.robot_clock:
+                self.robot_clock.reset()  # the robot restarted: its clock too
             if r.sample is not None:
                 self._publish_sample(r.sample)
             records.append((rx, r))

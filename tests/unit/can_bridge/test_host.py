@@ -106,6 +106,35 @@ def test_sample_counter_rules_repeat_gap_jump() -> None:
     assert host.samples_lost == 2
 
 
+def test_a_single_stray_or_reordered_encoder_frame_moves_neither_the_counter_nor_the_sample_index() -> None:
+    """A counter jump re-synchronises only once the next frame follows the jumped one (a restarted robot):
+    one frame with a far counter (a foreign sender, garbage, an old frame) used to re-synchronise at once,
+    so the next in-order frame was dropped as a jump too and the index moved on by 2^16 (the controller
+    then refused the sensors as seq_jump)."""
+    host = HostCanFront(HostConfig(), T0)
+
+    def enc(c: int, ticks: int) -> CanFrame:
+        return CODEC.encode(EncoderCount(c, ticks, -ticks))
+
+    for c in (10, 11, 12):
+        assert host.receive(enc(c, 100 * c), T0).sample.sample_index == c
+    for c in (40_000, 40_158):  # stray frames (two within max_sample_gap of each other: random data does that)
+        assert host.receive(enc(c, -5_000_000), T0).outcome is FrameOutcome.COUNTER_JUMP
+    s = host.receive(enc(13, 1300), T0).sample
+    assert s is not None and s.sample_index == 13 and s.ticks == (1300, -1300) and s.samples_lost == 0
+    s = host.receive(enc(15, 1500), T0).sample  # 14 overtaken by 15
+    assert s.sample_index == 15 and s.samples_lost == 1
+    assert host.receive(enc(14, 1400), T0).outcome is FrameOutcome.COUNTER_JUMP  # backwards: dropped
+    s = host.receive(enc(16, 1600), T0).sample
+    assert s.sample_index == 16 and s.ticks == (1600, -1600) and s.samples_lost == 0
+    # a robot that really restarted: the jumped frame dropped, the next one re-synchronises (one frame lost)
+    assert host.receive(enc(0, 7), T0).outcome is FrameOutcome.COUNTER_JUMP
+    s = host.receive(enc(1, 9), T0).sample
+    assert s is not None and s.sample_index == 65537 and s.ticks == (9, -9) and s.resynced
+    assert host.receive(enc(2, 11), T0).sample.sample_index == 65538
+    assert host.samples_lost == 1 and host.counts[FrameOutcome.COUNTER_JUMP] == 4
+
+
 def test_robot_time_comes_from_the_sample_time_frame_of_the_same_counter() -> None:
     host = HostCanFront(HostConfig(), T0)
     host.receive(CODEC.encode(SampleTime(3, 777)), T0)
