@@ -26,7 +26,8 @@ Rules (the emulator node's rules, carried onto CAN):
   the next valid command recovers. :attr:`RobotCanFront.watchdog_expiry_ns` gives the instant
   so a caller integrating physics can split its step there.
 - **E-stop latching**: any frame on the Estop ID that is not a valid CLEAR latches the stop
-  (fail-safe: a STOP with a bad CRC or DLC still stops). While latched the torque is zero and
+  (fail-safe: a STOP with a bad CRC or DLC still stops; an error frame is on no ID, whatever
+  error class its ID field holds: ``unsupported_frame``, no latch). While latched the torque is zero and
   commands are refused (``estop_latched``). A CLEAR is valid only with a good CRC and counter
   and a MeasCounter naming a sample sensed *after* the latch and within the timeout (so a
   replayed old CLEAR cannot release a stop). After it the robot is Idle with zero torque and
@@ -211,7 +212,8 @@ class RobotCanFront:
     def receive(self, frame: CanFrame, t_ns: int) -> RobotRx:
         """Check and act on one received frame (received at ``t_ns``); never raises on frame content."""
         self._advance(t_ns)
-        on_estop_id = (not frame.is_extended_id) and frame.arbitration_id == self._estop_id
+        # an error frame is on no ID: its ID field holds the error class (SocketCAN), which can read as the Estop ID
+        on_estop_id = not (frame.is_extended_id or frame.is_error_frame) and frame.arbitration_id == self._estop_id
         result = self.checker.check(frame)
         counts = self.counts
         if on_estop_id:

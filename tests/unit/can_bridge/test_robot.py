@@ -193,6 +193,20 @@ def test_estop_latches_refuses_commands_and_clears_only_with_fresh_data(pair) ->
     assert robot.estops == 1 and robot.estop_clears == 1
 
 
+def test_an_error_frame_whose_error_class_reads_as_the_estop_id_latches_nothing(pair) -> None:
+    """An error frame is on no ID: SocketCAN puts its error class in the ID field (python-can receives error
+    frames by default), and LOSTARB | ACK = 0x022 is node 1's Estop ID (LOSTARB alone is node 0's)."""
+    robot, host = pair
+    s = sample(robot, host, T0 + 1 * MS)
+    command(robot, host, T0 + 2 * MS, s)
+    for node_id, error_class in ((1, 0x022), (0, 0x002)):
+        front = robot if node_id == 1 else RobotCanFront(RobotConfig(node_id=0, watchdog_timeout_ns=TIMEOUT), T0)
+        rx = front.receive(CanFrame(error_class, bytes(8), is_error_frame=True), T0 + 3 * MS)
+        assert rx.outcome is FrameOutcome.UNSUPPORTED_FRAME and not rx.estop_latched, rx
+        assert not front.estop_latched and front.estops == 0
+    assert robot.state is RobotState.ACTIVE and robot.torque_nm(T0 + 3 * MS) == (1.0, -2.0)
+
+
 @pytest.mark.parametrize("mangle", ["bad_crc", "bad_dlc", "bad_action", "remote"])
 def test_any_frame_on_the_estop_id_but_a_valid_clear_latches(pair, mangle) -> None:
     robot, host = pair
