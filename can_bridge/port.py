@@ -9,8 +9,9 @@ Two ways to receive, one way to send (:meth:`send`, raising :class:`BusError`):
   (the nodes pass ``executor.deliver``). A bus error while receiving is reported once through
   ``on_error`` and ends the thread. A datagram python-can read but could not unpack into a frame
   (udp_multicast: anything on the port that is not a valid msgpack'd Message) is no bus error: it
-  is handed over as an :class:`UndecodableFrame` (its reason) and the reading goes on. ``close()`` stops the thread (it wakes at least every
-  ``poll_s``), then shuts the bus down; idempotent.
+  is handed over as an :class:`UndecodableFrame` (its reason) and the reading goes on.
+  ``close()`` stops the thread (it wakes at least every ``poll_s``), then shuts the bus down;
+  idempotent.
 - :class:`PolledPort` (lockstep runs on simulated time, where no thread may run): ``poll()``
   returns the frames waiting now, without blocking (or waits for the first, ``poll(wait_s)``).
   python-can's ``virtual`` bus delivers a frame to the other buses of its channel inside
