@@ -8,8 +8,10 @@
   reported origin (the truth is judged once it is known: it is on the plant's clock, like the
   truth; the orchestrator's start may be another host's clock).
 - ``safety_facts`` (summary.json ``safe_stop``): the first plant watchdog trip in the run window
-  (time and text), whether the run was stopped for divergence, and the torque the plant applied at
-  its last truth sample — zero after any stop, which is what "ends with zero torque" checks.
+  (time and text), the first e-stop the emulator's robot latched in it (time and what latched it:
+  a STOP frame the bridge sent, or any other frame on the Estop ID that is not a valid CLEAR),
+  whether the run was stopped for divergence, and the torque the plant applied at its last truth
+  sample — zero after any stop, which is what "ends with zero torque" checks.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from pydantic import BaseModel, ConfigDict
 from harness.evaluate.data import RunData, in_window
 from harness.evaluate.source import Received
 from harness.scenario import Scenario
-from harness.wire.enums import EventKind, Role
+from harness.wire.enums import ESTOP_LATCHED, EventKind, Role
 from harness.wire.messages import ControllerTelemetry, Event, PlantTruth
 
 DIVERGENCE_PREFIX = "diverged at t = "
@@ -102,6 +104,8 @@ class SafeStop(BaseModel):
     divergence: str | None = None
     first_watchdog_trip_s: float | None = None
     first_watchdog_trip: str | None = None
+    first_estop_s: float | None = None
+    first_estop: str | None = None
     final_tau_applied_nm: list[float] | None = None
     final_truth_t_s: float | None = None
 
@@ -111,11 +115,16 @@ def safety_facts(data: RunData, t_start_ns: int | None, t_stop_ns: int | None,
     """The safety facts of a run (module docstring)."""
     divergence = next((f for f in failures if f.startswith(DIVERGENCE_PREFIX)), None)
     trip: Event | None = None
+    estop: Event | None = None
     if t_start_ns is not None:
         for m in data.of_type(Event):
-            if m.node == Role.PLANT and m.kind == EventKind.WATCHDOG and in_window(m.t_sample_ns, t_start_ns, t_stop_ns):
-                if trip is None or m.t_sample_ns < trip.t_sample_ns:
-                    trip = m
+            if m.node != Role.PLANT or not in_window(m.t_sample_ns, t_start_ns, t_stop_ns):
+                continue
+            if m.kind == EventKind.WATCHDOG and (trip is None or m.t_sample_ns < trip.t_sample_ns):
+                trip = m
+            elif (m.kind == EventKind.ESTOP and m.detail.startswith(ESTOP_LATCHED)
+                  and (estop is None or m.t_sample_ns < estop.t_sample_ns)):
+                estop = m
     last: PlantTruth | None = None
     for m in data.of_type(PlantTruth):
         if last is None or (m.t_sample_ns, m.seq) > (last.t_sample_ns, last.seq):
@@ -125,5 +134,7 @@ def safety_facts(data: RunData, t_start_ns: int | None, t_stop_ns: int | None,
         divergence=divergence,
         first_watchdog_trip_s=None if trip is None else rel(trip.t_sample_ns),
         first_watchdog_trip=None if trip is None else trip.detail[:300],
+        first_estop_s=None if estop is None else rel(estop.t_sample_ns),
+        first_estop=None if estop is None else estop.detail[:300],
         final_tau_applied_nm=None if last is None else [float(x) for x in last.tau_applied_nm],
         final_truth_t_s=None if last is None else rel(last.t_sample_ns))

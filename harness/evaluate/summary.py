@@ -235,6 +235,9 @@ def summarize(source: MessageSource | RunData, scenario: Scenario | None = None,
     if watchdog > 0 and scenario.verdict.fail_on_watchdog_trip and safe.first_watchdog_trip_s is not None:
         reasons.append(f"plant watchdog first tripped at t = {safe.first_watchdog_trip_s:.3f} s after start "
                        f"(zero torque from then until a fresh command): {safe.first_watchdog_trip}")
+    if safe.first_estop_s is not None:
+        reasons.append(f"the robot's e-stop latched at t = {safe.first_estop_s:.3f} s after start (zero torque, "
+                       f"commands refused until a valid CLEAR): {safe.first_estop}")
     warnings: list[str] = []
     if not real_robot and commands_applied > 0 and tracking.rms_tracking_error_rad is None:
         window_s = None if facts.t_start_ns is None or facts.t_stop_ns is None else (facts.t_stop_ns - facts.t_start_ns) / 1e9

@@ -34,7 +34,7 @@ from can_bridge.frames import SAMPLE_COUNTER_MODULUS, CmdId
 from can_bridge.outcomes import MALFORMED, REJECTED, FrameOutcome
 from can_bridge.robot import RobotCanFront, RobotConfig
 from harness.nodes.can_io import NodeCanBus, RxFrame
-from harness.wire.enums import Counter, EventKind
+from harness.wire.enums import ESTOP_LATCHED, Counter, EventKind
 from harness.wire.messages import CanStatus, CommandApplied
 from harness.wire.topics import CAN_STATUS, Qos
 
@@ -163,7 +163,7 @@ class PlantCanFront:
         node.actuator.deactivate()
         node.plant.advance(node.actuator.torque_nm, 0.0)  # zero torque from this instant on
         node.counters.count(Counter.ESTOPS)
-        node.event(EventKind.ESTOP, f"robot e-stop latched: {detail}")
+        node.event(EventKind.ESTOP, f"{ESTOP_LATCHED}: {detail}")
         node.log.warning("plant CAN: %s: torque zero, commands refused until a valid CLEAR", detail)
 
     # ------------------------------------------------------------------ status

@@ -34,7 +34,13 @@ class EventKind(StrEnum):
     FAILURE = "failure"  # the orchestrator: a supervised node died / hung / was not ready (detail)
     RUN_END = "run_end"  # the orchestrator: processes, failures, stop reason, timing (``end``)
     ESTOP = "estop"  # stop the robot now (a request from the orchestrator or any node; the bridge sends
-    # an Estop STOP frame) or a CAN node reporting an e-stop it sent / latched (detail: the cause)
+    # an Estop STOP frame) or a CAN node reporting an e-stop it sent / latched (detail: the cause; the
+    # emulator's robot latching one: ESTOP_LATCHED, then what latched it)
+
+
+ESTOP_LATCHED = "robot e-stop latched"
+"""The start of the plant's ``estop`` event detail when its robot (the emulator's CAN front) latched an
+e-stop: torque zero, commands refused until a valid CLEAR (``harness.evaluate.safety``: the verdict)."""
 
 
 class RejectReason(StrEnum):

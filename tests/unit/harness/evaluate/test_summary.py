@@ -491,6 +491,26 @@ def test_watchdog_trip_in_the_window_fails_naming_the_count(reference):
     assert s2.watchdog_trips == 2 and s2.verdict == "pass", s2.reasons
 
 
+def test_an_estop_the_robot_latched_in_the_window_fails_naming_when_and_what(scenario, reference):
+    """The emulator's robot latching an e-stop mid-run (here an Estop frame with a bad CRC) is named in
+    the verdict; one latched after the stop (the bridge's at shutdown) and the bridge's own report are not."""
+    msgs = trajectory(reference)
+    latched = Event(seq=0, t_sample_ns=T0 + 2 * S + 500 * MS, t_pub_ns=T0 + 2 * S + 500 * MS, node="plant",
+                    kind="estop", detail="robot e-stop latched: Estop frame with a bad CRC")
+    after = Event(seq=1, t_sample_ns=T0 + 7 * S, t_pub_ns=T0 + 7 * S, node="plant", kind="estop",
+                  detail="robot e-stop latched: e-stop STOP")
+    bridge = Event(seq=0, t_sample_ns=T0 + S, t_pub_ns=T0 + S, node="bridge", kind="estop",
+                   detail="robot e-stop latched before the run: CLEAR sent")
+    s = summarize(Collected(msgs + [("events", after), ("events", bridge)]), scenario=scenario, plan=PLAN,
+                  facts=facts(), reference=reference)
+    assert s.verdict == "pass" and s.safe_stop.first_estop_s is None, s.reasons
+    s = summarize(Collected(msgs + [("events", latched), ("events", after)]), scenario=scenario, plan=PLAN,
+                  facts=facts(), reference=reference)
+    assert s.verdict == "fail" and s.safe_stop.first_estop_s == pytest.approx(2.5)
+    assert ("the robot's e-stop latched at t = 2.500 s after start (zero torque, commands refused until a valid "
+            "CLEAR): robot e-stop latched: Estop frame with a bad CRC") in s.reasons, s.reasons
+
+
 def test_watchdog_counter_counts_only_trips_inside_the_window(scenario, reference):
     from harness.evaluate.verdict import watchdog_trips_in_window
 
