@@ -6,7 +6,8 @@
 - not an MCAP file (no MCAP magic at the start), or an empty/unreadable file;
 - truncated: no footer (the writer was killed or the disk filled) — ``tarc-hil recover FILE``
   rewrites every complete record into a valid file;
-- corrupt: a footer, summary or chunk that does not parse, or a chunk whose CRC does not match;
+- corrupt: a footer, summary or chunk that does not parse, or a chunk or the summary section whose CRC
+  does not match;
 - foreign: a valid MCAP without the ``tarc_hil.recording`` metadata and without ``hil/<rig>/``
   channels.
 
@@ -22,11 +23,13 @@ import io
 import json
 import os
 import struct
+import zlib
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from mcap.exceptions import McapError
+from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Schema
 from mcap.stream_reader import CRCValidationError
@@ -279,6 +282,11 @@ def open_recording(path: str | os.PathLike[str], topics: Sequence[Topic] = ALL_T
                              f"e.g. it was killed or the disk filled); `tarc-hil recover {p}` rewrites every "
                              f"complete record into a valid file")
     with open(p, "rb") as f:
+        damaged = _summary_damage(f, size)
+        if damaged is not None:
+            raise RecordingError(f"{p}: corrupt MCAP recording: {damaged}; `tarc-hil recover {p}` salvages every "
+                                 f"intact record")
+        f.seek(0)
         reader = SeekingReader(f, validate_crcs=True)
         try:
             summary = reader.get_summary()
@@ -314,6 +322,29 @@ def open_recording(path: str | os.PathLike[str], topics: Sequence[Topic] = ALL_T
     rec = Recording(p, rig, rec_meta or {}, topics, metadata, channels, _Scan())
     rec._scan = _scan(rec)
     return rec
+
+
+def _summary_damage(f: io.BufferedReader, size: int) -> str | None:
+    """What is wrong with the footer's pointer to the summary section or with the section itself (its
+    CRC, ``summary_crc``, which mcap's reader does not check: a damaged chunk index read silently
+    skips or misplaces chunks); None when the footer is no footer (the reader names that) or all is well."""
+    footer_at = size - len(MAGIC) - FOOTER_BYTES
+    f.seek(footer_at)
+    opcode, _length, summary_start, _offsets, crc = struct.unpack("<BQQQI", f.read(FOOTER_BYTES))
+    if opcode != Opcode.FOOTER:
+        return None
+    if summary_start == 0:  # no summary section: nothing to check
+        return None
+    if not len(MAGIC) <= summary_start <= footer_at:
+        return f"the footer places the summary section at byte {summary_start}, outside the file's {size} bytes"
+    if crc == 0:  # the writer computed none
+        return None
+    f.seek(summary_start)
+    actual = zlib.crc32(f.read(footer_at + FOOTER_BYTES - 4 - summary_start))
+    if actual != crc:
+        return (f"the summary section (bytes {summary_start}..{footer_at}: schemas, channels, chunk indexes) does "
+                f"not match its CRC (expected {crc}, calculated {actual})")
+    return None
 
 
 def _scan(rec: Recording) -> _Scan:

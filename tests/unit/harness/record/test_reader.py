@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import struct
 from pathlib import Path
 
 import pytest
@@ -119,6 +120,29 @@ def test_a_corrupt_footer(tmp_path: Path) -> None:
     data[-8 - 29] = 0x42  # the footer's opcode
     path.write_bytes(bytes(data))
     with pytest.raises(RecordingError, match="corrupt MCAP recording: the footer or summary does not parse"):
+        open_recording(path)
+
+
+def test_a_damaged_summary_section_is_corrupt_not_read_wrongly(tmp_path: Path) -> None:
+    """mcap's reader does not check the summary CRC: a flipped byte in a chunk index or a channel record
+    of the summary was read as it was (chunks skipped or misplaced, a report with other figures), and
+    a footer pointing outside the file raised OSError (a traceback)."""
+    path = tmp_path / "run.mcap"
+    _write(path, n=60, chunk_size_bytes=2048)
+    data = path.read_bytes()
+    footer_at = len(data) - 8 - 29
+    summary_start = struct.unpack_from("<Q", data, footer_at + 9)[0]
+    assert 8 < summary_start < footer_at
+    for pos in range(summary_start, footer_at, 5):
+        bad = bytearray(data)
+        bad[pos] ^= 0x10
+        path.write_bytes(bytes(bad))
+        with pytest.raises(RecordingError, match="corrupt MCAP recording"):
+            open_recording(path)
+    bad = bytearray(data)
+    struct.pack_into("<Q", bad, footer_at + 9, 2 ** 62)
+    path.write_bytes(bytes(bad))
+    with pytest.raises(RecordingError, match=f"summary section at byte {2 ** 62}, outside the file"):
         open_recording(path)
 
 
