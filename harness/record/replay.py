@@ -78,7 +78,12 @@ def replay_plan(rec: Recording, streams: Sequence[str] | None = None, speed: flo
     first: int | None = None
     for raw in rec.raw_messages(wanted):
         first = raw.log_time_ns if first is None else first
-        items.append(ReplayItem(int(round((raw.log_time_ns - first) / speed)), raw.stream, raw.data, raw.log_time_ns))
+        offset_ns = (raw.log_time_ns - first) / speed
+        if offset_ns == float("inf"):  # a speed so small that the recorded offset overflows a float
+            raise ConfigError("--speed", speed, f"must be large enough that the recorded offsets scaled by 1/speed "
+                                                f"stay finite (the offset {(raw.log_time_ns - first) / 1e9:g} s in "
+                                                f"{rec.path} is infinite at this speed)")
+        items.append(ReplayItem(int(round(offset_ns)), raw.stream, raw.data, raw.log_time_ns))
     return items
 
 
