@@ -87,6 +87,11 @@ def replay_plan(rec: Recording, streams: Sequence[str] | None = None, speed: flo
     return items
 
 
+STOP_POLL_NS = 200_000_000
+"""How long ``replay`` waits for a message at a time before it looks at ``stop`` again (a message due
+minutes ahead, at a low --speed or on a sparse stream, must not hold off SIGINT)."""
+
+
 def _sleep_until(t_ns: int) -> None:
     while True:
         dt = t_ns - time.monotonic_ns()
@@ -110,7 +115,10 @@ def replay(items: Sequence[ReplayItem], transport: Transport, rig: str, *,
         if stop():
             break
         due = t0 + item.offset_ns
-        sleep_until(due)
+        while not stop() and now_ns() < due:  # in slices: a stop (SIGINT) while waiting ends the wait
+            sleep_until(min(due, now_ns() + STOP_POLL_NS))
+        if stop():
+            break
         late = now_ns() - due
         if late > 1_000_000:
             stats.late += 1

@@ -48,6 +48,26 @@ def test_replay_drives_a_subscriber_with_the_recorded_timing(recording, speed: f
     assert sensors == [r.msg for r in recorded if r.stream == "sensors/wheels"]  # byte for byte, same messages
 
 
+def test_a_stop_while_replay_waits_for_a_far_message_ends_the_wait() -> None:
+    """The wait for the next message did not look at ``stop``: `tarc-hil replay --speed 0.01` (or a sparse
+    stream) ignored SIGINT/SIGTERM until that message was due, minutes later."""
+    from harness.record.replay import ReplayItem
+
+    sched = SimScheduler()
+    bus = MemoryBus(sched)
+    hour = 3600 * 10**9
+    items = [ReplayItem(0, "events", b"{}", 0), ReplayItem(hour, "events", b"{}", hour)]
+    t0 = sched.clock.now_ns()
+
+    def sleep_until(t_ns: int) -> None:
+        sched.run_until(max(t_ns, sched.clock.now_ns()))
+
+    stats = replay(items, bus.transport("replay"), "other", now_ns=sched.clock.now_ns, sleep_until=sleep_until,
+                   stop=lambda: sched.clock.now_ns() - t0 >= 10**9)  # the signal comes 1 s into the wait
+    assert stats.total == 1
+    assert sched.clock.now_ns() - t0 < 2 * 10**9
+
+
 def test_replay_rejects_what_it_cannot_do(recording) -> None:  # type: ignore[no-untyped-def]
     _, rec = recording
     with pytest.raises(ConfigError, match="--speed"):
