@@ -34,7 +34,8 @@ class RunFacts:
 
     def run_end(self) -> RunEnd:
         """The ``run_end`` event payload carrying these facts."""
-        reason = ("not_started" if self.t_start_ns is None else "interrupted" if self.interrupted
+        # interrupted first: a signal before start is still the run's interrupt (t_start_ns None says it never started)
+        reason = ("interrupted" if self.interrupted else "not_started" if self.t_start_ns is None
                   else "failure" if self.failures else "completed")
         return RunEnd(run_id=self.run_id, t_start_ns=self.t_start_ns, t_stop_ns=self.t_stop_ns, stop_reason=reason,
                       interrupt_signal=self.interrupt_signal, failures=list(self.failures),
@@ -88,7 +89,9 @@ def record_from_events(data: RunData) -> RunRecord:
     else:
         facts = RunFacts(run_id=end.run_id, t_start_ns=end.t_start_ns, t_stop_ns=end.t_stop_ns,
                          processes=end.processes, failures=end.failures,
-                         interrupted=end.stop_reason == "interrupted", interrupt_signal=end.interrupt_signal,
+                         # a signal names an interrupt even where stop_reason says not_started (recordings before 2026-12-25)
+                         interrupted=end.stop_reason == "interrupted" or end.interrupt_signal is not None,
+                         interrupt_signal=end.interrupt_signal,
                          topology=info.topology, theory=end.theory, theory_reason=end.theory_reason,
                          wall_time_s=end.wall_time_s, host=host)
     return RunRecord(scenario=scenario, plan=plan, facts=facts)
