@@ -3,9 +3,9 @@
 After SIGKILL or a full disk, run.mcap has no footer; this walks the file record by record, keeps
 every complete chunk whose CRC matches, and writes FILE.recovered.mcap (or --out). It prints what
 was kept and what was lost, and where. Exit codes: 0 recovered (even partly: the report says what
-was lost), 2 a bad file argument (missing, not an MCAP file; the output exists, is a directory or
-cannot be written). The output appears only when complete: a failure leaves no partial file and
-an existing OUT.mcap (--force) as it was.
+was lost), 2 a bad file argument (missing, not a regular file — a pipe, say —, not an MCAP file;
+the output exists, is a directory or cannot be written). The output appears only when complete: a
+failure leaves no partial file and an existing OUT.mcap (--force) as it was.
 """
 
 from __future__ import annotations

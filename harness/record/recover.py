@@ -206,10 +206,17 @@ def directory_rule(p: Path) -> str:
     return f"{p}: is a directory, not a recording" + (f" (its recording: {inside})" if inside.is_file() else "")
 
 
+def special_file_rule(p: Path) -> str:
+    """What to say of a source that is no regular file (a pipe, FIFO, device or socket): its size is not
+    its length (a pipe's is 0) and a FIFO without a writer blocks the reader for ever."""
+    return (f"{p}: not a regular file (a pipe, FIFO, device or socket): a recording is read from a file; "
+            f"save it to one first")
+
+
 def recover(path: str | os.PathLike[str], out_path: str | os.PathLike[str], *, overwrite: bool = False) -> RecoverReport:
     """Rewrite every intact record of ``path`` into a valid MCAP at ``out_path``; report what happened.
 
-    Raises RecordingError if ``path`` cannot be read or is not an MCAP file at all, if
+    Raises RecordingError if ``path`` cannot be read, is no regular file or not an MCAP file at all, if
     ``out_path`` is the source (a symbolic or hard link to it included), a directory, exists
     (unless ``overwrite``) or cannot be written. The output is written beside ``out_path`` under a
     temporary name and renamed into place when complete: a failure leaves no partial file, and an
@@ -223,7 +230,10 @@ def recover(path: str | os.PathLike[str], out_path: str | os.PathLike[str], *, o
     try:
         if dst.exists() and (src.resolve() == dst.resolve() or os.path.samefile(src, dst)):
             raise RecordingError(f"{dst}: recover never writes over its source; choose another output file")
-        total = src.stat().st_size
+        st = src.stat()
+        if not stat.S_ISREG(st.st_mode):
+            raise RecordingError(special_file_rule(src))
+        total = st.st_size
         fin = open(src, "rb")
     except OSError as exc:
         raise RecordingError(f"{src}: cannot read: {exc.strerror or exc}") from None

@@ -157,6 +157,26 @@ def test_refusals(tmp_path: Path) -> None:
         recover(tmp_path / "missing.mcap", tmp_path / "o2.mcap")
 
 
+def test_a_source_that_is_no_regular_file_is_refused(tmp_path: Path) -> None:
+    """`tarc-hil recover <(cat cut.mcap)` (a pipe: size 0) "recovered 0 messages", "read 0 of 0 bytes;
+    lost -8 bytes", wrote an empty recording and exited 0; a FIFO without a writer hung."""
+    src = tmp_path / "run.mcap"
+    _write(src, n=3)
+    r, w = os.pipe()
+    try:
+        os.write(w, src.read_bytes()[:1000])
+        os.close(w)
+        with pytest.raises(RecordingError, match="not a regular file .*save it to one first"):
+            recover(f"/dev/fd/{r}", tmp_path / "out.mcap")
+    finally:
+        os.close(r)
+    fifo = tmp_path / "fifo.mcap"
+    os.mkfifo(fifo)
+    with pytest.raises(RecordingError, match="not a regular file"):
+        recover(fifo, tmp_path / "out.mcap")
+    assert not (tmp_path / "out.mcap").exists()
+
+
 def test_an_output_directory_or_a_hard_link_to_the_source_is_refused(tmp_path: Path) -> None:
     src = tmp_path / "run.mcap"
     _write(src, n=3)
