@@ -3,7 +3,8 @@
 ``open_recording(path)`` checks the file before anything is read from it and raises
 ``RecordingError`` naming the file and what is wrong:
 
-- not an MCAP file (no MCAP magic at the start), or an empty/unreadable file;
+- not an MCAP file (no MCAP magic at the start), or an empty/unreadable file, or no regular file (a
+  pipe, FIFO or device);
 - truncated: no footer (the writer was killed or the disk filled) — ``tarc-hil recover FILE``
   rewrites every complete record into a valid file;
 - corrupt: a footer, summary or chunk that does not parse, or a chunk or the summary section whose CRC
@@ -22,6 +23,7 @@ import base64
 import io
 import json
 import os
+import stat
 import struct
 import zlib
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -45,7 +47,7 @@ from harness.record.channels import (
     RunMetadata,
     UndecodablePayload,
 )
-from harness.record.recover import MAGIC, cut_inside_magic, directory_rule
+from harness.record.recover import MAGIC, cut_inside_magic, directory_rule, special_file_rule
 from harness.wire.codec import MessageRejected, decode
 from harness.wire.messages import Header
 from harness.wire.topics import ALL_TOPICS, Topic, topic_of_stream
@@ -264,7 +266,10 @@ def open_recording(path: str | os.PathLike[str], topics: Sequence[Topic] = ALL_T
     if p.is_dir():
         raise RecordingError(directory_rule(p))
     try:
-        size = p.stat().st_size
+        st = p.stat()
+        if not stat.S_ISREG(st.st_mode):  # before open: a FIFO without a writer would block it for ever
+            raise RecordingError(special_file_rule(p))
+        size = st.st_size
         with open(p, "rb") as f:
             head = f.read(len(MAGIC))
             f.seek(max(0, size - len(MAGIC)))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import struct
 from pathlib import Path
 
@@ -178,6 +179,24 @@ def test_a_file_cut_inside_the_magic_is_truncated_not_foreign(tmp_path: Path, cu
     with pytest.raises(RecordingError, match=f"truncated MCAP recording \\({cut} bytes: it ends inside the MCAP magic"):
         recover(cut_path, tmp_path / "out.mcap")
     assert not (tmp_path / "out.mcap").exists()
+
+
+def test_a_source_that_is_no_regular_file_is_named_so(tmp_path: Path) -> None:
+    """`tarc-hil report /dev/zero` said "not an MCAP file (empty file)", `report <(cat run.mcap)` "File or
+    stream is not seekable.", and `report FIFO` (no writer) hung in open."""
+    path = tmp_path / "run.mcap"
+    _write(path)
+    r, w = os.pipe()
+    try:
+        os.write(w, path.read_bytes()[:1000])
+        os.close(w)
+        with pytest.raises(RecordingError, match="not a regular file .*save it to one first"):
+            open_recording(f"/dev/fd/{r}")
+    finally:
+        os.close(r)
+    if Path("/dev/zero").exists():
+        with pytest.raises(RecordingError, match="/dev/zero: not a regular file"):
+            open_recording("/dev/zero")
 
 
 def test_a_directory_is_named_as_one_with_the_run_recording_it_holds(tmp_path: Path) -> None:
