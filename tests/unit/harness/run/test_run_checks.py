@@ -34,6 +34,20 @@ def test_a_run_never_writes_into_the_directory_of_an_earlier_one(tmp_path: Path,
     assert prepare_out_dir(empty, fresh=True) == empty  # other files do not make it a run's
 
 
+def test_an_empty_out_is_refused_not_taken_for_the_default(monkeypatch: pytest.MonkeyPatch,
+                                                           capsys: pytest.CaptureFixture[str]) -> None:
+    """`tarc-hil run --out ""` (an unset "$OUT") ran into runs/<stamp>-<rig> as if --out were not given;
+    report and recover refuse an empty --out."""
+    from harness.run import orchestrator
+
+    def started(*_a: object, **_k: object) -> None:
+        raise AssertionError("the run started")
+
+    monkeypatch.setattr(orchestrator, "run_hil", started)
+    assert main(["run", "--duration", "1", "--can", "none", "--no-theory", "--quiet", "--out", ""]) == 2
+    assert "--out='': must name a directory (it is empty" in capsys.readouterr().err
+
+
 def _prepare_many(path: str, times: int) -> None:
     for _ in range(times):
         prepare_out_dir(Path(path))
