@@ -116,7 +116,7 @@ RUN_DIR_FILES = ("run.mcap", "plan.json")
 one is a run's directory, whose own summary.json a report must not replace."""
 
 
-def _prepare(out: Path) -> Path:
+def _check_out(out: Path) -> Path:
     if out.exists() and not out.is_dir():
         raise ConfigError("--out", str(out), "must be a directory (it names an existing file)")
     found = [name for name in RUN_DIR_FILES if (out / name).is_file()]
@@ -125,6 +125,10 @@ def _prepare(out: Path) -> Path:
                 else f"the run's {SUMMARY_FILE} belongs there")
         raise ConfigError("--out", str(out), f"must not be a run directory (it has {', '.join(found)}): {what}; use "
                                              f"{out / REPORT_DIR} or another directory")
+    return out
+
+
+def _create(out: Path) -> Path:
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -147,11 +151,12 @@ def build_report(mcap: str | os.PathLike[str], out_dir: str | os.PathLike[str] |
     rec = open_recording(mcap)
     if out_dir is not None and os.fspath(out_dir) == "":
         raise ConfigError("--out", "", "must name a directory (it is empty; omit --out for report/ beside the recording)")
-    out = _prepare(Path(out_dir) if out_dir is not None else default_report_dir(mcap))
+    out = _check_out(Path(out_dir) if out_dir is not None else default_report_dir(mcap))
     html_path = (out / HTML_FILE).resolve()
     artifacts: dict[str, str | None] = {"mcap": str(Path(mcap).resolve()), "report": str(html_path)}
     data = RunData.of(rec)
     summary = summary_from_recording(rec, artifacts, data)
+    _create(out)  # only now: a recording refused above (not a run's) leaves no empty directory behind
     series = report_series(data, summary, theory=theory)
     summary_path = out / SUMMARY_FILE
     try:

@@ -114,6 +114,22 @@ def test_a_bad_file_is_exit_2_with_a_clear_message(run, tmp_path: Path, kind: st
         build_report(bad, tmp_path / "o2")
 
 
+def test_a_recording_that_is_not_a_runs_leaves_no_output_directory(tmp_path: Path,
+                                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    """A valid recording without the orchestrator's run_info (a recorder started by hand, say) was refused
+    with exit 2 after --out had been created: an empty directory was left behind."""
+    from harness.record import RecordingWriter
+    from harness.wire import encode
+    from tests.unit.harness.record.samples import sensors
+
+    path = tmp_path / "norun.mcap"
+    with RecordingWriter(path, rig="rig0") as rec:
+        rec.add_payload("sensors/wheels", encode(sensors(1)), 10)
+    assert main(["report", str(path), "--out", str(tmp_path / "o"), "--no-theory"]) == 2
+    assert "no run_info event" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
 def test_recover_cli_salvages_a_truncated_recording(run, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:  # type: ignore[no-untyped-def]
     _, path = run
     bad = tmp_path / "cut.mcap"
