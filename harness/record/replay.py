@@ -65,6 +65,8 @@ def replay_plan(rec: Recording, streams: Sequence[str] | None = None, speed: flo
         raise ConfigError("--speed", speed, "must be a finite number > 0 (1 = recorded timing, 2 = twice as fast)")
     available = sorted(s for s in rec.per_stream if s not in RESERVED_STREAMS and topic_of_stream(s) is not None)
     wanted = list(DEFAULT_STREAMS if not streams else streams)
+    if "*" in wanted and wanted != ["*"]:
+        raise ConfigError("--topics", wanted, "must be '*' alone (every wire stream) or streams without '*'")
     if wanted == ["*"]:
         wanted = available
     missing = [s for s in wanted if s not in available]

@@ -74,6 +74,8 @@ def test_replay_rejects_what_it_cannot_do(recording) -> None:  # type: ignore[no
         replay_plan(rec, None, 0.0)
     with pytest.raises(ConfigError, match="--topics"):
         replay_plan(rec, ["no/such"], 1.0)
+    with pytest.raises(ConfigError, match="must be '\\*' alone"):  # was "--topics=['*']: must be wire streams recorded"
+        replay_plan(rec, ["*", "sensors/wheels"], 1.0)
     with pytest.raises(ConfigError, match="--speed.*is infinite at this speed"):  # was OverflowError (a traceback)
         replay_plan(rec, None, 1e-300)
     assert {i.stream for i in replay_plan(rec, None, 1.0)} == {"sensors/wheels"}
