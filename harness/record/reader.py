@@ -3,10 +3,12 @@
 ``open_recording(path)`` checks the file before anything is read from it and raises
 ``RecordingError`` naming the file and what is wrong:
 
-- not an MCAP file (no MCAP magic at the start), or an empty/unreadable file;
+- not an MCAP file (no MCAP magic at the start), or an empty/unreadable file, or no regular file (a
+  pipe, FIFO or device);
 - truncated: no footer (the writer was killed or the disk filled) — ``tarc-hil recover FILE``
   rewrites every complete record into a valid file;
-- corrupt: a footer, summary or chunk that does not parse, or a chunk whose CRC does not match;
+- corrupt: a footer, summary or chunk that does not parse, or a chunk or the summary section whose CRC
+  does not match;
 - foreign: a valid MCAP without the ``tarc_hil.recording`` metadata and without ``hil/<rig>/``
   channels.
 
@@ -21,12 +23,15 @@ import base64
 import io
 import json
 import os
+import stat
 import struct
+import zlib
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from mcap.exceptions import McapError
+from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Schema
 from mcap.stream_reader import CRCValidationError
@@ -42,7 +47,7 @@ from harness.record.channels import (
     RunMetadata,
     UndecodablePayload,
 )
-from harness.record.recover import MAGIC, cut_inside_magic, directory_rule
+from harness.record.recover import MAGIC, cut_inside_magic, directory_rule, special_file_rule
 from harness.wire.codec import MessageRejected, decode
 from harness.wire.messages import Header
 from harness.wire.topics import ALL_TOPICS, Topic, topic_of_stream
@@ -261,7 +266,10 @@ def open_recording(path: str | os.PathLike[str], topics: Sequence[Topic] = ALL_T
     if p.is_dir():
         raise RecordingError(directory_rule(p))
     try:
-        size = p.stat().st_size
+        st = p.stat()
+        if not stat.S_ISREG(st.st_mode):  # before open: a FIFO without a writer would block it for ever
+            raise RecordingError(special_file_rule(p))
+        size = st.st_size
         with open(p, "rb") as f:
             head = f.read(len(MAGIC))
             f.seek(max(0, size - len(MAGIC)))
@@ -279,6 +287,11 @@ def open_recording(path: str | os.PathLike[str], topics: Sequence[Topic] = ALL_T
                              f"e.g. it was killed or the disk filled); `tarc-hil recover {p}` rewrites every "
                              f"complete record into a valid file")
     with open(p, "rb") as f:
+        damaged = _summary_damage(f, size)
+        if damaged is not None:
+            raise RecordingError(f"{p}: corrupt MCAP recording: {damaged}; `tarc-hil recover {p}` salvages every "
+                                 f"intact record")
+        f.seek(0)
         reader = SeekingReader(f, validate_crcs=True)
         try:
             summary = reader.get_summary()
@@ -314,6 +327,29 @@ def open_recording(path: str | os.PathLike[str], topics: Sequence[Topic] = ALL_T
     rec = Recording(p, rig, rec_meta or {}, topics, metadata, channels, _Scan())
     rec._scan = _scan(rec)
     return rec
+
+
+def _summary_damage(f: io.BufferedReader, size: int) -> str | None:
+    """What is wrong with the footer's pointer to the summary section or with the section itself (its
+    CRC, ``summary_crc``, which mcap's reader does not check: a damaged chunk index read silently
+    skips or misplaces chunks); None when the footer is no footer (the reader names that) or all is well."""
+    footer_at = size - len(MAGIC) - FOOTER_BYTES
+    f.seek(footer_at)
+    opcode, _length, summary_start, _offsets, crc = struct.unpack("<BQQQI", f.read(FOOTER_BYTES))
+    if opcode != Opcode.FOOTER:
+        return None
+    if summary_start == 0:  # no summary section: nothing to check
+        return None
+    if not len(MAGIC) <= summary_start <= footer_at:
+        return f"the footer places the summary section at byte {summary_start}, outside the file's {size} bytes"
+    if crc == 0:  # the writer computed none
+        return None
+    f.seek(summary_start)
+    actual = zlib.crc32(f.read(footer_at + FOOTER_BYTES - 4 - summary_start))
+    if actual != crc:
+        return (f"the summary section (bytes {summary_start}..{footer_at}: schemas, channels, chunk indexes) does "
+                f"not match its CRC (expected {crc}, calculated {actual})")
+    return None
 
 
 def _scan(rec: Recording) -> _Scan:

@@ -65,6 +65,8 @@ def replay_plan(rec: Recording, streams: Sequence[str] | None = None, speed: flo
         raise ConfigError("--speed", speed, "must be a finite number > 0 (1 = recorded timing, 2 = twice as fast)")
     available = sorted(s for s in rec.per_stream if s not in RESERVED_STREAMS and topic_of_stream(s) is not None)
     wanted = list(DEFAULT_STREAMS if not streams else streams)
+    if "*" in wanted and wanted != ["*"]:
+        raise ConfigError("--topics", wanted, "must be '*' alone (every wire stream) or streams without '*'")
     if wanted == ["*"]:
         wanted = available
     missing = [s for s in wanted if s not in available]
@@ -78,8 +80,18 @@ def replay_plan(rec: Recording, streams: Sequence[str] | None = None, speed: flo
     first: int | None = None
     for raw in rec.raw_messages(wanted):
         first = raw.log_time_ns if first is None else first
-        items.append(ReplayItem(int(round((raw.log_time_ns - first) / speed)), raw.stream, raw.data, raw.log_time_ns))
+        offset_ns = (raw.log_time_ns - first) / speed
+        if offset_ns == float("inf"):  # a speed so small that the recorded offset overflows a float
+            raise ConfigError("--speed", speed, f"must be large enough that the recorded offsets scaled by 1/speed "
+                                                f"stay finite (the offset {(raw.log_time_ns - first) / 1e9:g} s in "
+                                                f"{rec.path} is infinite at this speed)")
+        items.append(ReplayItem(int(round(offset_ns)), raw.stream, raw.data, raw.log_time_ns))
     return items
+
+
+STOP_POLL_NS = 200_000_000
+"""How long ``replay`` waits for a message at a time before it looks at ``stop`` again (a message due
+minutes ahead, at a low --speed or on a sparse stream, must not hold off SIGINT)."""
 
 
 def _sleep_until(t_ns: int) -> None:
@@ -105,7 +117,10 @@ def replay(items: Sequence[ReplayItem], transport: Transport, rig: str, *,
         if stop():
             break
         due = t0 + item.offset_ns
-        sleep_until(due)
+        while not stop() and now_ns() < due:  # in slices: a stop (SIGINT) while waiting ends the wait
+            sleep_until(min(due, now_ns() + STOP_POLL_NS))
+        if stop():
+            break
         late = now_ns() - due
         if late > 1_000_000:
             stats.late += 1

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import struct
 from pathlib import Path
 
 import pytest
@@ -122,6 +124,29 @@ def test_a_corrupt_footer(tmp_path: Path) -> None:
         open_recording(path)
 
 
+def test_a_damaged_summary_section_is_corrupt_not_read_wrongly(tmp_path: Path) -> None:
+    """mcap's reader does not check the summary CRC: a flipped byte in a chunk index or a channel record
+    of the summary was read as it was (chunks skipped or misplaced, a report with other figures), and
+    a footer pointing outside the file raised OSError (a traceback)."""
+    path = tmp_path / "run.mcap"
+    _write(path, n=60, chunk_size_bytes=2048)
+    data = path.read_bytes()
+    footer_at = len(data) - 8 - 29
+    summary_start = struct.unpack_from("<Q", data, footer_at + 9)[0]
+    assert 8 < summary_start < footer_at
+    for pos in range(summary_start, footer_at, 5):
+        bad = bytearray(data)
+        bad[pos] ^= 0x10
+        path.write_bytes(bytes(bad))
+        with pytest.raises(RecordingError, match="corrupt MCAP recording"):
+            open_recording(path)
+    bad = bytearray(data)
+    struct.pack_into("<Q", bad, footer_at + 9, 2 ** 62)
+    path.write_bytes(bytes(bad))
+    with pytest.raises(RecordingError, match=f"summary section at byte {2 ** 62}, outside the file"):
+        open_recording(path)
+
+
 @pytest.mark.parametrize("fmt, ok", [("tarc-hil-recording/1", True), ("tarc-hil-recording/2", True),
                                      ("tarc-hil-recording/3", False), ("tarc-hil-recording/x", False),
                                      ("other-recording/2", False)])
@@ -154,6 +179,24 @@ def test_a_file_cut_inside_the_magic_is_truncated_not_foreign(tmp_path: Path, cu
     with pytest.raises(RecordingError, match=f"truncated MCAP recording \\({cut} bytes: it ends inside the MCAP magic"):
         recover(cut_path, tmp_path / "out.mcap")
     assert not (tmp_path / "out.mcap").exists()
+
+
+def test_a_source_that_is_no_regular_file_is_named_so(tmp_path: Path) -> None:
+    """`tarc-hil report /dev/zero` said "not an MCAP file (empty file)", `report <(cat run.mcap)` "File or
+    stream is not seekable.", and `report FIFO` (no writer) hung in open."""
+    path = tmp_path / "run.mcap"
+    _write(path)
+    r, w = os.pipe()
+    try:
+        os.write(w, path.read_bytes()[:1000])
+        os.close(w)
+        with pytest.raises(RecordingError, match="not a regular file .*save it to one first"):
+            open_recording(f"/dev/fd/{r}")
+    finally:
+        os.close(r)
+    if Path("/dev/zero").exists():
+        with pytest.raises(RecordingError, match="/dev/zero: not a regular file"):
+            open_recording("/dev/zero")
 
 
 def test_a_directory_is_named_as_one_with_the_run_recording_it_holds(tmp_path: Path) -> None:
