@@ -432,11 +432,17 @@ _REAL_CELL = None
 
 
 def _counted_cell(payload):  # type: ignore[no-untyped-def]
-    """A pool worker's cell that first appends a line to $SWEEP_STARTS (module level: picklable)."""
+    """A pool worker's cell that first appends a line to $SWEEP_STARTS (module level: picklable); every
+    cell but the first then waits 1 s, so none of those handed out ends while the interrupt the first
+    one's row raises unwinds (a loaded machine let one end, and the pool hand out a seventh)."""
     import os
+    import time
 
+    index = payload[1]["index"]
     with open(os.environ["SWEEP_STARTS"], "a", encoding="utf-8") as f:
-        f.write(f"{payload[1]['index']}\n")
+        f.write(f"{index}\n")
+    if index > 0:
+        time.sleep(1.0)
     assert _REAL_CELL is not None
     return _REAL_CELL(payload)
 
