@@ -138,6 +138,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     problems += grid_problems(h_values, None if axis_values is None else len(axis_values), args.seeds, args.link,
                               args.jitter_dist, args.mode, axis)
     problems += run_problems(args.jobs, args.executor, args.mode)
+    if args.out == "":  # as run, report and recover refuse one: an unset "$OUT" must not write into the current directory
+        problems.append(ConfigError("--out", "", "must name a directory (it is empty; '.' writes into the current one)"))
     try:
         scenario = load_from_args(args)
     except ConfigError as exc:

@@ -291,6 +291,17 @@ def test_a_sweep_whose_out_is_a_file_prints_only_its_refusal(tmp_path: Path, cap
     assert (tmp_path / "afile").read_text() == "mine"
 
 
+def test_an_empty_out_is_refused_not_taken_for_the_current_directory(tmp_path: Path, capsys,
+                                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    """`--out ""` (an unset "$OUT") wrote sweep.json into the current directory; run, report and recover
+    refuse an empty --out."""
+    monkeypatch.chdir(tmp_path)
+    assert main(["sweep", "--h", "0.01", "--delay-ms", "0:2:2", "--duration", "2.5", "--out", ""]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("tarc-hil: configuration error: --out='': must name a directory (it is empty"), err
+    assert list(tmp_path.iterdir()) == []
+
+
 @pytest.mark.parametrize("address", ["localhost:8786", "10.0.0.7:8786", "sched.example.com:1", "[::1]:8786",
                                      "[fe80::1%eth0]:65535"])
 def test_a_dask_scheduler_address_of_host_and_port_is_taken(address: str) -> None:
