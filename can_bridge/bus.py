@@ -115,8 +115,12 @@ def _parse_udp(name: str, rest: str) -> BusSpec:
         if not sep or (tail and not tail.startswith(":")):
             raise BusNameError(name, "an IPv6 group is written in brackets: udp_multicast:[ff15::1]:43113")
         port_text = tail[1:]
+        if tail == ":":
+            raise BusNameError(name, "nothing after the ':': give a port (1..65535) or leave the ':' out")
     elif rest.count(":") == 1:
         group, port_text = rest.split(":")
+        if not port_text:
+            raise BusNameError(name, "nothing after the ':': give a port (1..65535) or leave the ':' out")
     elif rest and _is_decimal(rest):
         port_text = rest
     elif rest:

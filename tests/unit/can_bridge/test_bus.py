@@ -72,6 +72,9 @@ def test_bus_names_parse_and_print_back(name, canonical) -> None:
     ("", "bus name"),
     # digits str.isdigit takes but int refuses: a ConfigError, not a ValueError from int()
     ("udp_multicast:239.1.2.3:²", "1..65535"), ("udp_multicast?ttl=²", "ttl"), ("udp_multicast:²", "not an IP"),
+    # a ':' with no port after it ran on the default port
+    ("udp_multicast:239.1.2.3:", "nothing after the ':'"), ("udp_multicast:[ff15::1]:", "nothing after the ':'"),
+    ("udp_multicast:239.1.2.3:?ttl=1", "nothing after the ':'"),
 ])
 def test_bad_bus_names_are_config_errors_naming_the_value(name, words) -> None:
     with pytest.raises(BusNameError) as info:
