@@ -280,7 +280,33 @@ def sweep_seeds(scenario: Scenario, sweeps: Sequence[tuple[str, Sequence[Any]]],
                 if second[metric].mean - best[metric].mean > (best[metric].std or 0.0) + (second[metric].std or 0.0):
                     clear[metric][best["label"]] = clear[metric].get(best["label"], 0) + 1
     return {"rows": rows, "distinct_scenarios": len(rows), "seeds": seeds, "lowest_mean": tally,
-            "clear_lowest": clear}
+            "clear_lowest": clear, "tarc_vs_baselines": tarc_vs_baselines(rows)}
+
+
+BASELINES: tuple[str, ...] = ("ftdc", "tdc", "asmc")
+"""The paper's other laws at the scenario's gains (``default_entries``; ASMC at its own)."""
+
+
+def tarc_vs_baselines(rows: Sequence[dict[str, Any]]) -> dict[str, dict[str, int]]:
+    """Per metric, over the scenarios where the paper's TARC and every baseline ran without diverging:
+    ``of`` (how many), ``lower`` (TARC's mean below the best baseline's) and ``clearly_lower`` (by more
+    than both stds). Unlike ``clear_lowest`` (against the runner-up, often TARC's own σ-variant), this
+    compares the paper's law with the paper's baselines only."""
+    out: dict[str, dict[str, int]] = {}
+    for metric in ("rms_e_rad", "rms_xtrack_m"):
+        of = lower = clearly = 0
+        for r in rows:
+            by = {x["label"]: x for x in r["results"] if x[metric].mean is not None and not x["diverged"]}
+            if "tarc" not in by or any(b not in by for b in BASELINES):
+                continue
+            t = by["tarc"][metric]
+            b = min((by[k][metric] for k in BASELINES), key=lambda st: st.mean)
+            of += 1
+            if t.mean < b.mean:
+                lower += 1
+                clearly += int(b.mean - t.mean > (t.std or 0.0) + (b.std or 0.0))
+        out[metric] = {"of": of, "lower": lower, "clearly_lower": clearly}
+    return out
 
 
 def to_json(obj: Any) -> Any:

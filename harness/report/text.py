@@ -156,6 +156,9 @@ def seeded_sweep_table(scenario: Scenario, res: dict[str, Any], markdown: bool =
         clear = ", ".join(f"{k} {v}" for k, v in sorted(res["clear_lowest"][metric].items(), key=lambda kv: -kv[1]))
         tally.append(f"lowest mean {name} in the {res['distinct_scenarios']} distinct scenarios: {low or '-'}; "
                      f"lower than the runner-up by more than both stds: {clear or 'none'}")
+        vs = res["tarc_vs_baselines"][metric]
+        tally.append(f"  the paper's TARC against the best of F-TDC, TDC and ASMC ({vs['of']} scenarios where all ran): "
+                     f"lower mean {name} in {vs['lower']}, by more than both stds in {vs['clearly_lower']}")
     return head + "\n" + (markdown_table if markdown else table)(headers, body) + "\n" + "\n".join(tally)
 
 

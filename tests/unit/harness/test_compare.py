@@ -9,7 +9,8 @@ import pytest
 
 from controller.errors import ConfigError
 from harness.cli import main
-from harness.compare import Stat, compare_seeds, distinct_scenarios, match_torque, parse_law_gains, sweep_seeds
+from harness.compare import (Stat, compare_seeds, distinct_scenarios, match_torque, parse_law_gains, sweep_seeds,
+                             tarc_vs_baselines)
 from harness.scenario import Scenario
 
 SHORT = Scenario(duration_s=4.0)
@@ -48,6 +49,23 @@ def test_distinct_scenarios_are_counted_once() -> None:
     assert [s for s, _ in scen] == ["base = h_s=0.01 = pioneer3dx.payload_kg=5.0", "h_s=0.005", "pioneer3dx.payload_kg=0.0"]
     res = sweep_seeds(SHORT, [("h_s", [0.005, 0.01])], seeds=1)
     assert res["distinct_scenarios"] == 2 and sum(res["lowest_mean"]["rms_e_rad"].values()) == 2
+
+
+def test_tarc_is_counted_against_the_papers_baselines_not_the_runner_up() -> None:
+    """The runner-up tally compares the best with the second best, often TARC's own σ-variant; this one
+    compares the paper's TARC with the best of F-TDC, TDC and ASMC (a diverged baseline: scenario left out)."""
+    def row(tarc: tuple[float, float], sigma: tuple[float, float], base: tuple[float, float], diverged: int = 0):
+        def res(label: str, ms: tuple[float, float], div: int = 0) -> dict:
+            return {"label": label, "diverged": div, "rms_e_rad": Stat(ms[0], ms[1], 5),
+                    "rms_xtrack_m": Stat(ms[0], ms[1], 5)}
+        return {"scenario": "s", "results": [res("tarc", tarc), res("tarc-sigma", sigma), res("ftdc", base),
+                                             res("tdc", (base[0] * 2, base[1])), res("asmc", (9.0, 0.1), diverged)]}
+
+    rows = [row((1.0, 0.1), (0.95, 0.1), (2.0, 0.1)),  # lower by 1.0 > 0.2, though the σ-variant is lower still
+            row((1.0, 0.3), (1.5, 0.1), (1.2, 0.3)),  # lower, within the spread
+            row((3.0, 0.1), (1.5, 0.1), (2.0, 0.1)),  # higher
+            row((1.0, 0.1), (1.5, 0.1), (2.0, 0.1), diverged=1)]  # ASMC diverged: not counted
+    assert tarc_vs_baselines(rows)["rms_e_rad"] == {"of": 3, "lower": 2, "clearly_lower": 1}
 
 
 def test_cli_flags(capsys: pytest.CaptureFixture[str]) -> None:
