@@ -353,8 +353,9 @@ class Ftdc(_LawBase):
     samples up to q(t), i.e. at the current sample (with Λ+1 = 3 samples it is the second divided
     difference centred at t−h, exactly TDC's q̈_h). The literal alternative, the estimate computed
     at the previous sample, sees none of τ_h's effect and adds a sample of delay: with it F-TDC and
-    TARC diverged on a double integrator with M̂ = M (tests/unit/test_laws.py checks that they now
-    converge there). The estimator uses the samples of the last ς = ``estimator.window_s`` seconds (default (Λ + ½)·h).
+    TARC diverged on a double integrator with M̂ = M (tests/unit/controller/test_laws.py::
+    test_lemma1_laws_converge_with_exact_inertia_and_longer_windows checks that they now converge
+    there). The estimator uses the samples of the last ς = ``estimator.window_s`` seconds (default (Λ + ½)·h).
     Fallback: while that window holds fewer than Λ+1 samples (start-up, or a gap in the data)
     q̇̂, q̈̂ come from backward differences as in :class:`Tdc`; N̂ = 0 until a q̈ estimate exists.
     """
