@@ -576,10 +576,17 @@ class Asmc(_LawBase):
     """Adaptive sliding-mode control of Plestan et al., eqs. (input asmc), (s asmc),
     (delta u asmc), (ASMC), (ASMC 1), (ASMC 2), mapped to the Euler–Lagrange plant M q̈ + N = τ.
 
-        s̄ = ė1 + Λ_s e1,  ṡ̄ = M⁻¹(τ − N) − q̈^d + Λ_s ė1                      (s asmc)
-        nominal: κ_n = M̂⁻¹, N̂ = 0 (no nominal N is used), so (input asmc) becomes
-        τ = M̂ (q̈^d − Λ_s ė1 + Δu_s)                                            (input asmc)
-        Δu_s = −ĉ s̄/‖s̄‖ if ‖s̄‖ >= ε, −ĉ s̄/ε otherwise (boundary layer as TARC)  (delta u asmc)
+        s̄ = ė1 + Λ_s e1,  ṡ̄ = M⁻¹(τ − N) − q̈^d + Λ_s ė1 = Σ + κ τ                (s asmc)
+        Σ = −M⁻¹N − q̈^d + Λ_s ė1, κ = M⁻¹; nominal: κ_n = M̂⁻¹, Σ_n with N̂ = 0 (no
+        nominal N is used), so (input asmc) becomes
+        τ = κ_n⁻¹(−Σ_n + Δu_s) = M̂ (q̈^d − Λ_s ė1 + Δu_s)                       (input asmc)
+        Δu_s = −ĉ s̄/‖s̄‖ if ‖s̄‖ >= ε, −ĉ s̄/ε otherwise                         (delta u asmc)
+
+    Our reading of the print: the paper prints (input asmc) τ = Σ_n⁻¹(−κ_n + Δu_s) and (s asmc)
+    ṡ̄ = Σ + κΔu_s, which taken literally do not fit together; we read Σ as the drift and κ as the
+    gain of the input τ in (s asmc), which makes (input asmc) τ = κ_n⁻¹(−Σ_n + Δu_s) (so that
+    ṡ̄ ≈ Δu_s at nominal values). (delta u asmc) is printed as the pure switch −ĉ s̄/‖s̄‖; the
+    boundary layer ε (as TARC's) is our addition.
         ċ = c̄ ‖s̄‖ sgn(‖s̄‖ − ρ) if ĉ > γ, γ otherwise                           (ASMC)
         ρ = ϱ ('fixed', ASMC 1)  or  ρ = 4 ĉ t_s with t_s = h ('sampling', ASMC 2)
 
