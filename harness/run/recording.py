@@ -5,7 +5,9 @@ The recorder stops by itself shortly after it recorded the orchestrator's ``run_
 the file still grows: a recorder the real-time loop starved writes its backlog after the stop, up
 to ``CATCH_UP_MAX_S``), then SIGINT, SIGTERM, SIGKILL (``stop_processes``). A recorder that did
 not exit with code 0, or a file that does not read back, is an error naming the recorder, its
-exit code and the file: the run fails loudly with it (the summary then comes from the
+exit code and the file, and so is a file without the orchestrator's ``run_end`` (a recorder that
+stopped cleanly before the run ended, e.g. on SIGTERM: the file's summary would know neither the
+run's end nor its failures): the run fails loudly with it (the summary then comes from the
 orchestrator's collector). Otherwise the summary and the report are built from the file
 (``harness.report.build.build_report``), the same code as ``tarc-hil report``.
 """
@@ -89,11 +91,18 @@ def finish_recording(proc: ManagedProcess, out_dir: Path, grace_s: float,
                                             f"incomplete{log_tail(proc)}"
                                             + (f"; `tarc-hil recover {path}` salvages what it holds" if mcap else ""))
     from harness.record import open_recording
-    from harness.report.build import build_report, summary_from_recording
+    from harness.report.build import RECORDER_RECORD, build_report, summary_from_recording
 
     try:
+        rec = open_recording(path)
+        ended = rec.metadata.get(RECORDER_RECORD, {})
+        if ended.get("run_end_recorded") != "true":  # a clean exit before the run ended (SIGTERM, …): the
+            # file's summary would know neither the run's end nor its failures; the collector's does
+            return RecordingOutcome(mcap, None, f"recorder (pid {proc.pid}) did not record the run's end (it "
+                                                f"stopped: {ended.get('stop_cause') or 'cause unknown'}): the "
+                                                f"recording {path} holds no run_end event")
         if not report:
-            summary = summary_from_recording(open_recording(path), {"mcap": mcap, "report": None})
+            summary = summary_from_recording(rec, {"mcap": mcap, "report": None})
             say(f"recording {path}; no report (--no-report: `tarc-hil report {path}` builds it)")
             return RecordingOutcome(mcap, summary, None)
         built = build_report(path, out_dir / "report", theory=theory)

@@ -133,6 +133,28 @@ def test_sigkill_of_the_recorder_fails_the_run_and_recover_keeps_every_flushed_m
     assert back.per_stream["sensors/wheels"] > 0 and sum(back.per_topic.values()) == rep.total_messages
 
 
+def test_sigterm_of_the_recorder_fails_the_run_naming_it_with_the_collectors_summary(tmp_path: Path) -> None:
+    """A recorder stopped cleanly mid-run (exit 0, a valid file without run_end): the summary names the
+    recorder and comes from the collector (the file's knew neither the run's end nor its failures)."""
+    orch = _orchestrator(tmp_path, 30.0)
+    result: dict[str, object] = {}
+    t = threading.Thread(target=lambda: result.setdefault("summary", orch.run()), daemon=True)
+    t.start()
+    wait_for(lambda: orch.t_start_ns is not None and Role.RECORDER in orch.procs, RUN_TIMEOUT_S, "the run to start")
+    os.kill(orch.procs[Role.RECORDER].pid, signal.SIGTERM)
+    t.join(RUN_TIMEOUT_S)
+    assert not t.is_alive()
+    summary = result["summary"]
+    assert summary.verdict == "fail"  # type: ignore[attr-defined]
+    reasons = " | ".join(summary.reasons)  # type: ignore[attr-defined]
+    assert "node recorder" in reasons and "did not record the run's end" in reasons, reasons
+    assert set(summary.processes) == {"plant", "controller", "recorder"}, summary.processes  # type: ignore[attr-defined]
+    assert summary.processes["recorder"].exit_code == 0  # type: ignore[attr-defined]
+    path = orch.out_dir / "run.mcap"
+    assert summary.artifacts["mcap"] == str(path.resolve())  # type: ignore[attr-defined]
+    assert open_recording(path).per_stream["sensors/wheels"] > 0  # what it recorded up to the stop is kept
+
+
 def test_an_unwritable_recording_fails_the_run_loudly(tmp_path: Path) -> None:
     orch = _orchestrator(tmp_path, 2.0)
     (orch.out_dir / "run.mcap").mkdir(parents=True)  # the recorder cannot create its file
