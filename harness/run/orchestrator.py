@@ -54,7 +54,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Mapping, TextIO
 
-from controller.errors import ConfigError
+from controller.errors import ConfigError, TarcHilError
 from harness.evaluate.facts import RunFacts
 from harness.evaluate.safety import DivergenceWatch
 from harness.evaluate.summary import RunSummary, summarize
@@ -558,7 +558,13 @@ class Orchestrator:
             artifacts = {"mcap": None if self.recording is None else self.recording.mcap, "report": None}
             summary = summarize(col, scenario=self.scenario, plan=self.plan, facts=facts, reference=self.live.reference,
                                 artifacts=artifacts)
-        (self.out_dir / "summary.json").write_text(json.dumps(summary.to_json(), indent=2), encoding="utf-8")
+        path = self.out_dir / "summary.json"
+        try:
+            path.write_text(json.dumps(summary.to_json(), indent=2), encoding="utf-8")
+        except OSError as exc:  # the run directory vanished or turned read-only during the run: say so, no traceback
+            raise TarcHilError(f"{path}: cannot write the run's summary ({exc.strerror or exc}): the run directory "
+                               f"changed during the run; verdict {summary.verdict}"
+                               + (f": {'; '.join(summary.reasons)}" if summary.reasons else "")) from None
         return summary
 
     def _publish_end(self, wall0: float) -> RunFacts:
@@ -614,7 +620,8 @@ def run_hil(scenario: Scenario, out_dir: str | Path | None = None, opts: RunOpti
     """Run the distributed HIL loop of ``scenario`` and judge it; writes DIR/summary.json.
 
     out_dir: None = runs/<UTC timestamp>-<rig>. Raises ConfigError before anything starts when the
-    scenario, the plan, the options or the run directory are invalid.
+    scenario, the plan, the options or the run directory are invalid, and TarcHilError naming the file
+    when summary.json cannot be written (the run directory removed or made read-only during the run).
     """
     opts = opts or RunOptions()
     out = Path(out_dir) if out_dir is not None else default_out_dir(scenario.rig)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import queue
+import shutil
 import signal
 import subprocess
 import sys
@@ -232,6 +233,21 @@ def test_sigint_or_sigterm_to_the_orchestrator_stops_cleanly(tmp_path, orchs, si
     s = o.summary()
     assert s.verdict == "fail" and f"interrupted by {sig.name}" in s.reasons
     assert all(p.exit_code is not None for p in s.processes.values())
+    assert_no_orphans(o, pids)
+
+
+@pytest.mark.process
+def test_a_run_directory_removed_mid_run_is_an_error_naming_summary_json_not_a_traceback(tmp_path, orchs):
+    o = Orch(tmp_path, "--can", "none", duration_s=6.0)
+    orchs.append(o)
+    o.wait_line("start: run for")
+    pids = o.node_pids()
+    shutil.rmtree(o.out)
+    code = o.finish()
+    err = "".join(o.stderr)
+    assert code == 1, err
+    assert "Traceback" not in err, err
+    assert f"{o.out / 'summary.json'}: cannot write the run's summary" in err and "verdict fail" in err, err
     assert_no_orphans(o, pids)
 
 
