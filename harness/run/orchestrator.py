@@ -33,7 +33,8 @@
 7. ``judge``: wait for the theory (saying so); with a recorder, summary.json and the report
    (DIR/report/) are built from DIR/run.mcap by ``harness.report.build`` — the code of
    ``tarc-hil report`` — and ``artifacts`` name them; a recorder that failed (died, full disk,
-   unwritable path) fails the run with a reason naming it and the file, and the summary comes from
+   unwritable path; or hung during the run: its file may miss what was sent meanwhile) fails the
+   run with a reason naming it and the file, and the summary comes from
    ``harness.evaluate.summarize`` on the collector (as without a recorder, ``--no-record``) →
    DIR/summary.json. SIGINT/SIGTERM at any time before summary.json is written make the run
    ``interrupted`` (verdict fail, exit 1; 130 would hide the summary).
@@ -550,6 +551,12 @@ class Orchestrator:
             self.recording = finish_recording(self.procs[Role.RECORDER], self.out_dir, self.opts.grace_s,
                                               self.printer.message, report=self.opts.report,
                                               catch_up_s=CATCH_UP_MAX_S if reached else 0.0)
+            if Role.RECORDER in self.failed_nodes and self.recording.summary is not None:
+                # it hung (or lost its token) and then finished a valid file: what was sent while it did not
+                # read may be missing (other nodes' final stats and stopping events, the zero torque)
+                self.recording = replace(self.recording, summary=None, error=(
+                    f"the recording {self.out_dir / 'run.mcap'} may miss what was sent while the recorder failed "
+                    "during the run: the summary comes from the orchestrator's collector"))
         if self.recording is not None and self.recording.summary is not None:
             summary = self.recording.summary  # from the file, as `tarc-hil report` builds it
         else:

@@ -155,6 +155,30 @@ def test_sigterm_of_the_recorder_fails_the_run_naming_it_with_the_collectors_sum
     assert open_recording(path).per_stream["sensors/wheels"] > 0  # what it recorded up to the stop is kept
 
 
+def test_a_recorder_hung_mid_run_fails_the_run_and_the_summary_comes_from_the_collector(tmp_path: Path) -> None:
+    """SIGSTOP of the recorder until supervision fails it, then SIGCONT: it finishes a valid file that missed
+    what the other nodes sent meanwhile (their stopping events, final stats, the zero torque): not the summary's."""
+    orch = _orchestrator(tmp_path, 30.0)
+    result: dict[str, object] = {}
+    t = threading.Thread(target=lambda: result.setdefault("summary", orch.run()), daemon=True)
+    t.start()
+    wait_for(lambda: orch.t_start_ns is not None and Role.RECORDER in orch.procs, RUN_TIMEOUT_S, "the run to start")
+    pid = orch.procs[Role.RECORDER].pid
+    os.kill(pid, signal.SIGSTOP)
+    try:
+        wait_for(lambda: orch.failures, RUN_TIMEOUT_S, "supervision to fail the hung recorder")
+    finally:
+        os.kill(pid, signal.SIGCONT)
+    t.join(RUN_TIMEOUT_S)
+    assert not t.is_alive()
+    summary = result["summary"]
+    reasons = " | ".join(summary.reasons)  # type: ignore[attr-defined]
+    assert summary.verdict == "fail" and "node recorder hung" in reasons, reasons  # type: ignore[attr-defined]
+    assert "may miss what was sent while the recorder failed" in reasons, reasons
+    assert summary.safe_stop.final_tau_applied_nm == [0.0, 0.0], summary.safe_stop  # type: ignore[attr-defined]
+    assert summary.artifacts["mcap"] == str((orch.out_dir / "run.mcap").resolve())  # type: ignore[attr-defined]
+
+
 def test_an_unwritable_recording_fails_the_run_loudly(tmp_path: Path) -> None:
     orch = _orchestrator(tmp_path, 2.0)
     (orch.out_dir / "run.mcap").mkdir(parents=True)  # the recorder cannot create its file
