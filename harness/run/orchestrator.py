@@ -33,7 +33,8 @@
 7. ``judge``: wait for the theory (saying so); with a recorder, summary.json and the report
    (DIR/report/) are built from DIR/run.mcap by ``harness.report.build`` — the code of
    ``tarc-hil report`` — and ``artifacts`` name them; a recorder that failed (died, full disk,
-   unwritable path) fails the run with a reason naming it and the file, and the summary comes from
+   unwritable path; or hung during the run: its file may miss what was sent meanwhile) fails the
+   run with a reason naming it and the file, and the summary comes from
    ``harness.evaluate.summarize`` on the collector (as without a recorder, ``--no-record``) →
    DIR/summary.json. SIGINT/SIGTERM at any time before summary.json is written make the run
    ``interrupted`` (verdict fail, exit 1; 130 would hide the summary).
@@ -54,7 +55,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Mapping, TextIO
 
-from controller.errors import ConfigError
+from controller.errors import ConfigError, TarcHilError
 from harness.evaluate.facts import RunFacts
 from harness.evaluate.safety import DivergenceWatch
 from harness.evaluate.summary import RunSummary, summarize
@@ -550,6 +551,12 @@ class Orchestrator:
             self.recording = finish_recording(self.procs[Role.RECORDER], self.out_dir, self.opts.grace_s,
                                               self.printer.message, report=self.opts.report,
                                               catch_up_s=CATCH_UP_MAX_S if reached else 0.0)
+            if Role.RECORDER in self.failed_nodes and self.recording.summary is not None:
+                # it hung (or lost its token) and then finished a valid file: what was sent while it did not
+                # read may be missing (other nodes' final stats and stopping events, the zero torque)
+                self.recording = replace(self.recording, summary=None, error=(
+                    f"the recording {self.out_dir / 'run.mcap'} may miss what was sent while the recorder failed "
+                    "during the run: the summary comes from the orchestrator's collector"))
         if self.recording is not None and self.recording.summary is not None:
             summary = self.recording.summary  # from the file, as `tarc-hil report` builds it
         else:
@@ -558,7 +565,13 @@ class Orchestrator:
             artifacts = {"mcap": None if self.recording is None else self.recording.mcap, "report": None}
             summary = summarize(col, scenario=self.scenario, plan=self.plan, facts=facts, reference=self.live.reference,
                                 artifacts=artifacts)
-        (self.out_dir / "summary.json").write_text(json.dumps(summary.to_json(), indent=2), encoding="utf-8")
+        path = self.out_dir / "summary.json"
+        try:
+            path.write_text(json.dumps(summary.to_json(), indent=2), encoding="utf-8")
+        except OSError as exc:  # the run directory vanished or turned read-only during the run: say so, no traceback
+            raise TarcHilError(f"{path}: cannot write the run's summary ({exc.strerror or exc}): the run directory "
+                               f"changed during the run; verdict {summary.verdict}"
+                               + (f": {'; '.join(summary.reasons)}" if summary.reasons else "")) from None
         return summary
 
     def _publish_end(self, wall0: float) -> RunFacts:
@@ -614,7 +627,8 @@ def run_hil(scenario: Scenario, out_dir: str | Path | None = None, opts: RunOpti
     """Run the distributed HIL loop of ``scenario`` and judge it; writes DIR/summary.json.
 
     out_dir: None = runs/<UTC timestamp>-<rig>. Raises ConfigError before anything starts when the
-    scenario, the plan, the options or the run directory are invalid.
+    scenario, the plan, the options or the run directory are invalid, and TarcHilError naming the file
+    when summary.json cannot be written (the run directory removed or made read-only during the run).
     """
     opts = opts or RunOptions()
     out = Path(out_dir) if out_dir is not None else default_out_dir(scenario.rig)
