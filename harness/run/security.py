@@ -199,7 +199,9 @@ def check_listen(plan: RunPlan, mode: SecurityMode, listen: Mapping[str, str],
 
 
 def load_security(directory: str | os.PathLike[str], plan: RunPlan, mode: str) -> SecurityFiles:
-    """A bundle written by ``prepare_security`` (``transport.security_dir``), checked against the run."""
+    """A bundle written by ``prepare_security`` (``transport.security_dir``), checked against the run:
+    its manifest names every identity of the plan, and the config file of each session started on
+    this host (the orchestrator's, every spawned node's) is here; an external node's may be missing."""
     d = Path(directory)
     m = check_mode(mode)
     try:
@@ -216,9 +218,17 @@ def load_security(directory: str | os.PathLike[str], plan: RunPlan, mode: str) -
         problems.append(ConfigError("transport.security_dir", str(d),
                                     f"was made for rig {manifest.get('rig')!r}, this run is rig {plan.rig!r}"))
     ids = manifest.get("identities", {})
-    missing = [w for w in identities(plan) if w not in ids or not (d / ids[w].get("config", "")).is_file()]
-    if missing:
-        problems.append(ConfigError("transport.security_dir", str(d), f"has no config for {', '.join(missing)}"))
+    unnamed = [w for w in identities(plan) if w not in ids]
+    if unnamed:
+        problems.append(ConfigError("transport.security_dir", str(d), f"has no config for {', '.join(unnamed)}"))
+    # the files of the sessions started here: an external node's file is on its own host only (docs/security.md)
+    here = [ORCHESTRATOR, *[n.name for n in plan.nodes if n.spawned]]
+    absent = [w for w in here if w in ids and not (d / ids[w].get("config", "")).is_file()]
+    if absent:
+        problems.append(ConfigError("transport.security_dir", str(d),
+                                    f"has no config for {', '.join(absent)} (no {', '.join(ids[w].get('config', '?') for w in absent)} "
+                                    "here: sessions started on this host need theirs; an --external node's file "
+                                    "is needed on its own host only)"))
     if problems:
         raise ConfigError.collect(problems)
     return SecurityFiles(m, d, {w: d / ids[w]["config"] for w in identities(plan)},

@@ -89,6 +89,19 @@ def test_a_bundle_is_checked_against_the_run(tmp_path: Path) -> None:
         load_security(tmp_path / "b", plan, "tls")
 
 
+def test_an_external_nodes_file_is_needed_on_its_own_host_only(tmp_path: Path) -> None:
+    """docs/security.md: copy to each host the files of who runs there (the orchestrator's too). The
+    orchestrator's host of a run whose plant is --external holds no plant.json5: the bundle is still
+    the run's (its manifest names the plant), and only the files of what starts here are needed."""
+    prepare_security(standard_plan("r6", record=True), "tls", tmp_path / "b")
+    (tmp_path / "b" / "plant.json5").unlink()  # on the plant's host, not this one
+    loaded = load_security(tmp_path / "b", standard_plan("r6", external=("plant",), record=True), "tls")
+    assert loaded.node_args("plant") == ["--zenoh-config", str(tmp_path / "b" / "plant.json5")]
+    (tmp_path / "b" / "controller.json5").unlink()  # spawned here: its file must be here
+    with pytest.raises(ConfigError, match=r"has no config for controller \(no controller.json5 here"):
+        load_security(tmp_path / "b", standard_plan("r6", external=("plant",), record=True), "tls")
+
+
 def test_the_scenario_decides_generated_or_bundled(tmp_path: Path) -> None:
     sc = load_scenario(None, {"rig": "r4"}).resolved()
     plan = standard_plan("r4")
