@@ -38,7 +38,7 @@ from harness.scenario import Scenario
 from harness.transport.executor import RealtimeExecutor
 from harness.transport.lifecycle import run_realtime
 from harness.transport.realtime import CpuLatencyRequest, GcPauses, request_realtime
-from harness.transport.zenoh_backend import ZenohArgs, ZenohTransport, zenoh_config
+from harness.transport.zenoh_backend import ZenohArgs, ZenohTransport, check_identity, zenoh_config
 from harness.wire.messages import Scheduling
 from harness.wire.plan import RunPlan, standard_plan
 
@@ -111,7 +111,8 @@ def run_node(role: str, scenario: Scenario, zargs: ZenohArgs, *, plan: RunPlan |
     scenario = node_scenario(scenario, plan)
     node_name = name or str(role)
     log = node_logger(node_name)
-    zenoh_config(zargs.with_transport(scenario.transport))  # a Zenoh setting refused: exit 2 before anything is asked for
+    conf = zenoh_config(zargs.with_transport(scenario.transport))  # a Zenoh setting refused: exit 2 before anything is asked for
+    check_identity(conf, node_name, zargs.config_file)
     limit_us = scenario.transport.cpu_latency_us
     cpu_latency = None if limit_us is None else CpuLatencyRequest(limit_us)
     try:  # opened (by the nodes of the loop that own their process) and held until the node is done

@@ -15,7 +15,8 @@ Session set-up (``ZenohArgs`` → ``zenoh_config`` → ``ZenohTransport``), zeno
 Transport security (``harness.transport.security``): the orchestrator writes each node's session
 config (user/password or TLS certificate, access control, listen endpoints) and passes it as
 ``--zenoh-config``; ``security_of`` reads back what a config secures (shown by ``describe``, never a
-secret); a secure session that cannot connect says the credentials may have been refused.
+secret), ``identity_of`` whose credentials it holds (a node refuses another identity's); a secure
+session that cannot connect says the credentials may have been refused.
 
 Any bad value raises ``TransportConfigError`` (a ``TransportError`` *and* a ``ConfigError``)
 naming the flag and the value; Zenoh's own messages are shortened (no Rust source paths).
@@ -34,6 +35,7 @@ Callbacks only hand the sample on (bytes and receive time); they never call Zeno
 
 from __future__ import annotations
 
+import base64
 import json
 import re
 import socket
@@ -297,6 +299,51 @@ def security_of(conf: zenoh.Config) -> str:
     if get("transport/auth/usrpwd/user"):
         return "acl"
     return "acl-only" if get("access_control/enabled") else "off"
+
+
+def identity_of(conf: zenoh.Config) -> str | None:
+    """Whose credentials a session config holds: its user/password user (acl) or the common name of its
+    TLS certificate (tls: ``connect_certificate_base64`` or ``connect_certificate``, a PEM file); None
+    without credentials, or for a certificate when the ``cryptography`` package is not installed. Never
+    returns a secret."""
+    def get(path: str) -> Any:
+        try:
+            return json.loads(conf.get_json(path))
+        except (zenoh.ZError, ValueError):
+            return None
+
+    user = get("transport/auth/usrpwd/user")
+    if isinstance(user, str) and user:
+        return user
+    encoded, path = get("transport/link/tls/connect_certificate_base64"), get("transport/link/tls/connect_certificate")
+    if not (isinstance(encoded, str) and encoded or isinstance(path, str) and path):
+        return None
+    import importlib.util
+
+    if importlib.util.find_spec("cryptography") is None:
+        return None
+    from harness.transport.certs import common_name_of
+
+    try:
+        pem = base64.b64decode(encoded, validate=True) if isinstance(encoded, str) and encoded else Path(path).read_bytes()
+    except (ValueError, OSError):
+        return None  # Zenoh judges it when the session opens
+    return common_name_of(pem)
+
+
+def check_identity(conf: zenoh.Config, node_name: str, config_file: str | None) -> None:
+    """A ConfigError if the session config holds another identity's credentials (its user/password user
+    or certificate CN is not ``node_name``): with them the access control takes the node for that
+    identity and drops what it publishes (its liveliness token too: it would wait for a start that never
+    comes) — e.g. ``tarc-hil node plant --zenoh-config DIR/controller.json5``."""
+    try:
+        who = identity_of(conf)
+    except ConfigError as exc:
+        raise ConfigError("--zenoh-config", config_file, f"its TLS certificate {exc.rule}") from None
+    if who is not None and who != node_name:
+        raise ConfigError("--zenoh-config", config_file,
+                          f"must hold {node_name}'s credentials (node {node_name}): it holds {who}'s; give "
+                          f"{node_name}'s config (a bundle's {node_name}.json5)")
 
 
 class ZenohTransport:

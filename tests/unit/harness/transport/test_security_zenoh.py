@@ -287,3 +287,24 @@ def test_a_session_says_what_it_secures_and_never_shows_a_secret(make_rig) -> No
     assert security_of(zenoh_config(ZenohArgs())) == "off"
     with ZenohTransport(ZenohArgs(listen=["tcp/127.0.0.1:0"])) as plain:
         assert "security=" not in plain.describe()
+
+
+@pytest.mark.parametrize("mode", ["acl", "tls"])
+def test_a_node_refuses_another_identitys_config(tmp_path: Path, mode: str) -> None:
+    """`tarc-hil node plant --zenoh-config DIR/recorder.json5`: with the recorder's credentials the access
+    control takes the session for the recorder and drops the plant's token, so the node said it was
+    ready, waited for a start that never came and exited 0 on the orchestrator's failure stop. It is a
+    configuration error before any session opens, naming the file and whose credentials it holds."""
+    from controller.errors import ConfigError
+    from harness.transport.zenoh_backend import check_identity, identity_of, zenoh_config
+
+    files = prepare_security(standard_plan("idr", record=True), mode, tmp_path / "b")
+    for who in ("plant", "recorder", "orchestrator"):
+        conf = zenoh_config(ZenohArgs(config_file=str(files.configs[who])))
+        assert identity_of(conf) == who
+        check_identity(conf, who, str(files.configs[who]))
+    wrong = str(files.configs["recorder"])
+    with pytest.raises(ConfigError) as e:
+        check_identity(zenoh_config(ZenohArgs(config_file=wrong)), "plant", wrong)
+    assert f"--zenoh-config={wrong!r}" in str(e.value) and "it holds recorder's" in str(e.value)
+    assert identity_of(zenoh_config(ZenohArgs())) is None
