@@ -238,8 +238,13 @@ def load_security(directory: str | os.PathLike[str], plan: RunPlan, mode: str) -
 
 def run_security(scenario: Any, plan: RunPlan, out_dir: Path) -> SecurityFiles:
     """The credentials of one run of ``scenario``: its ``transport.security_dir`` bundle, else fresh
-    ones in ``out_dir``/security (nothing for ``transport.security = "off"``)."""
+    ones in ``out_dir``/security (nothing for ``transport.security = "off"``, which refuses a
+    ``transport.security_dir``: a bundle given without its mode would be ignored)."""
     tr = scenario.transport
+    if tr.security == "off" and tr.security_dir is not None:  # else the run would go unsecured, silently
+        raise ConfigError("transport.security_dir", tr.security_dir,
+                          'needs transport.security = "acl" or "tls", the bundle\'s mode (it is "off": the bundle '
+                          "would be ignored and the run unsecured); set both, as `tarc-hil security` prints them")
     if tr.security == "off":
         return SecurityFiles("off", out_dir / "security")
     if tr.security_dir is not None:

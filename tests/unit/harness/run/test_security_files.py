@@ -114,6 +114,19 @@ def test_the_scenario_decides_generated_or_bundled(tmp_path: Path) -> None:
     assert bundled.directory == tmp_path / "bundle"
 
 
+def test_a_bundle_without_its_mode_is_refused_not_ignored(tmp_path: Path) -> None:
+    """`tarc-hil run --set transport.security_dir=DIR` without transport.security (default off) ran
+    unsecured, plain TCP, the bundle silently ignored: a configuration error naming both settings."""
+    plan = standard_plan("r7")
+    prepare_security(plan, "tls", tmp_path / "bundle")
+    sc = load_scenario(None, {"rig": "r7", "transport.security_dir": str(tmp_path / "bundle")}).resolved()
+    with pytest.raises(ConfigError) as e:
+        run_security(sc, plan, tmp_path / "run")
+    assert f"transport.security_dir={str(tmp_path / 'bundle')!r}" in str(e.value)
+    assert 'needs transport.security = "acl" or "tls"' in str(e.value)
+    assert not (tmp_path / "run" / "security").exists()
+
+
 def test_bad_inputs_are_named(tmp_path: Path) -> None:
     plan = standard_plan("r5")
     with pytest.raises(ConfigError, match="transport.security='tls ': must be one of off, acl, tls"):
