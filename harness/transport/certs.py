@@ -99,3 +99,22 @@ def common_name_of(cert_pem: bytes) -> str:
     if not cns:
         raise ConfigError("certificate", cert.subject.rfc4514_string(), "must have a common name (CN)")
     return str(cns[0].value)
+
+
+def validity_problem(cert_pem: bytes, now: datetime.datetime | None = None) -> str | None:
+    """Why a PEM certificate is not valid at ``now`` (default: this host's clock) — expired, or not valid
+    yet (another host's clock ahead of this one's) — or None when it is (or it is no PEM certificate:
+    Zenoh judges that)."""
+    x509 = _crypto()[0]
+    try:
+        cert = x509.load_pem_x509_certificate(cert_pem)
+    except ValueError:
+        return None
+    at = now or datetime.datetime.now(datetime.timezone.utc)
+    after, before = cert.not_valid_after_utc, cert.not_valid_before_utc
+    if at > after:
+        return f"expired on {after:%Y-%m-%d %H:%M:%S} UTC (this host's clock: {at:%Y-%m-%d %H:%M:%S} UTC)"
+    if at < before:
+        return (f"is not valid before {before:%Y-%m-%d %H:%M:%S} UTC (this host's clock: {at:%Y-%m-%d %H:%M:%S} UTC, "
+                "behind the clock of the host that made it?)")
+    return None

@@ -301,6 +301,51 @@ def security_of(conf: zenoh.Config) -> str:
     return "acl-only" if get("access_control/enabled") else "off"
 
 
+TLS_CERTIFICATES = (("certificate", "connect_certificate"), ("certificate", "listen_certificate"),
+                    ("CA certificate", "root_ca_certificate"))
+"""What a session config's TLS certificates are called, and the config keys under transport/link/tls of each
+(``<key>_base64``: the PEM in base64; ``<key>``: a PEM file)."""
+
+
+def check_certificates(conf: zenoh.Config, config_file: str | None) -> None:
+    """A ConfigError naming ``config_file`` if one of the session config's TLS certificates (its own, the
+    CA's) is not valid now (``harness.transport.certs.validity_problem``): Zenoh would only fail the
+    handshakes, as a connect timeout on the nodes' side. Not checked without the ``cryptography`` package."""
+    import importlib.util
+
+    if importlib.util.find_spec("cryptography") is None:
+        return
+    from harness.transport.certs import validity_problem
+
+    for what, name in TLS_CERTIFICATES:
+        pem = _tls_pem(conf, name)
+        problem = None if pem is None else validity_problem(pem)
+        if problem is not None:
+            raise ConfigError("--zenoh-config", config_file,
+                              f"its TLS {what} {problem}: make a new bundle (tarc-hil security --force) and copy it "
+                              "to every host")
+
+
+def _tls_pem(conf: zenoh.Config, name: str) -> bytes | None:
+    """The PEM of TLS setting ``name`` (``connect_certificate``, …) from its ``_base64`` form or its file;
+    None when it is not set or cannot be read (Zenoh judges those)."""
+    def get(path: str) -> Any:
+        try:
+            return json.loads(conf.get_json(path))
+        except (zenoh.ZError, ValueError):
+            return None
+
+    encoded, path = get(f"transport/link/tls/{name}_base64"), get(f"transport/link/tls/{name}")
+    try:
+        if isinstance(encoded, str) and encoded:
+            return base64.b64decode(encoded, validate=True)
+        if isinstance(path, str) and path:
+            return Path(path).read_bytes()
+    except (ValueError, OSError):
+        pass
+    return None
+
+
 def identity_of(conf: zenoh.Config) -> str | None:
     """Whose credentials a session config holds: its user/password user (acl) or the common name of its
     TLS certificate (tls: ``connect_certificate_base64`` or ``connect_certificate``, a PEM file); None
@@ -315,19 +360,13 @@ def identity_of(conf: zenoh.Config) -> str | None:
     user = get("transport/auth/usrpwd/user")
     if isinstance(user, str) and user:
         return user
-    encoded, path = get("transport/link/tls/connect_certificate_base64"), get("transport/link/tls/connect_certificate")
-    if not (isinstance(encoded, str) and encoded or isinstance(path, str) and path):
-        return None
+    pem = _tls_pem(conf, "connect_certificate")
     import importlib.util
 
-    if importlib.util.find_spec("cryptography") is None:
+    if pem is None or importlib.util.find_spec("cryptography") is None:
         return None
     from harness.transport.certs import common_name_of
 
-    try:
-        pem = base64.b64decode(encoded, validate=True) if isinstance(encoded, str) and encoded else Path(path).read_bytes()
-    except (ValueError, OSError):
-        return None  # Zenoh judges it when the session opens
     return common_name_of(pem)
 
 
@@ -355,6 +394,8 @@ class ZenohTransport:
         self.args = args
         conf = zenoh_config(args)
         self.security = security_of(conf)
+        if self.security == "tls":
+            check_certificates(conf, args.config_file)  # an expired bundle: said here, not as handshake timeouts
         try:
             listen = json.loads(conf.get_json("listen/endpoints"))
         except (zenoh.ZError, ValueError):
@@ -432,6 +473,12 @@ def open_router(listen: list[str], connect: list[str] | None = None, cfg: list[s
     try:
         return ZenohTransport(ZenohArgs(connect=list(connect or []), listen=list(listen), cfg=list(cfg or []),
                                         mode="router", config_file=config_file))
+    except TransportConfigError:
+        raise
+    except ConfigError as exc:  # check_certificates: the file is the run's (transport.security_dir), not a flag's
+        if exc.name != "--zenoh-config":
+            raise
+        raise ConfigError("the orchestrator's session config", config_file, exc.rule) from None
     except TransportError as exc:
         what = "--listen/--connect" + ("/transport.zenoh_cfg" if cfg else "")
         raise ConfigError(what, list(listen) + list(connect or []) + list(cfg or []),

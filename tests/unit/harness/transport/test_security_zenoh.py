@@ -308,3 +308,40 @@ def test_a_node_refuses_another_identitys_config(tmp_path: Path, mode: str) -> N
         check_identity(zenoh_config(ZenohArgs(config_file=wrong)), "plant", wrong)
     assert f"--zenoh-config={wrong!r}" in str(e.value) and "it holds recorder's" in str(e.value)
     assert identity_of(zenoh_config(ZenohArgs())) is None
+
+
+def test_an_expired_certificate_is_named_before_any_handshake(tmp_path: Path) -> None:
+    """A bundle is valid 7 days. A week later the orchestrator's router opened with its expired
+    certificate and every node failed a 10 s connect timeout, "the router may have refused this
+    session's certificate"; a node's own expired certificate gave the same. Both are configuration
+    errors naming the file and the expiry, before a session opens."""
+    import time
+
+    from controller.errors import ConfigError
+    from harness.transport.certs import validity_problem
+    from harness.transport.security import TlsMaterial
+
+    plan = standard_plan("exp")
+    ca = CertificateAuthority("expiring CA", days=0)  # valid until now: expired a moment later
+    paths = {}
+    for who in ("orchestrator", "plant"):
+        issued = ca.issue(who)
+        conf = session_config(plan, "tls", who, zenoh_mode="router" if who == "orchestrator" else "peer",
+                              tls=TlsMaterial(ca.cert_pem, issued.cert_pem, issued.key_pem))
+        paths[who] = tmp_path / f"{who}.json5"
+        paths[who].write_text(json.dumps(conf))
+    while validity_problem(ca.cert_pem) is None:
+        time.sleep(0.1)
+    t0 = time.monotonic()
+    with pytest.raises(ConfigError) as e:
+        ZenohTransport(ZenohArgs(config_file=str(paths["plant"]), connect=["tls/127.0.0.1:7447"]))
+    assert f"--zenoh-config={str(paths['plant'])!r}: its TLS certificate expired on" in str(e.value)
+    with pytest.raises(ConfigError, match="the orchestrator's session config=.*: its TLS certificate expired on"):
+        open_router(["tls/127.0.0.1:0"], config_file=str(paths["orchestrator"]))
+    assert time.monotonic() - t0 < 5.0
+    fresh = CertificateAuthority("fresh CA")
+    assert validity_problem(fresh.cert_pem) is None
+    import datetime
+
+    early = datetime.datetime.now(datetime.timezone.utc) - datetime.timedelta(hours=1)
+    assert "is not valid before" in (validity_problem(fresh.cert_pem, early) or "")
