@@ -37,6 +37,9 @@ class Collector:
         self.heartbeat_ns: dict[str, int] = {}
         self.alive: dict[str, bool] = {}
         self.ready_ns: dict[str, int] = {}
+        self.second_process: dict[str, str] = {}
+        """node -> what shows that a second process publishes its NodeStats (``_note_stats``)."""
+        self._last_stats: dict[str, tuple[int | None, int]] = {}
         self._stats_prefix = key(rig, STATS.name.split("/")[0]) + "/"  # hil/<rig>/stats/
         self._handles = [
             transport.subscribe(key(rig, "**"), self._on_sample),
@@ -81,9 +84,25 @@ class Collector:
             except MessageRejected:
                 self._undecodable[stream] = self._undecodable.get(stream, 0) + 1
                 continue
+            if isinstance(msg, NodeStats):
+                self._note_stats(msg)
             new.append(Received(stream, msg, s.t_recv_ns))
         self.items.extend(new)
         return new
+
+    def _note_stats(self, msg: NodeStats) -> None:
+        """Two processes running as one node (a node started twice, by hand on two hosts, or beside the one the
+        orchestrator spawned) both publish its NodeStats: another pid, or a seq lower than the last one
+        (one publisher's stats arrive in order; two hosts' pids may coincide). The first sign is kept."""
+        last = self._last_stats.get(msg.node)
+        self._last_stats[msg.node] = (msg.pid, msg.seq)
+        if last is None or msg.node in self.second_process:
+            return
+        pid, seq = last
+        if msg.pid != pid:
+            self.second_process[msg.node] = f"NodeStats from pid {msg.pid} after pid {pid}"
+        elif msg.seq < seq:
+            self.second_process[msg.node] = f"NodeStats seq {msg.seq} after seq {seq} (pid {pid} both)"
 
     def final_stats_nodes(self) -> set[str]:
         return {r.msg.node for r in self.items if isinstance(r.msg, NodeStats) and r.msg.final}

@@ -287,6 +287,10 @@ class Orchestrator:
         now = time.monotonic_ns()
         hb_limit = self.scenario.verdict.heartbeat_timeout_s
         for name in self.nodes:
+            if name in col.second_process:
+                self._fail(name, f"two processes run as node {name} on rig {self.rig} ({col.second_process[name]}): "
+                                 f"start each node once (one {name} per rig; a restarted node is a new run)")
+                continue
             proc = self.procs.get(name)
             code = proc.exit_code() if proc is not None else None
             if code is not None and proc is not None:

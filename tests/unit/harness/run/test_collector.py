@@ -50,3 +50,32 @@ def test_a_heartbeat_counts_from_its_receipt_not_from_its_decoding() -> None:
     assert col.heartbeat_ns == {"plant": t_hb}  # before any drain: the backlog does not hide it
     col.drain(budget_s=0.0)
     assert col.backlog > 0 and col.heartbeat_ns == {"plant": t_hb}
+
+
+def _stats(seq: int, pid: int) -> bytes:
+    return encode(NodeStats(seq=seq, t_sample_ns=seq + 1, t_pub_ns=seq + 1, node="plant", pid=pid))
+
+
+def test_a_second_process_running_as_a_node_is_noticed() -> None:
+    """A second `tarc-hil node plant` joining a run (by hand, on another host) went unnoticed: its
+    sensors at rest reached the controller and the run failed as 'diverged'. Its NodeStats show it: another
+    pid, or (two hosts, the same pid) a seq lower than the last."""
+    sched, col, _, stats = _rig()
+    for seq in range(3):
+        stats.put(_stats(seq, 40))
+    stats.put(_stats(3, 40))
+    sched.run_until(sched.clock.now_ns())
+    col.drain()
+    assert col.second_process == {}
+    stats.put(_stats(0, 77))
+    stats.put(_stats(4, 40))
+    sched.run_until(sched.clock.now_ns())
+    col.drain()
+    assert col.second_process == {"plant": "NodeStats from pid 77 after pid 40"}  # the first sign kept
+
+    sched, col, _, stats = _rig()
+    for seq in (5, 6, 2):
+        stats.put(_stats(seq, 1))  # pid 1 in two containers
+    sched.run_until(sched.clock.now_ns())
+    col.drain()
+    assert col.second_process == {"plant": "NodeStats seq 2 after seq 6 (pid 1 both)"}
