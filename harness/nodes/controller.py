@@ -161,6 +161,16 @@ class ControllerNode(NodeBase):
         """With clock_offset_ns = "auto" the controller is ready once it has measured the offset."""
         return self.auto_offset and self.clock_sync is not None and not self.clock_sync.done
 
+    def ready(self) -> None:
+        """As every node; a deferred readiness says what it waits for (else the log is silent while the
+        orchestrator reports only the missing token — e.g. with the sensor publisher never started)."""
+        if self.defer_ready():
+            assert self.clock_sync is not None
+            self.log.info("%s: readiness waits for the clock exchange: %d rounds answered by %s (probes on %s; "
+                          "transport.clock_offset_ns = auto)", self.name, self.clock_sync.rounds_wanted,
+                          self.clock_sync.server, self.plan.key(self.clock_sync.s_probe))
+        super().ready()
+
     def _clock_round(self) -> None:
         """A round answered: with "auto", the best estimate so far is the offset (until start)."""
         assert self.clock_sync is not None

@@ -224,3 +224,31 @@ def test_after_a_law_run_too_long_for_the_time_left_the_law_waits_for_the_instan
     assert [c.meas_seq for c in r.cmds] == [0, 2, 4]
     assert [tel[c.seq].law_t_start_ns < c.t_sample_ns for c in r.cmds] == [True, False, True]
     assert r.counter(Counter.PRECOMPUTED) == 2
+
+
+def test_a_readiness_deferred_for_the_clock_exchange_says_what_it_waits_for() -> None:
+    """clock_offset_ns = "auto" with the sensor publisher never started (or not answering): the controller's
+    log said nothing while the orchestrator reported only 'controller not ready (no liveliness token)'."""
+    import logging
+
+    class Lines(logging.Handler):
+        def __init__(self) -> None:
+            super().__init__()
+            self.lines: list[str] = []
+
+        def emit(self, record: logging.LogRecord) -> None:
+            self.lines.append(record.getMessage())
+
+    log = logging.getLogger("test.controller.deferred")
+    log.setLevel(logging.INFO)
+    lines = Lines()
+    log.addHandler(lines)
+    sc = Scenario(transport={"clock_offset_ns": "auto"}).resolved()
+    sched = SimScheduler()
+    node = ControllerNode(NodeContext(scenario=sc, plan=build_plan(sc), name="controller",
+                                      transport=MemoryBus(sched).transport("controller"), executor=sched.executor(),
+                                      log=log))
+    node.configure()
+    node.ready()
+    assert any("readiness waits for the clock exchange: 8 rounds answered by plant (probes on "
+               f"{key(sc.rig, 'clock/probe/plant')}" in line for line in lines.lines), lines.lines
