@@ -52,6 +52,11 @@ def cmd_node(args: argparse.Namespace) -> int:
         except ValueError as exc:
             raise ConfigError("--plan", args.plan, f"must be a plan JSON file as `tarc-hil run` writes DIR/plan.json "
                                                    f"({_first_problems(exc)})") from None
+    if plan is not None and plan.rig != scenario.rig:  # its token and start watch would be on one rig, its data on the other
+        source = ("" if args.rig is not None else f" (the rig of --scenario {args.scenario})" if args.scenario
+                  else " (the default rig: no --rig given)")
+        raise ConfigError("--rig", scenario.rig, f"must be the rig of --plan {args.plan}, {plan.rig!r}{source}: "
+                                                 f"give --rig {plan.rig}")
     if args.scenario is None:
         print(f"tarc-hil node {args.role}: no --scenario given: using the built-in default scenario", flush=True)
     return int(run_node(args.role, scenario, zenoh_args_from(args), plan=plan, run_id=args.run_id,

@@ -214,3 +214,21 @@ def test_run_names_the_flag_of_an_endpoint_that_is_none(flag: str, capsys: pytes
 def test_run_plan_refuses_a_node_named_external_twice(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["run", "--plan", "--external", "plant", "--external", "plant"]) == 2
     assert "--external='plant': must name each node once" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("rig", [None, "other"])
+def test_a_node_refuses_a_rig_that_is_not_its_plans(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                    rig: str | None) -> None:
+    """`tarc-hil node plant --plan DIR/plan.json` of a run on rig lab9, without --rig (or with another):
+    its token and start watch were on hil/rig0/… and its data on hil/lab9/…, so it said 'ready, rig rig0;
+    waiting for start on hil/lab9/events' and the orchestrator never saw it. Refused before anything
+    opens (the connect endpoint, port 0, would be refused next: without the check that is the error)."""
+    from harness.wire.plan import standard_plan
+
+    plan = tmp_path / "plan.json"
+    plan.write_text(standard_plan("lab9").model_dump_json(), encoding="utf-8")
+    assert main(["node", "plant", "--plan", str(plan), *(["--rig", rig] if rig else []),
+                 "--connect", "tcp/127.0.0.1:0"]) == 2
+    err = capsys.readouterr().err
+    assert f"--rig={rig or 'rig0'!r}: must be the rig of --plan {plan}, 'lab9'" in err, err
+    assert "give --rig lab9" in err and ("no --rig given" in err) == (rig is None)
