@@ -15,7 +15,8 @@ Session set-up (``ZenohArgs`` → ``zenoh_config`` → ``ZenohTransport``), zeno
 Transport security (``harness.transport.security``): the orchestrator writes each node's session
 config (user/password or TLS certificate, access control, listen endpoints) and passes it as
 ``--zenoh-config``; ``security_of`` reads back what a config secures (shown by ``describe``, never a
-secret); a secure session that cannot connect says the credentials may have been refused.
+secret), ``identity_of`` whose credentials it holds (a node refuses another identity's); a secure
+session that cannot connect says the credentials may have been refused.
 
 Any bad value raises ``TransportConfigError`` (a ``TransportError`` *and* a ``ConfigError``)
 naming the flag and the value; Zenoh's own messages are shortened (no Rust source paths).
@@ -34,6 +35,7 @@ Callbacks only hand the sample on (bytes and receive time); they never call Zeno
 
 from __future__ import annotations
 
+import base64
 import json
 import re
 import socket
@@ -299,6 +301,90 @@ def security_of(conf: zenoh.Config) -> str:
     return "acl-only" if get("access_control/enabled") else "off"
 
 
+TLS_CERTIFICATES = (("certificate", "connect_certificate"), ("certificate", "listen_certificate"),
+                    ("CA certificate", "root_ca_certificate"))
+"""What a session config's TLS certificates are called, and the config keys under transport/link/tls of each
+(``<key>_base64``: the PEM in base64; ``<key>``: a PEM file)."""
+
+
+def check_certificates(conf: zenoh.Config, config_file: str | None) -> None:
+    """A ConfigError naming ``config_file`` if one of the session config's TLS certificates (its own, the
+    CA's) is not valid now (``harness.transport.certs.validity_problem``): Zenoh would only fail the
+    handshakes, as a connect timeout on the nodes' side. Not checked without the ``cryptography`` package."""
+    import importlib.util
+
+    if importlib.util.find_spec("cryptography") is None:
+        return
+    from harness.transport.certs import validity_problem
+
+    for what, name in TLS_CERTIFICATES:
+        pem = _tls_pem(conf, name)
+        problem = None if pem is None else validity_problem(pem)
+        if problem is not None:
+            raise ConfigError("--zenoh-config", config_file,
+                              f"its TLS {what} {problem}: make a new bundle (tarc-hil security --force) and copy it "
+                              "to every host")
+
+
+def _tls_pem(conf: zenoh.Config, name: str) -> bytes | None:
+    """The PEM of TLS setting ``name`` (``connect_certificate``, …) from its ``_base64`` form or its file;
+    None when it is not set or cannot be read (Zenoh judges those)."""
+    def get(path: str) -> Any:
+        try:
+            return json.loads(conf.get_json(path))
+        except (zenoh.ZError, ValueError):
+            return None
+
+    encoded, path = get(f"transport/link/tls/{name}_base64"), get(f"transport/link/tls/{name}")
+    try:
+        if isinstance(encoded, str) and encoded:
+            return base64.b64decode(encoded, validate=True)
+        if isinstance(path, str) and path:
+            return Path(path).read_bytes()
+    except (ValueError, OSError):
+        pass
+    return None
+
+
+def identity_of(conf: zenoh.Config) -> str | None:
+    """Whose credentials a session config holds: its user/password user (acl) or the common name of its
+    TLS certificate (tls: ``connect_certificate_base64`` or ``connect_certificate``, a PEM file); None
+    without credentials, or for a certificate when the ``cryptography`` package is not installed. Never
+    returns a secret."""
+    def get(path: str) -> Any:
+        try:
+            return json.loads(conf.get_json(path))
+        except (zenoh.ZError, ValueError):
+            return None
+
+    user = get("transport/auth/usrpwd/user")
+    if isinstance(user, str) and user:
+        return user
+    pem = _tls_pem(conf, "connect_certificate")
+    import importlib.util
+
+    if pem is None or importlib.util.find_spec("cryptography") is None:
+        return None
+    from harness.transport.certs import common_name_of
+
+    return common_name_of(pem)
+
+
+def check_identity(conf: zenoh.Config, node_name: str, config_file: str | None) -> None:
+    """A ConfigError if the session config holds another identity's credentials (its user/password user
+    or certificate CN is not ``node_name``): with them the access control takes the node for that
+    identity and drops what it publishes (its liveliness token too: it would wait for a start that never
+    comes) — e.g. ``tarc-hil node plant --zenoh-config DIR/controller.json5``."""
+    try:
+        who = identity_of(conf)
+    except ConfigError as exc:
+        raise ConfigError("--zenoh-config", config_file, f"its TLS certificate {exc.rule}") from None
+    if who is not None and who != node_name:
+        raise ConfigError("--zenoh-config", config_file,
+                          f"must hold {node_name}'s credentials (node {node_name}): it holds {who}'s; give "
+                          f"{node_name}'s config (a bundle's {node_name}.json5)")
+
+
 class ZenohTransport:
     """A Zenoh session as a ``Transport`` (context manager; ``close()`` is idempotent)."""
 
@@ -308,6 +394,8 @@ class ZenohTransport:
         self.args = args
         conf = zenoh_config(args)
         self.security = security_of(conf)
+        if self.security == "tls":
+            check_certificates(conf, args.config_file)  # an expired bundle: said here, not as handshake timeouts
         try:
             listen = json.loads(conf.get_json("listen/endpoints"))
         except (zenoh.ZError, ValueError):
@@ -385,6 +473,12 @@ def open_router(listen: list[str], connect: list[str] | None = None, cfg: list[s
     try:
         return ZenohTransport(ZenohArgs(connect=list(connect or []), listen=list(listen), cfg=list(cfg or []),
                                         mode="router", config_file=config_file))
+    except TransportConfigError:
+        raise
+    except ConfigError as exc:  # check_certificates: the file is the run's (transport.security_dir), not a flag's
+        if exc.name != "--zenoh-config":
+            raise
+        raise ConfigError("the orchestrator's session config", config_file, exc.rule) from None
     except TransportError as exc:
         what = "--listen/--connect" + ("/transport.zenoh_cfg" if cfg else "")
         raise ConfigError(what, list(listen) + list(connect or []) + list(cfg or []),
