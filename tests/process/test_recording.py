@@ -100,11 +100,23 @@ def test_message_counts_in_the_recording_equal_the_summarys(recorded_run) -> Non
     assert total == sum(open_recording(path).per_topic.values())
 
 
-def test_sigkill_of_the_recorder_fails_the_run_and_recover_keeps_every_flushed_message(tmp_path: Path) -> None:
-    orch = _orchestrator(tmp_path, 30.0)
+def _run_in_background(orch):  # type: ignore[no-untyped-def]
+    """Start ``orch.run()`` on a thread; the returned function waits for it (bounded) and gives its summary."""
     result: dict[str, object] = {}
     t = threading.Thread(target=lambda: result.setdefault("summary", orch.run()), daemon=True)
     t.start()
+
+    def ended():  # type: ignore[no-untyped-def]
+        t.join(RUN_TIMEOUT_S)
+        assert not t.is_alive(), "the run did not end"
+        return result["summary"]
+
+    return ended
+
+
+def test_sigkill_of_the_recorder_fails_the_run_and_recover_keeps_every_flushed_message(tmp_path: Path) -> None:
+    orch = _orchestrator(tmp_path, 30.0)
+    ended = _run_in_background(orch)
 
     def flushed() -> int:
         col = orch.collector
@@ -116,9 +128,7 @@ def test_sigkill_of_the_recorder_fails_the_run_and_recover_keeps_every_flushed_m
 
     mark = wait_for(lambda: flushed() if flushed() > 1500 else 0, RUN_TIMEOUT_S, "the recorder to report flushes")
     os.kill(orch.procs[Role.RECORDER].pid, signal.SIGKILL)
-    t.join(RUN_TIMEOUT_S)
-    assert not t.is_alive()
-    summary = result["summary"]
+    summary = ended()
     assert summary.verdict == "fail"  # type: ignore[attr-defined]
     reasons = " | ".join(summary.reasons)  # type: ignore[attr-defined]
     assert "node recorder" in reasons and "SIGKILL" in reasons, reasons
@@ -137,14 +147,10 @@ def test_sigterm_of_the_recorder_fails_the_run_naming_it_with_the_collectors_sum
     """A recorder stopped cleanly mid-run (exit 0, a valid file without run_end): the summary names the
     recorder and comes from the collector (the file's knew neither the run's end nor its failures)."""
     orch = _orchestrator(tmp_path, 30.0)
-    result: dict[str, object] = {}
-    t = threading.Thread(target=lambda: result.setdefault("summary", orch.run()), daemon=True)
-    t.start()
+    ended = _run_in_background(orch)
     wait_for(lambda: orch.t_start_ns is not None and Role.RECORDER in orch.procs, RUN_TIMEOUT_S, "the run to start")
     os.kill(orch.procs[Role.RECORDER].pid, signal.SIGTERM)
-    t.join(RUN_TIMEOUT_S)
-    assert not t.is_alive()
-    summary = result["summary"]
+    summary = ended()
     assert summary.verdict == "fail"  # type: ignore[attr-defined]
     reasons = " | ".join(summary.reasons)  # type: ignore[attr-defined]
     assert "node recorder" in reasons and "did not record the run's end" in reasons, reasons
@@ -159,9 +165,7 @@ def test_a_recorder_hung_mid_run_fails_the_run_and_the_summary_comes_from_the_co
     """SIGSTOP of the recorder until supervision fails it, then SIGCONT: it finishes a valid file that missed
     what the other nodes sent meanwhile (their stopping events, final stats, the zero torque): not the summary's."""
     orch = _orchestrator(tmp_path, 30.0)
-    result: dict[str, object] = {}
-    t = threading.Thread(target=lambda: result.setdefault("summary", orch.run()), daemon=True)
-    t.start()
+    ended = _run_in_background(orch)
     wait_for(lambda: orch.t_start_ns is not None and Role.RECORDER in orch.procs, RUN_TIMEOUT_S, "the run to start")
     pid = orch.procs[Role.RECORDER].pid
     os.kill(pid, signal.SIGSTOP)
@@ -169,9 +173,7 @@ def test_a_recorder_hung_mid_run_fails_the_run_and_the_summary_comes_from_the_co
         wait_for(lambda: orch.failures, RUN_TIMEOUT_S, "supervision to fail the hung recorder")
     finally:
         os.kill(pid, signal.SIGCONT)
-    t.join(RUN_TIMEOUT_S)
-    assert not t.is_alive()
-    summary = result["summary"]
+    summary = ended()
     reasons = " | ".join(summary.reasons)  # type: ignore[attr-defined]
     assert summary.verdict == "fail" and "node recorder hung" in reasons, reasons  # type: ignore[attr-defined]
     assert "may miss what was sent while the recorder failed" in reasons, reasons
