@@ -166,6 +166,32 @@ def udp_port_in_use(port: int) -> bool:
     return False
 
 
+IP_MULTICAST_ALL = getattr(socket, "IP_MULTICAST_ALL", 49)
+"""Linux's IP_MULTICAST_ALL (49; not exported by every Python): off, a socket receives only the groups
+it joined itself."""
+
+
+def hold_udp_port(port: int) -> socket.socket:
+    """A UDP socket bound to ``port`` as a udp_multicast bus binds it (SO_REUSEADDR, SO_REUSEPORT), so
+    :func:`udp_port_in_use` sees the port taken while the buses that will use it are not open yet, and
+    those buses can still bind it. It joins no group and, with IP_MULTICAST_ALL off, receives nothing.
+    The caller closes it; BusError naming the port when it cannot be bound."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        if hasattr(socket, "SO_REUSEPORT"):
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+        try:
+            s.setsockopt(socket.IPPROTO_IP, IP_MULTICAST_ALL, 0)
+        except OSError:
+            pass  # not Linux: it may receive the groups others joined (dropped once its buffer is full)
+        s.bind(("", int(port)))
+    except OSError as exc:
+        s.close()
+        raise BusError(f"udp_multicast port {port}: cannot hold it for the run: {exc.strerror or exc}") from None
+    return s
+
+
 def default_bus_name(channel: str = DEFAULT_SOCKETCAN_CHANNEL) -> str:
     """``socketcan:<channel>`` where usable, else ``udp_multicast`` — with one log line saying why."""
     ok, reason = socketcan_support(channel)

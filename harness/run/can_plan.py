@@ -12,7 +12,9 @@
 - ``udp_multicast[:<group>][:<port>][?ttl=N]``: without an explicit port, the port is derived
   from the rig (43200 + crc32(rig) mod 2048) and moved up past any port a socket on this host
   already binds, so two concurrent runs never share a group/port (each python-can udp_multicast
-  bus binds its port for every group: the port is what separates runs);
+  bus binds its port for every group: the port is what separates runs). The orchestrator holds
+  its run's port from its start (``can_bridge.bus.hold_udp_port``): the nodes bind it only 1–3 s
+  later, and a run of the same rig planned in between took the same port;
 - ``virtual[:<channel>]``: python-can's in-process bus, for lockstep runs only (one process);
   default channel: the rig. A lockstep run may also use ``socketcan:<channel>`` (frames cross the
   kernel's bus; ``harness.nodes.can_io``), never udp_multicast.

@@ -47,6 +47,7 @@ import math
 import os
 import shlex
 import signal
+import socket
 import tempfile
 import threading
 import time
@@ -55,6 +56,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Mapping, TextIO
 
+from can_bridge.bus import hold_udp_port, parse_bus_name
 from controller.errors import ConfigError, TarcHilError
 from harness.evaluate.facts import RunFacts
 from harness.evaluate.safety import DivergenceWatch
@@ -250,6 +252,7 @@ class Orchestrator:
         self.listen: list[str] = []
         self.recording: RecordingOutcome | None = None
         self.foxglove: Any = None
+        self._port_hold: socket.socket | None = None  # the run's udp_multicast port, held from open() to close()
 
     # ================================================================ helpers
     def _on_signal(self, name: str) -> None:  # signal-safe: flags only
@@ -341,6 +344,9 @@ class Orchestrator:
             self.theory = TheoryJob(self.scenario, self.scenario_path, self.out_dir, self.opts.python)
 
     def open(self) -> None:
+        can = self.plan.can
+        if can is not None and can.interface == "udp_multicast":  # before the nodes open it: another run planned
+            self._port_hold = hold_udp_port(parse_bus_name(can.bus).port)  # meanwhile moves past it (udp_port_for)
         mode = self.security.mode
         cfg = str(self.security.configs[ORCHESTRATOR]) if mode != "off" else None
         items = list(self.scenario.transport.zenoh_cfg)
@@ -607,6 +613,9 @@ class Orchestrator:
                 self.collector.close()
             if self.transport is not None:
                 self.transport.close()
+            if self._port_hold is not None:
+                self._port_hold.close()
+                self._port_hold = None
 
     # ================================================================ the run
     def run(self) -> RunSummary:

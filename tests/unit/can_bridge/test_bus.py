@@ -187,3 +187,33 @@ def test_udp_multicast_between_two_processes_frames_both_ways_and_estop() -> Non
     assert peer["stats"]["malformed"] == 0 and host.counts.malformed == 0
     assert peer["stats"]["own_echo"] > 0 and host.counts[FrameOutcome.OWN_ECHO] > 0  # both heard themselves
     assert host.last_heartbeat is not None and CmdId.HEARTBEAT
+
+
+def test_a_held_port_reads_as_in_use_yet_a_bus_binds_it_and_the_hold_receives_nothing() -> None:
+    """``hold_udp_port``: the orchestrator's reservation of its run's port until the nodes open their buses."""
+    import socket as socket_
+
+    import can
+
+    from can_bridge.bus import hold_udp_port, open_bus, udp_port_in_use
+
+    with socket_.socket(socket_.AF_INET, socket_.SOCK_DGRAM) as probe:
+        probe.bind(("", 0))
+        port = probe.getsockname()[1]
+    hold = hold_udp_port(port)
+    try:
+        assert udp_port_in_use(port)
+        a, b = open_bus(f"udp_multicast:{port}"), open_bus(f"udp_multicast:{port}")
+        try:
+            a.send(can.Message(arbitration_id=0x21, data=bytes(8), is_extended_id=False))
+            got = b.recv(timeout=5.0)
+            assert got is not None and got.arbitration_id == 0x21
+        finally:
+            a.shutdown()
+            b.shutdown()
+        hold.setblocking(False)
+        with pytest.raises(BlockingIOError):
+            hold.recv(65536)  # joined no group, IP_MULTICAST_ALL off: the bus traffic never reached it
+    finally:
+        hold.close()
+    assert not udp_port_in_use(port)

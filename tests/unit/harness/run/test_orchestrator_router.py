@@ -38,3 +38,27 @@ def test_the_router_session_opens_with_the_scenarios_zenoh_cfg(tmp_path: Path, m
         assert "cfg=" + ";".join(items) in orch.transport.describe()
     finally:
         orch.close()
+
+
+def test_the_runs_udp_multicast_port_is_held_from_open_to_close(tmp_path: Path) -> None:
+    """Two runs of one rig started seconds apart took the same derived port (the first run's nodes bind it
+    1–3 s after its plan) and drove each other's plant: the orchestrator now holds the port from open()
+    to close(), so a second run planned meanwhile moves past it."""
+    from can_bridge.bus import parse_bus_name, udp_port_in_use
+    from harness.run.can_plan import udp_port_for
+
+    rig = unique_rig("hold")
+    sc = Scenario(rig=rig)
+    orch = Orchestrator(sc, tmp_path / "run", RunOptions(progress=None, handle_signals=False, theory=False,
+                                                         report=False, can="udp_multicast"))
+    assert orch.plan.can is not None
+    port = parse_bus_name(orch.plan.can.bus).port
+    assert port == udp_port_for(rig) and not udp_port_in_use(port)
+    try:
+        orch.configure()
+        orch.open()
+        assert udp_port_in_use(port) and udp_port_for(rig) != port  # a second run of the rig goes elsewhere
+    finally:
+        orch.close()
+    assert not udp_port_in_use(port)
+    orch.close()  # idempotent
