@@ -75,10 +75,17 @@ def render_html(summary: RunSummary, plots: Mapping[str, Path], bounds: TheoryBo
         ("max tracking error (rad)", s.max_tracking_error_rad), ("rms cross-track (m)", s.rms_cross_track_m),
         ("max cross-track (m)", s.max_cross_track_m), ("deadline misses", s.deadline_misses),
         ("final ĉ", s.final_c_hat), ("t0 source", s.t0_source)]))
-    parts.append(_table(["timing (ms)", "p50", "p99", "max", "n"], [
-        ["sampling interval", *_ms(s.sampling_interval_s)], ["loop latency", *_ms(s.loop_latency_s)],
-        ["effective delay", *_ms(s.effective_delay_s)], ["measurement age", *_ms(s.measurement_age_s)],
-        ["command path", *_ms(s.command_path_s)]]))
+    timing = [["sampling interval", *_ms(s.sampling_interval_s)], ["loop latency", *_ms(s.loop_latency_s)],
+              ["effective delay" if s.theory_check is None else "effective delay @truth", *_ms(s.effective_delay_s)],
+              ["measurement age", *_ms(s.measurement_age_s)], ["command path", *_ms(s.command_path_s)]]
+    if s.theory_check is not None:  # the verdict's effective-delay limit judges the exact max over time too
+        tt = s.theory_check.timing
+        eff = tt.effective_delay_s
+        timing += [["law interval (meas.)", *_ms(tt.interval_s)], ["latency (1st appl.)", *_ms(tt.latency_s)],
+                   ["eff. delay over time", *(["-"] * 4 if eff is None else [eff.p50 * 1e3, eff.p99 * 1e3,
+                                                                            eff.max * 1e3, eff.holds])],
+                   ["peak per hold", *_ms(None if eff is None else eff.peak_s)]]
+    parts.append(_table(["timing (ms)", "p50", "p99", "max", "n"], timing))
     parts.append("<h2>Theory bounds marked on the histograms</h2>" + _table(["bound", "value (ms)"], [
         ("configured h", bounds.h_s * 1e3),
         ("Theorem 1 h_max", None if bounds.theorem1_h_max_s is None else bounds.theorem1_h_max_s * 1e3),

@@ -1,0 +1,42 @@
+"""report.html shows the figures summary.json has (render_html on a lockstep run's summary)."""
+
+from __future__ import annotations
+
+import pytest
+
+from harness.report.build import build_report
+from harness.report.html import render_html
+from harness.report.series import TheoryBounds
+from harness.report.text import fmt
+from tests.unit.harness.report.helpers import lockstep_recording
+
+
+@pytest.fixture(scope="module")
+def summary(tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untyped-def]
+    d = tmp_path_factory.mktemp("html")
+    _, path = lockstep_recording(d / "run.mcap")
+    return build_report(path, d / "out", theory=False).summary
+
+
+def _html(s) -> str:  # type: ignore[no-untyped-def]
+    return render_html(s, {}, TheoryBounds(h_s=s.h_s))
+
+
+def test_the_timing_table_has_the_exact_effective_delay_the_verdict_judges(summary) -> None:  # type: ignore[no-untyped-def]
+    """The verdict's 'max effective delay X ms' takes the larger of the truth-sampled max and the exact
+    max over time (theory_check.timing): the report must show the latter, or its reason cites a number
+    the page has nowhere (a failed run read 100 ms in the table, 135.8 ms in the reason)."""
+    tc = summary.theory_check
+    assert tc is not None and tc.timing.effective_delay_s is not None
+    eff = tc.timing.effective_delay_s
+    html = _html(summary)
+    row = (f"<tr><td>eff. delay over time</td><td>{fmt(eff.p50 * 1e3)}</td><td>{fmt(eff.p99 * 1e3)}</td>"
+           f"<td>{fmt(eff.max * 1e3)}</td><td>{eff.holds}</td></tr>")
+    assert row in html
+    assert "<td>effective delay @truth</td>" in html
+    assert "<td>latency (1st appl.)</td>" in html and "<td>law interval (meas.)</td>" in html
+
+
+def test_without_a_theory_check_the_timing_table_is_the_summarys_five(summary) -> None:  # type: ignore[no-untyped-def]
+    html = _html(summary.model_copy(update={"theory_check": None}))
+    assert "<td>effective delay</td>" in html and "eff. delay over time" not in html
