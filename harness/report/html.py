@@ -114,6 +114,14 @@ def render_html(summary: RunSummary, plots: Mapping[str, Path], bounds: TheoryBo
     if s.rejections:
         parts.append(_table(["stream", "reason", "count"],
                             [(k, r, c) for k, reasons in s.rejections.items() for r, c in reasons.items()]))
+    if s.can is not None:
+        c = s.can
+        parts.append(f"<h2>CAN bus {_e(c.bus)}</h2>" + _table(["figure", "value"], [
+            ("frames sent by the bridge", c.frames_tx), ("frames received by the bridge", c.frames_rx),
+            ("malformed (bridge + robot)", c.malformed), ("robot watchdog trips", c.watchdog_trips),
+            ("e-stops sent", c.estops), ("controller lost", c.controller_lost),
+            ("saturated commands", c.saturated_commands), ("candump log", c.log or "-")])
+            + ("" if not c.note else f"<p class=\"note\">{_e(c.note)}</p>"))
     note = cpu_note(s)
     parts.append("<h2>Processes</h2>" + _table(["node", "pid", "exit code", "external", "CPU"],
                                                 [(k, p.pid, p.exit_code, p.external, cpu_cell(s, k))

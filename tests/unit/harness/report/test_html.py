@@ -40,3 +40,21 @@ def test_the_timing_table_has_the_exact_effective_delay_the_verdict_judges(summa
 def test_without_a_theory_check_the_timing_table_is_the_summarys_five(summary) -> None:  # type: ignore[no-untyped-def]
     html = _html(summary.model_copy(update={"theory_check": None}))
     assert "<td>effective delay</td>" in html and "eff. delay over time" not in html
+
+
+def test_a_run_over_can_shows_the_bus_counts(summary) -> None:  # type: ignore[no-untyped-def]
+    """The messages table says can/frames are counted in the summary's can.frames_tx / frames_rx:
+    the report shows them (and the rest of the bus's counts), as the text summary does."""
+    from harness.evaluate.can import CanSummary
+
+    can = CanSummary(interface="udp_multicast", channel="239.74.163.2", bus="udp_multicast:239.74.163.2:43816",
+                     frames_tx=602, frames_rx=2490, malformed=3, watchdog_trips=1, estops=0, controller_lost=2,
+                     saturated_commands=7, note="a bus note")
+    html = _html(summary.model_copy(update={"can": can}))
+    assert "<h2>CAN bus udp_multicast:239.74.163.2:43816</h2>" in html
+    for label, value in (("frames sent by the bridge", 602), ("frames received by the bridge", 2490),
+                         ("malformed (bridge + robot)", 3), ("robot watchdog trips", 1), ("controller lost", 2),
+                         ("saturated commands", 7)):
+        assert f"<tr><td>{label}</td><td>{value}</td></tr>" in html, label
+    assert "a bus note" in html
+    assert "<h2>CAN bus" not in _html(summary.model_copy(update={"can": None}))
