@@ -47,6 +47,17 @@ def _table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
     return f"<table><tr>{head}</tr>{body}</table>"
 
 
+def _unwrapped(lines: Sequence[str]) -> list[str]:
+    """The notes of text lines wrapped for the terminal ("  label: …" and its indented continuations), one each."""
+    notes: list[str] = []
+    for line in lines:
+        if notes and line.startswith("   "):
+            notes[-1] += " " + line.strip()
+        else:
+            notes.append(line.strip())
+    return notes
+
+
 def _ms(p: Any) -> list[Any]:
     return ["-"] * 4 if p is None else [p.p50 * 1e3, p.p99 * 1e3, p.max * 1e3, p.n]
 
@@ -66,7 +77,7 @@ def render_html(summary: RunSummary, plots: Mapping[str, Path], bounds: TheoryBo
         parts.append("<h2>Warnings (what was not judged or did not fail the run)</h2><ul>"
                      + "".join(f"<li>{_e(w)}</li>" for w in s.warnings) + "</ul>")
     if s.theory_check is not None:
-        notes = theory_check_notes(s.theory_check)
+        notes = _unwrapped(theory_check_notes(s.theory_check))
         parts.append("<h2>Theory check</h2><pre>" + _e(theory_check_table(s.theory_check)) + "</pre>"
                      + ("<ul class=\"note\">" + "".join(f"<li>{_e(n)}</li>" for n in notes) + "</ul>" if notes else ""))
     parts.append("<h2>Figures</h2>" + _table(["figure", "value"], [

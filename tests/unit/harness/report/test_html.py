@@ -58,3 +58,17 @@ def test_a_run_over_can_shows_the_bus_counts(summary) -> None:  # type: ignore[n
         assert f"<tr><td>{label}</td><td>{value}</td></tr>" in html, label
     assert "a bus note" in html
     assert "<h2>CAN bus" not in _html(summary.model_copy(update={"can": None}))
+
+
+def test_a_theory_check_note_is_one_list_item_not_its_terminal_wrapped_lines(summary) -> None:  # type: ignore[no-untyped-def]
+    from harness.report.text import theory_check_notes
+
+    tc = summary.theory_check
+    reason = ("Theorem 2 (F-TDC; Theorem 3 gives TARC the same condition) admits no h > 0 as printed "
+              "(structurally infeasible, docs/theory.md): the paper bounds no F-TDC/TARC loop")
+    tc = tc.model_copy(update={"within_paper_bound": None,
+                               "paper_bound": tc.paper_bound.model_copy(update={"reason": reason})})
+    assert sum(1 for n in theory_check_notes(tc) if not n.startswith("  paper bound:")) >= 1  # wrapped at 100 columns
+    html = _html(summary.model_copy(update={"theory_check": tc}))
+    assert "<li>paper bound: Theorem 2 (F-TDC; Theorem 3 gives TARC the same condition) admits no h &gt; 0 as " \
+           "printed (structurally infeasible, docs/theory.md): the paper bounds no F-TDC/TARC loop</li>" in html
