@@ -146,8 +146,8 @@ def bench_lockstep(duration_s: float = 20.0, repeats: int = 3, profile: bool = F
         raise ConfigError("--duration", duration_s, "must be >= 1 simulated second")
     if repeats < 1:
         raise ConfigError("--repeats", repeats, "must be >= 1")
-    base = Scenario(duration_s=duration_s)
     try:
+        base = Scenario(duration_s=duration_s)  # inf: the scenario's rule, named by the flag
         sim_steps(base)  # the sim row's bound, checked before the warm-up run
     except ConfigError as exc:
         raise ConfigError("--duration", duration_s, exc.rule) from None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 
 import pytest
@@ -59,3 +60,5 @@ def test_bench_lockstep_refuses_bad_arguments() -> None:
         bench_lockstep(duration_s=1.0, repeats=0)
     with pytest.raises(ConfigError, match=r"--duration=1000000000\.0: is 100000000000 steps of h_s = 0\.01 s"):
         bench_lockstep(duration_s=1e9)  # refused before the warm-up run, naming the flag
+    with pytest.raises(ConfigError, match=r"^--duration=inf: run length must be a finite number > 0 s"):
+        bench_lockstep(duration_s=math.inf)  # named duration_s=inf (the scenario field), not the flag given
