@@ -92,7 +92,7 @@ def bench_controller(steps: int = 10_000, h_s: float = 0.001, idle_steps: int = 
     if not 10_000 <= steps <= MAX_STEPS:
         problems.append(ConfigError("--steps", steps, "at least 10000 samples are needed for a meaningful p99, and "
                                     f"at most {MAX_STEPS} (the measurement stream is built in memory up front)"))
-    if not 0 <= idle_steps <= steps:
+    if not 0 <= idle_steps <= (MAX_STEPS if problems else steps):  # a bad --steps is no bound for the idle steps
         problems.append(ConfigError("--idle-steps", idle_steps, f"must be >= 0 and at most --steps = {steps}: the idle "
                                     "steps replay the first samples of the same stream"))
     if problems:

@@ -122,6 +122,9 @@ def test_bench_step_counts_bounded_before_anything_runs(capsys: pytest.CaptureFi
         assert main(["bench", what, "--steps", "100000000000"]) == 2
         err = capsys.readouterr().err
         assert f"--steps=100000000000: at least {least} " in err and "at most 1000000" in err, err
+    assert main(["bench", "controller", "--steps", "5"]) == 2  # the default --idle-steps 200 is not the problem
+    err = capsys.readouterr().err
+    assert "--steps=5: at least 10000 " in err and "--idle-steps" not in err, err
 
 
 def test_theory_bad_omega_sweep_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
