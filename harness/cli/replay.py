@@ -48,9 +48,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
     streams = sorted({i.stream for i in items})
     stop = threading.Event()
     span = items[-1].offset_ns / 1e9 if items else 0.0
-    print(f"tarc-hil replay: {len(items)} messages of {', '.join(streams) or 'nothing'} from {args.mcap} on "
-          f"hil/{rig}/…, {span:.3f} s at speed {args.speed:g}", file=sys.stderr, flush=True)
     with ZenohTransport(zenoh_args_from(args)) as tr, on_signals(lambda _n: stop.set()):
+        # said once the session is open: a bad Zenoh flag is refused before any announcement of a replay
+        print(f"tarc-hil replay: {len(items)} messages of {', '.join(streams) or 'nothing'} from {args.mcap} on "
+              f"hil/{rig}/…, {span:.3f} s at speed {args.speed:g}", file=sys.stderr, flush=True)
         if args.wait_for:
             token = f"hil/{rig}/alive/{args.wait_for}"
             seen = threading.Event()

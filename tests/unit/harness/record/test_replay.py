@@ -127,3 +127,16 @@ def test_replay_topics_says_why_a_recorded_record_stream_is_not_replayable(recor
     assert "foxglove/pose" in rec.per_stream
     with pytest.raises(ConfigError, match="foxglove/pose: recorded, but as the recorder's own records"):
         replay_plan(rec, ["foxglove/pose"], 1.0)
+
+
+@pytest.mark.parametrize("zenoh", [["--cfg", "nocolon"], ["--connect", "bogus"], ["--zenoh-config", "/nonexistent.json5"]])
+def test_cli_replay_refuses_a_bad_zenoh_flag_before_announcing_the_replay(recording, zenoh: list[str],  # type: ignore[no-untyped-def]
+                                                                          capsys: pytest.CaptureFixture[str]) -> None:
+    """`replay RUN.mcap --cfg nocolon` printed "tarc-hil replay: 821 messages of sensors/wheels … at speed 1"
+    and then the configuration error: a replay announced that never began."""
+    from harness.cli.main import main
+
+    _, rec = recording
+    assert main(["replay", str(rec.path), "--wait-for", "", *zenoh]) == 2
+    err = capsys.readouterr().err
+    assert f"{zenoh[0]}" in err and "configuration error" in err and "messages of" not in err, err
