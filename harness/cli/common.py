@@ -114,8 +114,9 @@ def load_from_args(args: argparse.Namespace) -> Any:
     return scenario
 
 
-def add_zenoh_flags(p: argparse.ArgumentParser) -> None:
-    """The shared Zenoh flags (--connect, --listen, --zenoh-config, --cfg, --zenoh-mode)."""
+def add_zenoh_flags(p: argparse.ArgumentParser, mode_default: str = "the scenario's transport.mode") -> None:
+    """The shared Zenoh flags (--connect, --listen, --zenoh-config, --cfg, --zenoh-mode); ``mode_default``:
+    what --zenoh-mode's help names as its default."""
     g = p.add_argument_group("zenoh")
     g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                    help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
@@ -125,7 +126,7 @@ def add_zenoh_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--cfg", action="append", default=[], metavar="KEY:VALUE",
                    help="insert a JSON5 VALUE at Zenoh config path KEY, e.g. transport/unicast/max_links:2 (repeatable)")
     g.add_argument("--zenoh-mode", dest="zenoh_mode", choices=["peer", "client", "router"],
-                   help="Zenoh session mode (default: the scenario's transport.mode)")
+                   help=f"Zenoh session mode (default: {mode_default})")
 
 
 def zenoh_args_from(ns: argparse.Namespace) -> Any:

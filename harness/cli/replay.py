@@ -80,5 +80,5 @@ def register(sub: Any) -> None:
     p.add_argument("--wait-for", default="controller", metavar="NODE",
                    help="wait for NODE's liveliness token hil/<rig>/alive/NODE before the first message ('' = do not wait)")
     p.add_argument("--wait-timeout", type=float, default=30.0, metavar="SECONDS", help="how long to wait for it")
-    add_zenoh_flags(p)
+    add_zenoh_flags(p, mode_default="the --zenoh-config file's, else peer: a replay reads no scenario")
     p.set_defaults(func=cmd_replay)

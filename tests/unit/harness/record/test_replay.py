@@ -140,3 +140,14 @@ def test_cli_replay_refuses_a_bad_zenoh_flag_before_announcing_the_replay(record
     assert main(["replay", str(rec.path), "--wait-for", "", *zenoh]) == 2
     err = capsys.readouterr().err
     assert f"{zenoh[0]}" in err and "configuration error" in err and "messages of" not in err, err
+
+
+def test_cli_replay_help_names_the_zenoh_mode_it_uses(capsys: pytest.CaptureFixture[str]) -> None:
+    """`replay --help` said --zenoh-mode defaults to "the scenario's transport.mode"; a replay reads no
+    scenario: without the flag its session is peer (or the --zenoh-config file's mode)."""
+    from harness.cli.main import main
+
+    with pytest.raises(SystemExit):
+        main(["replay", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "scenario's transport.mode" not in out and "else peer" in out, out
