@@ -5,9 +5,9 @@ from it, as `tarc-hil report` does (--no-record: no recording, the summary from 
 --no-report: the recording and its summary, no plots or HTML).
 --foxglove serves the live topics to the Foxglove app.
 
-Exit codes: 0 verdict pass; 1 verdict fail (a node died / hung / was not ready, the tracking
-diverged, cross-track beyond the limit, no command applied, the plant's watchdog tripped, the
-effective delay beyond its limit, the tracking diverged — the run then stops at once, naming the
+Exit codes: 0 verdict pass; 1 verdict fail (a node died / hung / was not ready, cross-track beyond
+the limit, no command applied, the plant's watchdog tripped, the effective delay beyond its limit,
+the tracking diverged — the run then stops at once, naming the
 time — or the run was interrupted by SIGINT/SIGTERM at any time before summary.json was written:
 clean stop, summary written); 2 configuration error (the message names the value and the rule,
 nothing is started).

@@ -163,3 +163,11 @@ def test_set_reads_numbers_toml_spells_otherwise_as_those_numbers() -> None:
     assert ov["controller.m_hat"] == "nominal" and ov["controller.k1"] == 25
     assert ov["rig"] == "007"  # digits TOML refuses stay a string: a rig may be named so
     assert main(["sim", "--duration", "1", "--set", "h_s=.01", "--set", "sim.transient_s=.5"]) == 0
+
+
+def test_run_help_lists_each_failure_once(capsys: pytest.CaptureFixture[str]) -> None:
+    """`run --help`'s exit-code paragraph named "the tracking diverged" twice among the verdict's failures."""
+    with pytest.raises(SystemExit):
+        main(["run", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert out.count("the tracking diverged") == 1, out
