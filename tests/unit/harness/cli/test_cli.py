@@ -122,6 +122,9 @@ def test_bench_step_counts_bounded_before_anything_runs(capsys: pytest.CaptureFi
         assert main(["bench", what, "--steps", "100000000000"]) == 2
         err = capsys.readouterr().err
         assert f"--steps=100000000000: at least {least} " in err and "at most 1000000" in err, err
+    assert main(["bench", "controller", "--steps", "5"]) == 2  # the default --idle-steps 200 is not the problem
+    err = capsys.readouterr().err
+    assert "--steps=5: at least 10000 " in err and "--idle-steps" not in err, err
 
 
 def test_theory_bad_omega_sweep_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
@@ -160,3 +163,11 @@ def test_set_reads_numbers_toml_spells_otherwise_as_those_numbers() -> None:
     assert ov["controller.m_hat"] == "nominal" and ov["controller.k1"] == 25
     assert ov["rig"] == "007"  # digits TOML refuses stay a string: a rig may be named so
     assert main(["sim", "--duration", "1", "--set", "h_s=.01", "--set", "sim.transient_s=.5"]) == 0
+
+
+def test_run_help_lists_each_failure_once(capsys: pytest.CaptureFixture[str]) -> None:
+    """`run --help`'s exit-code paragraph named "the tracking diverged" twice among the verdict's failures."""
+    with pytest.raises(SystemExit):
+        main(["run", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert out.count("the tracking diverged") == 1, out
