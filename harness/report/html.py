@@ -81,7 +81,9 @@ def render_html(summary: RunSummary, plots: Mapping[str, Path], bounds: TheoryBo
         parts.append("<h2>Theory check</h2><pre>" + _e(theory_check_table(s.theory_check)) + "</pre>"
                      + ("<ul class=\"note\">" + "".join(f"<li>{_e(n)}</li>" for n in notes) + "</ul>" if notes else ""))
     parts.append("<h2>Figures</h2>" + _table(["figure", "value"], [
-        ("duration (s)", s.duration_s), ("commands applied", s.commands_applied), ("watchdog trips", s.watchdog_trips),
+        ("duration (s)", s.duration_s), ("commands applied", s.commands_applied),
+        ("commands never applied", None if s.commands_not_applied is None
+         else f"{s.commands_not_applied} of {s.commands_sampled}"), ("watchdog trips", s.watchdog_trips),
         ("diverged", s.diverged), ("rms tracking error (rad)", s.rms_tracking_error_rad),
         ("max tracking error (rad)", s.max_tracking_error_rad), ("rms cross-track (m)", s.rms_cross_track_m),
         ("max cross-track (m)", s.max_cross_track_m), ("deadline misses", s.deadline_misses),

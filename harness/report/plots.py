@@ -137,7 +137,7 @@ def write_plots(s: ReportSeries, out_dir: Path) -> dict[str, Path]:
             ("sampled region: low h", b.sampled_h_low_s, "--"), ("sampled region: high h", b.sampled_h_high_s, "--")]),
         "loop_latency": lambda ax: _hist(ax, "loop latency (sensor sample → torque applied)", s.loop_latency_s, [
             ("sampled region: max latency at p99 interval", b.sampled_latency_max_s, "--")]),
-        "effective_delay": lambda ax: _hist(ax, "effective delay (age of the data behind the applied torque)",
+        "effective_delay": lambda ax: _hist(ax, "effective delay at each truth sample (age of the data behind the torque)",
                                             s.effective_delay_s, [
             ("verdict.max_effective_delay_s", b.max_effective_delay_s, "-"),
             ("Theorem 1 h_max", b.theorem1_h_max_s, ":")]),

@@ -72,3 +72,10 @@ def test_a_theory_check_note_is_one_list_item_not_its_terminal_wrapped_lines(sum
     html = _html(summary.model_copy(update={"theory_check": tc}))
     assert "<li>paper bound: Theorem 2 (F-TDC; Theorem 3 gives TARC the same condition) admits no h &gt; 0 as " \
            "printed (structurally infeasible, docs/theory.md): the paper bounds no F-TDC/TARC loop</li>" in html
+
+
+def test_the_figures_table_says_how_many_commands_were_never_applied(summary) -> None:  # type: ignore[no-untyped-def]
+    """The text summary prints "commands never applied N of M" (what issue 12's 1 kHz target counts): the
+    report has it too."""
+    s = summary.model_copy(update={"commands_not_applied": 4, "commands_sampled": 2571})
+    assert "<tr><td>commands never applied</td><td>4 of 2571</td></tr>" in _html(s)
