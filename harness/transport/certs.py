@@ -27,6 +27,13 @@ class Issued:
     key_pem: bytes
 
 
+def cryptography_available() -> bool:
+    """Whether the optional ``cryptography`` package (extra ``security``) is installed, without importing it."""
+    import importlib.util
+
+    return importlib.util.find_spec("cryptography") is not None
+
+
 def _crypto():  # type: ignore[no-untyped-def]
     try:
         from cryptography import x509

@@ -285,20 +285,22 @@ class _Handle:
                 pass
 
 
+def config_value(conf: zenoh.Config, path: str) -> Any:
+    """The value at ``path`` of a session config (JSON-decoded), None where it has none."""
+    try:
+        return json.loads(conf.get_json(path))
+    except (zenoh.ZError, ValueError):
+        return None
+
+
 def security_of(conf: zenoh.Config) -> str:
     """What a session config secures: "tls" (TLS links only), "acl" (user/password), "acl-only" (access
     control without authentication), or "off". Reads the config; never returns a secret."""
-    def get(path: str) -> Any:
-        try:
-            return json.loads(conf.get_json(path))
-        except (zenoh.ZError, ValueError):
-            return None
-
-    if get("transport/link/protocols") == ["tls"]:
+    if config_value(conf, "transport/link/protocols") == ["tls"]:
         return "tls"
-    if get("transport/auth/usrpwd/user"):
+    if config_value(conf, "transport/auth/usrpwd/user"):
         return "acl"
-    return "acl-only" if get("access_control/enabled") else "off"
+    return "acl-only" if config_value(conf, "access_control/enabled") else "off"
 
 
 TLS_CERTIFICATES = (("certificate", "connect_certificate"), ("certificate", "listen_certificate"),
@@ -311,11 +313,10 @@ def check_certificates(conf: zenoh.Config, config_file: str | None) -> None:
     """A ConfigError naming ``config_file`` if one of the session config's TLS certificates (its own, the
     CA's) is not valid now (``harness.transport.certs.validity_problem``): Zenoh would only fail the
     handshakes, as a connect timeout on the nodes' side. Not checked without the ``cryptography`` package."""
-    import importlib.util
+    from harness.transport.certs import cryptography_available, validity_problem
 
-    if importlib.util.find_spec("cryptography") is None:
+    if not cryptography_available():
         return
-    from harness.transport.certs import validity_problem
 
     for what, name in TLS_CERTIFICATES:
         pem = _tls_pem(conf, name)
@@ -329,13 +330,8 @@ def check_certificates(conf: zenoh.Config, config_file: str | None) -> None:
 def _tls_pem(conf: zenoh.Config, name: str) -> bytes | None:
     """The PEM of TLS setting ``name`` (``connect_certificate``, …) from its ``_base64`` form or its file;
     None when it is not set or cannot be read (Zenoh judges those)."""
-    def get(path: str) -> Any:
-        try:
-            return json.loads(conf.get_json(path))
-        except (zenoh.ZError, ValueError):
-            return None
-
-    encoded, path = get(f"transport/link/tls/{name}_base64"), get(f"transport/link/tls/{name}")
+    encoded = config_value(conf, f"transport/link/tls/{name}_base64")
+    path = config_value(conf, f"transport/link/tls/{name}")
     try:
         if isinstance(encoded, str) and encoded:
             return base64.b64decode(encoded, validate=True)
@@ -351,21 +347,14 @@ def identity_of(conf: zenoh.Config) -> str | None:
     TLS certificate (tls: ``connect_certificate_base64`` or ``connect_certificate``, a PEM file); None
     without credentials, or for a certificate when the ``cryptography`` package is not installed. Never
     returns a secret."""
-    def get(path: str) -> Any:
-        try:
-            return json.loads(conf.get_json(path))
-        except (zenoh.ZError, ValueError):
-            return None
-
-    user = get("transport/auth/usrpwd/user")
+    user = config_value(conf, "transport/auth/usrpwd/user")
     if isinstance(user, str) and user:
         return user
-    pem = _tls_pem(conf, "connect_certificate")
-    import importlib.util
+    from harness.transport.certs import common_name_of, cryptography_available
 
-    if pem is None or importlib.util.find_spec("cryptography") is None:
+    pem = _tls_pem(conf, "connect_certificate")
+    if pem is None or not cryptography_available():
         return None
-    from harness.transport.certs import common_name_of
 
     return common_name_of(pem)
 
@@ -396,10 +385,7 @@ class ZenohTransport:
         self.security = security_of(conf)
         if self.security == "tls":
             check_certificates(conf, args.config_file)  # an expired bundle: said here, not as handshake timeouts
-        try:
-            listen = json.loads(conf.get_json("listen/endpoints"))
-        except (zenoh.ZError, ValueError):
-            listen = None
+        listen = config_value(conf, "listen/endpoints")
         self._listen = ",".join(listen) if isinstance(listen, list) and listen else (
             "none" if listen == [] else "auto")
         try:
