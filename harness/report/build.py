@@ -137,18 +137,19 @@ def _create(out: Path) -> Path:
 
 
 def build_report(mcap: str | os.PathLike[str], out_dir: str | os.PathLike[str] | None = None,
-                 theory: bool = True) -> Report:
+                 theory: bool = True, recording: Recording | None = None) -> Report:
     """Read the recording, write DIR/summary.json, the PNG plots and DIR/report.html.
 
     Raises RecordingError (foreign, truncated or corrupt file; not a run's recording) before
     anything is written, ConfigError for an unusable ``out_dir`` (empty, a file, a run's own directory —
     its summary.json is the run's —, or a file in it that cannot be written). ``theory``: compute the
-    sampled-data bounds marked on the histograms (a few hundred ms).
+    sampled-data bounds marked on the histograms (a few hundred ms). ``recording``: ``mcap`` already
+    opened (``open_recording`` reads every message once: not twice at the end of a run).
     """
     from harness.report.html import render_html, write_html
     from harness.report.plots import write_plots
 
-    rec = open_recording(mcap)
+    rec = recording if recording is not None else open_recording(mcap)
     if out_dir is not None and os.fspath(out_dir) == "":
         raise ConfigError("--out", "", "must name a directory (it is empty; omit --out for report/ beside the recording)")
     out = _check_out(Path(out_dir) if out_dir is not None else default_report_dir(mcap))

@@ -105,7 +105,7 @@ def finish_recording(proc: ManagedProcess, out_dir: Path, grace_s: float,
             summary = summary_from_recording(rec, {"mcap": mcap, "report": None})
             say(f"recording {path}; no report (--no-report: `tarc-hil report {path}` builds it)")
             return RecordingOutcome(mcap, summary, None)
-        built = build_report(path, out_dir / "report", theory=theory)
+        built = build_report(path, out_dir / "report", theory=theory, recording=rec)
     except TarcHilError as exc:
         return RecordingOutcome(mcap, None, f"the recording {path} does not give a report: {exc}")
     say(f"recording {path}; report {built.html_path}")
