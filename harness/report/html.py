@@ -15,7 +15,8 @@ from typing import Any
 from controller.errors import TarcHilError
 from harness.evaluate.summary import RunSummary
 from harness.report.series import TheoryBounds
-from harness.report.text import cpu_cell, cpu_note, fmt, theory_check_notes, theory_check_table
+from harness.report.text import (can_rows, cpu_cell, cpu_note, fmt, never_applied, theory_check_notes, theory_check_table,
+                                 theory_timing_rows)
 
 TITLES = {
     "path": "x–y path vs desired",
@@ -82,8 +83,7 @@ def render_html(summary: RunSummary, plots: Mapping[str, Path], bounds: TheoryBo
                      + ("<ul class=\"note\">" + "".join(f"<li>{_e(n)}</li>" for n in notes) + "</ul>" if notes else ""))
     parts.append("<h2>Figures</h2>" + _table(["figure", "value"], [
         ("duration (s)", s.duration_s), ("commands applied", s.commands_applied),
-        ("commands never applied", None if s.commands_not_applied is None
-         else f"{s.commands_not_applied} of {s.commands_sampled}"), ("watchdog trips", s.watchdog_trips),
+        ("commands never applied", never_applied(s)), ("watchdog trips", s.watchdog_trips),
         ("diverged", s.diverged), ("rms tracking error (rad)", s.rms_tracking_error_rad),
         ("max tracking error (rad)", s.max_tracking_error_rad), ("rms cross-track (m)", s.rms_cross_track_m),
         ("max cross-track (m)", s.max_cross_track_m), ("deadline misses", s.deadline_misses),
@@ -92,12 +92,7 @@ def render_html(summary: RunSummary, plots: Mapping[str, Path], bounds: TheoryBo
               ["effective delay" if s.theory_check is None else "effective delay @truth", *_ms(s.effective_delay_s)],
               ["measurement age", *_ms(s.measurement_age_s)], ["command path", *_ms(s.command_path_s)]]
     if s.theory_check is not None:  # the verdict's effective-delay limit judges the exact max over time too
-        tt = s.theory_check.timing
-        eff = tt.effective_delay_s
-        timing += [["law interval (meas.)", *_ms(tt.interval_s)], ["latency (1st appl.)", *_ms(tt.latency_s)],
-                   ["eff. delay over time", *(["-"] * 4 if eff is None else [eff.p50 * 1e3, eff.p99 * 1e3,
-                                                                            eff.max * 1e3, eff.holds])],
-                   ["peak per hold", *_ms(None if eff is None else eff.peak_s)]]
+        timing += theory_timing_rows(s.theory_check)
     parts.append(_table(["timing (ms)", "p50", "p99", "max", "n"], timing))
     parts.append("<h2>Theory bounds marked on the histograms</h2>" + _table(["bound", "value (ms)"], [
         ("configured h", bounds.h_s * 1e3),
@@ -129,11 +124,7 @@ def render_html(summary: RunSummary, plots: Mapping[str, Path], bounds: TheoryBo
                             [(k, r, c) for k, reasons in s.rejections.items() for r, c in reasons.items()]))
     if s.can is not None:
         c = s.can
-        parts.append(f"<h2>CAN bus {_e(c.bus)}</h2>" + _table(["figure", "value"], [
-            ("frames sent by the bridge", c.frames_tx), ("frames received by the bridge", c.frames_rx),
-            ("malformed (bridge + robot)", c.malformed), ("robot watchdog trips", c.watchdog_trips),
-            ("e-stops sent", c.estops), ("controller lost", c.controller_lost),
-            ("saturated commands", c.saturated_commands), ("candump log", c.log or "-")])
+        parts.append(f"<h2>CAN bus {_e(c.bus)}</h2>" + _table(["figure", "value"], can_rows(c))
             + ("" if not c.note else f"<p class=\"note\">{_e(c.note)}</p>"))
     note = cpu_note(s)
     parts.append("<h2>Processes</h2>" + _table(["node", "pid", "exit code", "external", "CPU"],

@@ -167,6 +167,34 @@ def _ms(p: Percentiles | None) -> list[Any]:
     return ["-", "-", "-"] if p is None else [p.p50 * 1e3, p.p99 * 1e3, p.max * 1e3]
 
 
+def never_applied(s: RunSummary) -> str | None:
+    """"N of M": the commands sampled in the window that the plant never applied (None: not counted)."""
+    return None if s.commands_not_applied is None else f"{s.commands_not_applied} of {s.commands_sampled}"
+
+
+def theory_timing_rows(tc: Any, sub: str = "") -> list[list[Any]]:
+    """The theory check's timing rows — label, p50, p99, max (ms), n (the exact effective delay: its holds) —
+    the verdict's effective-delay limit judges too; ``sub`` indents the per-hold row under its parent."""
+    t = tc.timing
+    eff = t.effective_delay_s
+
+    def row(label: str, p: Any) -> list[Any]:
+        return [label, *(["-"] * 4 if p is None else [p.p50 * 1e3, p.p99 * 1e3, p.max * 1e3, p.n])]
+
+    return [row("law interval (meas.)", t.interval_s), row("latency (1st appl.)", t.latency_s),
+            ["eff. delay over time", *(["-"] * 4 if eff is None else [eff.p50 * 1e3, eff.p99 * 1e3, eff.max * 1e3,
+                                                                     eff.holds])],
+            row(f"{sub}peak per hold", None if eff is None else eff.peak_s)]
+
+
+def can_rows(c: Any) -> list[list[Any]]:
+    """The CAN bus counts of a summary (``summary.can``), as the text summary and the HTML report show them."""
+    return [["frames sent by the bridge", c.frames_tx], ["frames received by the bridge", c.frames_rx],
+            ["malformed (bridge + robot)", c.malformed], ["robot watchdog trips", c.watchdog_trips],
+            ["e-stops sent", c.estops], ["controller lost", c.controller_lost],
+            ["saturated commands", c.saturated_commands], ["candump log", c.log or "-"]]
+
+
 WIDTH = 100
 """Line width of the wrapped header and reason lines."""
 
@@ -195,8 +223,7 @@ def summary_table(s: RunSummary) -> str:
         ["rms cross-track (m)", s.rms_cross_track_m],
         ["max cross-track (m)", s.max_cross_track_m],
         ["commands applied", s.commands_applied],
-        ["commands never applied", None if s.commands_not_applied is None
-         else f"{s.commands_not_applied} of {s.commands_sampled}"],
+        ["commands never applied", never_applied(s)],
         ["deadline misses", s.deadline_misses],
         ["final c_hat", s.final_c_hat],
         ["watchdog trips (window)", s.watchdog_trips],
@@ -218,13 +245,7 @@ def summary_table(s: RunSummary) -> str:
     ]
     tc = s.theory_check
     if tc is not None:
-        eff = tc.timing.effective_delay_s
-        rows += [
-            ["law interval (meas.)", *_ms(tc.timing.interval_s)],
-            ["latency (1st appl.)", *_ms(tc.timing.latency_s)],
-            ["eff. delay over time", *(["-"] * 3 if eff is None else [eff.p50 * 1e3, eff.p99 * 1e3, eff.max * 1e3])],
-            ["  peak per hold", *_ms(None if eff is None else eff.peak_s)],
-        ]
+        rows += [r[:4] for r in theory_timing_rows(tc, sub="  ")]  # no n column here
     timing = table(["timing (ms)", "p50", "p99", "max"], rows)
     msgs = table(["stream", "sent", "received", "rejected", "lost", "consumer"],
                  [[t, c.sent, c.received, c.rejected, c.lost, c.consumer] for t, c in s.messages.items()])
@@ -258,11 +279,7 @@ def summary_table(s: RunSummary) -> str:
     parts += [timing, msgs]
     if s.can is not None:
         c = s.can
-        parts.append(table(["CAN bus", c.bus], [
-            ["frames sent by the bridge", c.frames_tx], ["frames received by the bridge", c.frames_rx],
-            ["malformed (bridge + robot)", c.malformed], ["robot watchdog trips", c.watchdog_trips],
-            ["e-stops sent", c.estops], ["controller lost", c.controller_lost],
-            ["saturated commands", c.saturated_commands], ["candump log", c.log or "-"]]))
+        parts.append(table(["CAN bus", c.bus], can_rows(c)))
         if c.note:
             notes += _wrapped("  can: ", c.note)
     parts.append(procs)
