@@ -62,6 +62,15 @@ _UNION_TAGS = ("float", "int", "str", "bool", "none", "list[", "tuple[", "dict["
                "json-or-python", "union[", "nullable[", "is-instance[")
 
 
+def empty_path(flag: str, value: object, instead: str) -> ConfigError | None:
+    """The refusal of an empty path given for ``flag`` (``Path("")`` is the current directory: an unset
+    "$OUT" would write there unasked), None for any other value; ``instead``: what to do or what it
+    would have done (e.g. "omit --out for runs/<UTC timestamp>-<rig>")."""
+    if value != "":
+        return None
+    return ConfigError(flag, "", f"must name a directory (it is empty; {instead})")
+
+
 def _clean_loc(loc: tuple[object, ...]) -> str:
     """'controller.k1.float' -> 'controller.k1': drop pydantic's union-member tags from a location."""
     parts = [str(p) for p in loc if not (isinstance(p, str) and p.startswith(_UNION_TAGS))]

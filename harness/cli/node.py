@@ -9,7 +9,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from controller.errors import ConfigError
+from controller.errors import ConfigError, empty_path
 from harness.cli.common import EXIT_OK, Formatter, add_zenoh_flags, zenoh_args_from
 
 
@@ -26,9 +26,9 @@ def cmd_node(args: argparse.Namespace) -> int:
         raise ConfigError("role", args.role, f"node {args.role!r} is not available yet "
                                              f"(available: {', '.join(map(str, available_roles()))})")
     scenario = load_scenario(args.scenario, {"rig": args.rig})
-    if args.run_dir == "":  # Path("") is the current directory: the recorder would write there unasked
-        raise ConfigError("--run-dir", "", "must name a directory (it is empty; omit --run-dir for the current "
-                                           "directory)")
+    empty = empty_path("--run-dir", args.run_dir, "omit --run-dir for the current directory")
+    if empty is not None:  # the recorder would write there unasked
+        raise empty
     if args.run_dir is not None:
         from harness.run.orchestrator import prepare_out_dir
 

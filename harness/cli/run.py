@@ -24,7 +24,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from controller.errors import ConfigError
+from controller.errors import empty_path
 from harness.cli.common import EXIT_FAIL, EXIT_OK, Formatter, add_json_flag, add_scenario_flags, load_from_args
 
 
@@ -84,8 +84,9 @@ def cmd_run(args: argparse.Namespace) -> int:
             print(f"tarc-hil run: {note}", file=sys.stderr)
         print(plan.model_dump_json(indent=2) if args.json else plan.describe())  # --json: the plan.json a run writes
         return EXIT_OK
-    if args.out == "":  # as report and recover refuse it: an unset "$OUT" must not run into runs/ unnoticed
-        raise ConfigError("--out", "", "must name a directory (it is empty; omit --out for runs/<UTC timestamp>-<rig>)")
+    empty = empty_path("--out", args.out, "omit --out for runs/<UTC timestamp>-<rig>")  # not runs/ unnoticed
+    if empty is not None:
+        raise empty
     out = Path(args.out) if args.out is not None else default_out_dir(scenario.rig)
     check_scenario_file_outside(out, args.scenario)
     summary = run_hil(scenario, out, opts)

@@ -23,7 +23,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-from controller.errors import ConfigError
+from controller.errors import ConfigError, empty_path
 from harness.cli.common import (
     EXIT_OK,
     Formatter,
@@ -138,8 +138,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     problems += grid_problems(h_values, None if axis_values is None else len(axis_values), args.seeds, args.link,
                               args.jitter_dist, args.mode, axis)
     problems += run_problems(args.jobs, args.executor, args.mode)
-    if args.out == "":  # as run, report and recover refuse one: an unset "$OUT" must not write into the current directory
-        problems.append(ConfigError("--out", "", "must name a directory (it is empty; '.' writes into the current one)"))
+    empty = empty_path("--out", args.out, "'.' writes into the current one")
+    if empty is not None:
+        problems.append(empty)
     try:
         scenario = load_from_args(args)
     except ConfigError as exc:

@@ -22,7 +22,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from controller.errors import ConfigError, RecordingError, TarcHilError
+from controller.errors import ConfigError, RecordingError, TarcHilError, empty_path
 from harness.evaluate.data import RunData
 from harness.evaluate.facts import record_from_events
 from harness.evaluate.summary import RunSummary, summarize
@@ -150,8 +150,9 @@ def build_report(mcap: str | os.PathLike[str], out_dir: str | os.PathLike[str] |
     from harness.report.plots import write_plots
 
     rec = recording if recording is not None else open_recording(mcap)
-    if out_dir is not None and os.fspath(out_dir) == "":
-        raise ConfigError("--out", "", "must name a directory (it is empty; omit --out for report/ beside the recording)")
+    empty = None if out_dir is None else empty_path("--out", os.fspath(out_dir), "omit --out for report/ beside the recording")
+    if empty is not None:
+        raise empty
     out = _check_out(Path(out_dir) if out_dir is not None else default_report_dir(mcap))
     html_path = (out / HTML_FILE).resolve()
     artifacts: dict[str, str | None] = {"mcap": str(Path(mcap).resolve()), "report": str(html_path)}

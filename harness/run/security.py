@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from controller.errors import ConfigError
+from controller.errors import ConfigError, empty_path
 from harness.transport.security import (
     ORCHESTRATOR,
     SecurityMode,
@@ -305,9 +305,9 @@ def bundle(args: argparse.Namespace) -> int:
     plan = build_plan(scenario, args.can, record=not args.no_record)  # the plan the runs will have
     out = Path(args.out).resolve()
     listen, problems = parse_listen(args.listen)
-    if args.out == "":  # Path("") is the current directory: the bundle would land (and chmod 0700) there
-        problems.append(ConfigError("--out", args.out, "must name a directory (it is empty: the bundle would be "
-                                                       "written into the current directory)"))
+    empty = empty_path("--out", args.out, "the bundle would be written (and chmod 0700) into the current directory")
+    if empty is not None:
+        problems.append(empty)
     problems += check_listen(plan, mode, listen)
     hosts: list[str] = []
     for h in args.host:
